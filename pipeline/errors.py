@@ -1,0 +1,15 @@
+"""Errors that carry one clear line for a person: the command line prints them without a traceback."""
+
+from __future__ import annotations
+
+
+class UserError(Exception):
+    """Bad input from a person (a file, a flag, a configuration value): its message is the whole report."""
+
+
+class FrameError(UserError):
+    """A frame directory that cannot be loaded: missing file, mismatched sizes, unusable depth or intrinsics."""
+
+
+class ConfigError(UserError):
+    """A cell configuration file with an unknown key, a wrong type or a value out of range."""

@@ -1,0 +1,189 @@
+"""Typed results of the perception pipeline, and their JSON form (the `detect --json` contract).
+
+Suction candidates of one object are one packed set of arrays (`Candidates`), so re-ranking after an
+operator moves a weight is a vectorised dot product (`PipelineResult.rerank`), with no new capture.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+Reason = Literal["", "too_steep", "cup_off_surface", "near_wall", "outside_workspace"]
+REASONS: tuple[Reason, ...] = ("", "too_steep", "cup_off_surface", "near_wall", "outside_workspace")
+"""Rejection reasons of a candidate, by code (index); code 0 is a valid candidate.
+
+- too_steep: its normal's elevation is not above delta (Alg. 2's angle threshold).
+- cup_off_surface: fewer than psi points of the cup disc are on the object within phi (the cup cannot seal).
+- near_wall: the cup disc would touch the bin wall (leave the workspace box's side faces minus the margin).
+- outside_workspace: the point itself lies outside the workspace box.
+"""
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Score weights (w_theta, w_d, w_g), normalised to sum to 1."""
+
+    angle: float = 0.5
+    distance: float = 0.2
+    count: float = 0.3
+
+    @staticmethod
+    def normalised(angle: float, distance: float, count: float) -> Weights:
+        """Normalise non-negative finite weights to sum to 1. Raises ValueError naming the problem."""
+        w = (angle, distance, count)
+        if any(not math.isfinite(x) for x in w):
+            raise ValueError("weights must be finite numbers")
+        if any(x < 0 for x in w):
+            raise ValueError("weights must not be negative")
+        s = sum(w)
+        if s <= 0:
+            raise ValueError("weights must not all be zero")
+        return Weights(angle / s, distance / s, count / s)
+
+    def as_array(self) -> npt.NDArray[np.float64]:
+        return np.array([self.angle, self.distance, self.count])
+
+
+@dataclass
+class Candidates:
+    """Every suction candidate evaluated on one object (N of them), packed."""
+
+    points: npt.NDArray[np.float32]
+    """Candidate suction points, (N, 3), metres, result coordinates (world, or camera without a pose)."""
+    normals: npt.NDArray[np.float32]
+    """Unit normals of each candidate's fitted plane, (N, 3), pointing out of the surface toward the camera."""
+    pixels: npt.NDArray[np.int32]
+    """Image position (row, col) of each candidate, (N, 2)."""
+    terms: npt.NDArray[np.float32]
+    """Normalised score terms (S_theta, S_d, S_g) in [0, 1], (N, 3)."""
+    reason: npt.NDArray[np.int8]
+    """Rejection code per candidate, (N,), an index into REASONS; 0 = valid."""
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @staticmethod
+    def empty() -> Candidates:
+        return Candidates(
+            np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 2), np.int32),
+            np.zeros((0, 3), np.float32), np.zeros((0,), np.int8),
+        )
+
+    def scores(self, weights: Weights) -> npt.NDArray[np.float64]:
+        """FinalScore (Eq. 2) of every candidate, (N,); rejected candidates get -inf."""
+        s = self.terms.astype(np.float64) @ weights.as_array()
+        return np.where(self.reason == 0, s, -np.inf)
+
+    def best(self, weights: Weights) -> int | None:
+        """Index of the best valid candidate, or None."""
+        if len(self) == 0 or not np.any(self.reason == 0):
+            return None
+        return int(np.argmax(self.scores(weights)))
+
+
+@dataclass
+class ObjectResult:
+    """One segmented object: its mask, Alg. 1's plane, Alg. 2's candidates and its label."""
+
+    id: int
+    """Instance id (the mask id when masks were given)."""
+    mask: npt.NDArray[np.bool_]
+    """Its pixels, (H, W)."""
+    centroid: npt.NDArray[np.float64]
+    """Centroid C_i of the largest plane's inliers (Alg. 1), (3,), metres."""
+    plane_normal: npt.NDArray[np.float64]
+    """Unit normal of the largest plane LP_i, (3,), toward the camera."""
+    plane_area_m2: float
+    """Area of the largest plane's inliers, square metres (A_T for the target)."""
+    candidates: Candidates = field(default_factory=Candidates.empty)
+    best: int | None = None
+    """Index into candidates of (SP_opt, NV_opt) under the current weights, or None."""
+    rejected: str | None = None
+    """Why the object offers no suction point (None when it does)."""
+    label: str = "unknown"
+    label_confidence: float = 0.0
+    top_k: list[tuple[str, float]] = field(default_factory=list)
+    """Best labels with their probabilities."""
+
+    @property
+    def area_px(self) -> int:
+        return int(self.mask.sum())
+
+    def suction_json(self, weights: Weights) -> dict[str, Any] | None:
+        if self.best is None:
+            return None
+        c = self.candidates
+        t = c.terms[self.best].astype(float)
+        return {
+            "point": [round(float(x), 5) for x in c.points[self.best]],
+            "normal": [round(float(x), 5) for x in c.normals[self.best]],
+            "score": round(float(t @ weights.as_array()), 5),
+            "terms": {"angle": round(float(t[0]), 5), "distance": round(float(t[1]), 5),
+                      "count": round(float(t[2]), 5)},
+        }
+
+
+@dataclass
+class PipelineResult:
+    """Everything the pipeline found in one frame."""
+
+    coordinates: Literal["world", "camera"]
+    objects: list[ObjectResult]
+    target: int | None
+    """Id of the target object T (Alg. 1 among objects that offer a suction point), or None."""
+    weights: Weights
+    target_rule: Literal["highest", "nearest"] = "highest"
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    """Time of each stage: segmentation, filtering, grasping, classification, total."""
+    camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    """Camera centre in result coordinates, (3,), for the "nearest" rule."""
+    up: npt.NDArray[np.float64] = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
+    """The "up" direction in result coordinates, (3,): world +z, or camera -z without a pose."""
+
+    def object(self, object_id: int) -> ObjectResult | None:
+        return next((o for o in self.objects if o.id == object_id), None)
+
+    def rerank(self, weights: Weights) -> None:
+        """Re-rank every object's candidates and re-choose the target under new weights, in place."""
+        self.weights = weights
+        for o in self.objects:
+            o.best = o.candidates.best(weights)
+        self.target = choose_target(self.objects, self.target_rule, self.camera_position, self.up)
+
+    def to_json(self) -> dict[str, Any]:
+        """The `detect --json` document."""
+        return {
+            "coordinates": self.coordinates,
+            "target": self.target,
+            "objects": [
+                {
+                    "id": o.id,
+                    "area_px": o.area_px,
+                    "centroid": [round(float(x), 5) for x in o.centroid],
+                    "plane_area_m2": round(float(o.plane_area_m2), 6),
+                    "label": o.label,
+                    "label_confidence": round(float(o.label_confidence), 4),
+                    "suction": o.suction_json(self.weights),
+                    "rejected": o.rejected,
+                }
+                for o in self.objects
+            ],
+            "timings_ms": {k: round(float(v), 2) for k, v in self.timings_ms.items()},
+        }
+
+
+def choose_target(objects: list[ObjectResult], rule: Literal["highest", "nearest"],
+                  camera_position: npt.NDArray[np.float64], up: npt.NDArray[np.float64]) -> int | None:
+    """Alg. 1's target T among objects that offer a suction point: the highest centroid along `up`
+    ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code)."""
+    pickable = [o for o in objects if o.best is not None]
+    if not pickable:
+        return None
+    if rule == "highest":
+        return max(pickable, key=lambda o: float(o.centroid @ up)).id
+    return min(pickable, key=lambda o: float(np.linalg.norm(o.centroid - camera_position))).id
