@@ -16,7 +16,10 @@ from pipeline.errors import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("pipeline.commands.detect", "run the perception pipeline on a frame directory"),
-    "bench-perception": ("pipeline.commands.bench_perception", "time every pipeline stage on a 20-object frame"),
+    "bench-perception": (
+        "pipeline.commands.bench_perception",
+        "time every pipeline stage on a 20-object frame",
+    ),
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),

@@ -8,7 +8,7 @@ class UserError(Exception):
 
 
 class FrameError(UserError):
-    """A frame directory that cannot be loaded: missing file, mismatched sizes, unusable depth or intrinsics."""
+    """A frame directory that cannot be loaded: missing file, mismatched sizes, bad depth or intrinsics."""
 
 
 class ConfigError(UserError):

@@ -43,7 +43,14 @@ class Intrinsics:
     cy: float
 
     def to_json(self) -> dict[str, Any]:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy}
+        return {
+            "width": self.width,
+            "height": self.height,
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+        }
 
 
 @dataclass
@@ -110,11 +117,15 @@ def load_frame(path: str | Path) -> Frame:
     if depth_raw is None:
         raise FrameError(f"{d / 'depth.png'}: not a readable PNG image")
     if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
-        raise FrameError(f"{d / 'depth.png'}: expected a 16-bit single-channel PNG, got {depth_raw.dtype} "
-                         f"with shape {depth_raw.shape}")
+        raise FrameError(
+            f"{d / 'depth.png'}: expected a 16-bit single-channel PNG, got {depth_raw.dtype} "
+            f"with shape {depth_raw.shape}"
+        )
     if color.shape[:2] != depth_raw.shape:
-        raise FrameError(f"{d}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
-                         f"{depth_raw.shape[1]}x{depth_raw.shape[0]} (W x H)")
+        raise FrameError(
+            f"{d}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
+            f"{depth_raw.shape[1]}x{depth_raw.shape[0]} (W x H)"
+        )
     if not np.any(depth_raw):
         raise FrameError(f"{d / 'depth.png'}: every depth pixel is 0 (no readings)")
     intrinsics, pose = _read_camera(d / "camera.json", depth_raw.shape)
@@ -122,8 +133,10 @@ def load_frame(path: str | Path) -> Frame:
     if (d / "masks.png").is_file():
         gt_masks = cv2.imread(str(d / "masks.png"), cv2.IMREAD_UNCHANGED)
         if gt_masks is None or gt_masks.ndim != 2 or gt_masks.shape != depth_raw.shape:
-            raise FrameError(f"{d / 'masks.png'}: expected a 16-bit image of the depth image's size "
-                             f"{depth_raw.shape[1]}x{depth_raw.shape[0]}")
+            raise FrameError(
+                f"{d / 'masks.png'}: expected a 16-bit image of the depth image's size "
+                f"{depth_raw.shape[1]}x{depth_raw.shape[0]}"
+            )
         gt_masks = gt_masks.astype(np.uint16)
     gt_objects = None
     if (d / "objects.json").is_file():
@@ -144,7 +157,9 @@ def load_masks(path: str | Path, shape: tuple[int, int]) -> npt.NDArray[np.uint1
     if m.ndim != 2:
         raise FrameError(f"{p}: expected a single-channel instance-id image, got shape {m.shape}")
     if m.shape != tuple(shape):
-        raise FrameError(f"{p}: masks are {m.shape[1]}x{m.shape[0]} but the frame is {shape[1]}x{shape[0]} (W x H)")
+        raise FrameError(
+            f"{p}: masks are {m.shape[1]}x{m.shape[0]} but the frame is {shape[1]}x{shape[0]} (W x H)"
+        )
     return m.astype(np.uint16)
 
 
@@ -206,8 +221,9 @@ def _read_camera(p: Path, shape: tuple[int, int]) -> tuple[Intrinsics, npt.NDArr
         raise FrameError(f"{p}: fx and fy must be positive")
     h, w = shape
     if (int(vals["width"]), int(vals["height"])) != (w, h):
-        raise FrameError(f"{p}: camera is {int(vals['width'])}x{int(vals['height'])} but the images are "
-                         f"{w}x{h} (W x H)")
+        raise FrameError(
+            f"{p}: camera is {int(vals['width'])}x{int(vals['height'])} but the images are {w}x{h} (W x H)"
+        )
     k = Intrinsics(w, h, vals["fx"], vals["fy"], vals["cx"], vals["cy"])
     pose = None
     if cam.get("T_world_camera") is not None:

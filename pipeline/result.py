@@ -56,7 +56,7 @@ class Candidates:
     points: npt.NDArray[np.float32]
     """Candidate suction points, (N, 3), metres, result coordinates (world, or camera without a pose)."""
     normals: npt.NDArray[np.float32]
-    """Unit normals of each candidate's fitted plane, (N, 3), pointing out of the surface toward the camera."""
+    """Unit normals of each candidate's fitted plane, (N, 3), out of the surface toward the camera."""
     pixels: npt.NDArray[np.int32]
     """Image position (row, col) of each candidate, (N, 2)."""
     terms: npt.NDArray[np.float32]
@@ -70,8 +70,11 @@ class Candidates:
     @staticmethod
     def empty() -> Candidates:
         return Candidates(
-            np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 2), np.int32),
-            np.zeros((0, 3), np.float32), np.zeros((0,), np.int8),
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 2), np.int32),
+            np.zeros((0, 3), np.float32),
+            np.zeros((0,), np.int8),
         )
 
     def scores(self, weights: Weights) -> npt.NDArray[np.float64]:
@@ -123,8 +126,11 @@ class ObjectResult:
             "point": [round(float(x), 5) for x in c.points[self.best]],
             "normal": [round(float(x), 5) for x in c.normals[self.best]],
             "score": round(float(t @ weights.as_array()), 5),
-            "terms": {"angle": round(float(t[0]), 5), "distance": round(float(t[1]), 5),
-                      "count": round(float(t[2]), 5)},
+            "terms": {
+                "angle": round(float(t[0]), 5),
+                "distance": round(float(t[1]), 5),
+                "count": round(float(t[2]), 5),
+            },
         }
 
 
@@ -177,8 +183,12 @@ class PipelineResult:
         }
 
 
-def choose_target(objects: list[ObjectResult], rule: Literal["highest", "nearest"],
-                  camera_position: npt.NDArray[np.float64], up: npt.NDArray[np.float64]) -> int | None:
+def choose_target(
+    objects: list[ObjectResult],
+    rule: Literal["highest", "nearest"],
+    camera_position: npt.NDArray[np.float64],
+    up: npt.NDArray[np.float64],
+) -> int | None:
     """Alg. 1's target T among objects that offer a suction point: the highest centroid along `up`
     ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code)."""
     pickable = [o for o in objects if o.best is not None]

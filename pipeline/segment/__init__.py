@@ -1,0 +1,43 @@
+"""Class-agnostic instance segmentation behind one interface (paper: Mask Proposal).
+
+Backends: `geometric` (weight-free, depth only; `pipeline.segment.geometric`) and `mask2former`
+(transformers' Mask2Former on the fused input of Eq. 1; `pipeline.segment.mask2former`).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.config import CellConfig
+from pipeline.frame import Frame
+
+
+class Segmenter(Protocol):
+    def segment(
+        self,
+        frame: Frame,
+        fused: npt.NDArray[np.float32],
+        valid: npt.NDArray[np.bool_],
+        workspace: npt.NDArray[np.bool_],
+    ) -> npt.NDArray[np.uint16]:
+        """Instance ids, (H, W) uint16, 0 = background.
+
+        `fused` is Eq. 1's network input I, (H, W, 3) float32 in [0, 1]; `valid` marks pixels with a depth
+        reading, (H, W); `workspace` marks valid pixels whose point lies inside the workspace box, (H, W).
+        Instances are restricted to `workspace`.
+        """
+        ...
+
+
+def make_segmenter(cfg: CellConfig) -> Segmenter:
+    """The segmenter named by `cfg.segmentation.backend`."""
+    if cfg.segmentation.backend == "mask2former":
+        from pipeline.segment.mask2former import Mask2FormerSegmenter
+
+        return Mask2FormerSegmenter(cfg.segmentation)
+    from pipeline.segment.geometric import GeometricSegmenter
+
+    return GeometricSegmenter(cfg.segmentation)
