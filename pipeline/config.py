@@ -121,9 +121,14 @@ class ClassificationConfig:
     backend: Literal["exemplar", "clip", "clip+exemplar"] = "exemplar"
     """exemplar: categories taught by example (no weights); clip: open_clip; clip+exemplar: both combined."""
     clip_model: str = "ViT-B-32"
-    """open_clip model name."""
+    """open_clip model name, or a local model-config JSON file (registered with open_clip before loading)."""
     clip_checkpoint: str = ""
     """Local path of the open_clip checkpoint (never downloaded)."""
+    exemplar_weight: float = 0.5
+    """clip+exemplar: weight alpha of the exemplar's probabilities; its "none of the taught" mass goes to
+    CLIP (p = (1 - alpha) p_clip + alpha (p_exemplar + novel_mass p_clip))."""
+    device: str = "cpu"
+    """Torch device for the CLIP model ("cpu", "cuda")."""
     min_confidence: float = 0.5
     """Below this best score an object is labelled "unknown"."""
     exemplar_file: str = "exemplars.json"
@@ -287,6 +292,10 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError("vocabulary.categories: category names must be unique")
     if not 0.0 <= cfg.classification.min_confidence <= 1.0:
         raise ConfigError("classification.min_confidence must lie in [0, 1]")
+    if not 0.0 <= cfg.classification.exemplar_weight <= 1.0:
+        raise ConfigError("classification.exemplar_weight must lie in [0, 1]")
+    if cfg.classification.top_k < 1:
+        raise ConfigError("classification.top_k must be at least 1")
 
 
 def to_dict(cfg: Any) -> Any:
