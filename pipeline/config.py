@@ -165,6 +165,10 @@ class RobotConfig:
     """Cartesian speed cap, m/s."""
     approach_speed: float = 0.05
     """Final approach speed cap, m/s."""
+    joint_acceleration: float = 1.4
+    """Joint-space acceleration of every moveJ, rad/s^2."""
+    linear_acceleration: float = 0.5
+    """Cartesian acceleration of every moveL, m/s^2."""
     max_tilt_deg: float = 35.0
     """Largest allowed tilt of the tool axis from vertical at contact."""
     approach_offset_m: float = 0.08
