@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.config import Category, CellConfig
+from pipeline.errors import UserError
 from pipeline.frame import Frame
 
 UNKNOWN = "unknown"
@@ -42,8 +43,12 @@ class Classifier(Protocol):
         """One label per mask. `masks` are (H, W) booleans; `points` is the organised cloud, (H, W, 3)."""
         ...
 
-    def set_vocabulary(self, categories: list[Category]) -> None:
-        """Replace the category vocabulary (names, prompts)."""
+    def set_vocabulary(self, categories: list[Category], renames: dict[str, str] | None = None) -> None:
+        """Replace the category vocabulary (names, prompts).
+
+        `renames` maps old names to new ones, so what a backend learned about a category follows its new
+        name; what it learned about a category absent from the new vocabulary is dropped.
+        """
         ...
 
     def teach(
@@ -53,6 +58,43 @@ class Classifier(Protocol):
         ...
 
 
+def resolve_path(path: str, cfg: CellConfig, base_dir: Path | None) -> Path:
+    """A configured path: absolute as given; relative to `base_dir`, else to the configuration file's
+    directory, else to the current directory."""
+    p = Path(path).expanduser()
+    if p.is_absolute():
+        return p
+    if base_dir is None:
+        base_dir = Path(cfg.source).parent if cfg.source else Path.cwd()
+    return base_dir / p
+
+
 def make_classifier(cfg: CellConfig, base_dir: Path | None = None) -> Classifier:
-    """The classifier named by `cfg.classification.backend`; relative paths resolve against `base_dir`."""
-    raise NotImplementedError("classification backends are filled in by pipeline.classify.*")
+    """The classifier named by `cfg.classification.backend`; relative paths resolve against `base_dir`
+    (default: the configuration file's directory, or the current directory for the built-in defaults).
+
+    Raises UserError (one line) for a missing or unreadable checkpoint or exemplar store.
+    """
+    c = cfg.classification
+    categories = cfg.vocabulary.categories
+    exemplar = None
+    if c.backend in ("exemplar", "clip+exemplar"):
+        from pipeline.classify.exemplar import ExemplarClassifier
+
+        exemplar = ExemplarClassifier(c, categories, resolve_path(c.exemplar_file, cfg, base_dir))
+        if c.backend == "exemplar":
+            return exemplar
+    from pipeline.classify.clip import ClipClassifier, CombinedClassifier
+
+    if not c.clip_checkpoint:
+        raise UserError(
+            f"classification.clip_checkpoint is not set: the {c.backend} backend needs a local open_clip "
+            "checkpoint file"
+        )
+    model_cfg = resolve_path(c.clip_model, cfg, base_dir) if c.clip_model.endswith(".json") else None
+    clip = ClipClassifier(
+        c, categories, resolve_path(c.clip_checkpoint, cfg, base_dir), model_config=model_cfg
+    )
+    if exemplar is None:
+        return clip
+    return CombinedClassifier(clip, exemplar, c.exemplar_weight)
