@@ -1,0 +1,563 @@
+"""The pick executor: the only code that moves the arm.
+
+States (see docs/robot.md for the transition table): idle, planned, approved, moving (approach and final
+approach), gripping, lifting, transferring, releasing (release and retreat), done, failed (a pick that
+did not succeed: grip not confirmed, part lost, refused at execution), fault (the arm or the link failed:
+protective or emergency stop, lost link, missed deadline; a person acknowledges), stopped (an operator's
+stop; acknowledged likewise).
+
+Threads: one executor thread (`start()`) owns the arm's motion methods and the gripper; it consumes the
+command queue that `approve()` feeds, polls the arm while it moves, and is the only thread that calls
+subscribers. Every other public method may be called from any thread (the dashboard's request handlers,
+viser callbacks, the bench): they take `_lock` briefly and never wait for the arm. `stop()` sets an event
+that the executor thread polls every `POLL_S` while it moves, so motion stops within one poll.
+
+An approval names a plan id, is used once, and is refused when the plan is not the offered one, is older
+than the newest frame (`new_frame`), or has passed `expires_at` (`executor.approval_ttl_s`). The approved
+plan is re-checked (`check_plan`) just before motion. Each move's deadline is its planned duration x 1.5
++ 1 s; past it the executor stops the arm and faults.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from pipeline.config import CellConfig
+from pipeline.result import PipelineResult
+from robot.interfaces import Arm, DeviceError, VacuumGripper
+from robot.planning import PickPlan, Refusal, Waypoint, check_plan, plan_pick
+
+log = logging.getLogger(__name__)
+
+State = Literal[
+    "idle",
+    "planned",
+    "approved",
+    "moving",
+    "gripping",
+    "lifting",
+    "transferring",
+    "releasing",
+    "done",
+    "failed",
+    "fault",
+    "stopped",
+]
+STATES: tuple[State, ...] = (
+    "idle",
+    "planned",
+    "approved",
+    "moving",
+    "gripping",
+    "lifting",
+    "transferring",
+    "releasing",
+    "done",
+    "failed",
+    "fault",
+    "stopped",
+)
+BUSY: frozenset[str] = frozenset({"approved", "moving", "gripping", "lifting", "transferring", "releasing"})
+"""States in which a pick is executing (or about to)."""
+PHASE: dict[str, State] = {
+    "approach": "moving",
+    "contact": "moving",
+    "lift": "lifting",
+    "transfer": "transferring",
+    "retreat": "releasing",
+}
+"""The state the executor is in during each waypoint's motion."""
+POLL_S = 0.01
+"""Polling period of the arm and gripper during motion."""
+POSITION_TOL_M = 0.001
+"""A move counts as arrived when the TCP is within this of the waypoint."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """One transition (or progress step) of the executor."""
+
+    seq: int
+    """1, 2, 3, ... in order; `events(since=seq)` returns the later ones."""
+    timestamp: float
+    """The executor's clock."""
+    state: str
+    reason: str
+    plan_id: str | None
+    who: str
+    """Who caused it: an operator's name, "executor", "arm"."""
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "seq": self.seq,
+            "timestamp": self.timestamp,
+            "state": self.state,
+            "reason": self.reason,
+            "plan_id": self.plan_id,
+            "who": self.who,
+            "data": self.data,
+        }
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The answer to approve / reject / acknowledge."""
+
+    accepted: bool
+    reason: str
+
+
+class _Abort(Exception):
+    """Ends a pick early: `state` is failed, fault or stopped."""
+
+    def __init__(self, state: State, reason: str) -> None:
+        super().__init__(reason)
+        self.state: State = state
+        self.reason = reason
+
+
+class Executor:
+    """Plans, approvals and the execution of one pick at a time (see the module docstring for threads)."""
+
+    def __init__(
+        self,
+        arm: Arm,
+        gripper: VacuumGripper,
+        cfg: CellConfig,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.arm = arm
+        self.gripper = gripper
+        self.cfg = cfg
+        self.clock = clock
+        self._lock = threading.RLock()
+        self._state: State = "idle"
+        self._offered: PickPlan | None = None
+        self._current: PickPlan | None = None
+        self._offered_ids: set[str] = set()
+        self._used_ids: set[str] = set()
+        self._latest_frame: int | None = None
+        self._events: list[Event] = []
+        self._seq = itertools.count(1)
+        self._subscribers: list[Callable[[Event], None]] = []
+        self._outbox: queue.SimpleQueue[Event] = queue.SimpleQueue()
+        self._commands: queue.SimpleQueue[tuple[str, PickPlan | None]] = queue.SimpleQueue()
+        self._stop_request = threading.Event()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread: threading.Thread | None = None
+        self._closing = False
+
+    # ----------------------------------------------------------------- lifecycle (any thread)
+
+    def start(self) -> None:
+        """Start the executor thread."""
+        if self._thread is not None:
+            return
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="executor", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop any motion and end the executor thread (waits for it)."""
+        if self._thread is None:
+            return
+        self._closing = True
+        self._stop_request.set()
+        self._commands.put(("close", None))
+        self._thread.join(timeout=10.0)
+        self._thread = None
+
+    def __enter__(self) -> Executor:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def subscribe(self, fn: Callable[[Event], None]) -> None:
+        """Call `fn(event)` for every later event; called from the executor thread, so keep it short."""
+        with self._lock:
+            self._subscribers.append(fn)
+
+    # ----------------------------------------------------------------- queries (any thread)
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def offered(self) -> PickPlan | None:
+        """The plan waiting for approval, or None."""
+        return self._offered
+
+    @property
+    def current(self) -> PickPlan | None:
+        """The plan being executed (or last executed), or None."""
+        return self._current
+
+    def events(self, since: int = 0) -> list[Event]:
+        """Every event with `seq > since`, oldest first."""
+        with self._lock:
+            if since <= 0:
+                return list(self._events)
+            return [e for e in self._events if e.seq > since]
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until no pick is executing (state not in BUSY and the queue drained); False on timeout."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self._idle.wait(timeout=min(0.05, max(0.0, end - time.monotonic()))):
+                with self._lock:
+                    if self._state not in BUSY:
+                        return True
+        return False
+
+    # ----------------------------------------------------------------- operator API (any thread)
+
+    def offer(self, result: PipelineResult, object_id: int, frame_id: int) -> PickPlan | Refusal:
+        """Plan the pick of `object_id` in frame `frame_id` and check it against the arm now.
+
+        A plan that passes becomes the offered plan (replacing an older one); otherwise a Refusal with
+        readable reasons. Refused while a pick executes or a fault/stop waits for acknowledgement.
+        """
+        with self._lock:
+            if self._state in BUSY:
+                plan_id = self._current.id if self._current else None
+                return Refusal([f"busy: pick {plan_id} is executing"], object_id, frame_id)
+            if self._state in ("fault", "stopped"):
+                return Refusal([f"{self._state}: acknowledge first"], object_id, frame_id)
+            if self._latest_frame is not None and frame_id < self._latest_frame:
+                return Refusal(
+                    [f"stale_frame: frame {frame_id} is older than frame {self._latest_frame}"],
+                    object_id,
+                    frame_id,
+                )
+        try:
+            q_now = np.asarray(self.arm.state().q, float)
+            plan = plan_pick(result, object_id, frame_id, self.cfg, q_now, self.clock)
+            if isinstance(plan, PickPlan):
+                reasons = check_plan(plan, self.arm, self.cfg)
+                if reasons:
+                    plan = Refusal(reasons, object_id, frame_id, plan_id=plan.id)
+        except DeviceError as e:
+            plan = Refusal([f"device: {e}"], object_id, frame_id)
+        with self._lock:
+            if isinstance(plan, Refusal):
+                self._emit(self._state, "refused: " + plan.reason, plan.plan_id, "executor", plan.to_json())
+                return plan
+            if self._state in BUSY or self._state in ("fault", "stopped"):
+                return Refusal(
+                    [f"{self._state}: the executor changed state while planning"], object_id, frame_id
+                )
+            if self._latest_frame is not None and frame_id < self._latest_frame:
+                return Refusal(
+                    [f"stale_frame: frame {self._latest_frame} arrived while planning"], object_id, frame_id
+                )
+            self._latest_frame = frame_id if self._latest_frame is None else max(self._latest_frame, frame_id)
+            old = self._offered
+            if old is not None:
+                self._used_ids.add(old.id)
+            self._offered = plan
+            self._offered_ids.add(plan.id)
+            reason = "offered" if old is None else f"offered (replaces {old.id})"
+            self._set("planned", reason, plan.id, "executor", {"plan": plan.to_json()})
+            return plan
+
+    def new_frame(self, frame_id: int) -> None:
+        """A newer scene arrived: plans of older frames can no longer be approved."""
+        with self._lock:
+            if self._latest_frame is None or frame_id > self._latest_frame:
+                self._latest_frame = frame_id
+            old = self._offered
+            if old is not None and old.frame_id < frame_id:
+                self._offered = None
+                self._used_ids.add(old.id)
+                if self._state == "planned":
+                    self._set(
+                        "idle", f"superseded: frame {frame_id} replaced the plan's scene", old.id, "executor"
+                    )
+
+    def approve(self, plan_id: str, who: str) -> Decision:
+        """Approve the offered plan `plan_id` for execution; exactly one approval of a plan can succeed."""
+        with self._lock:
+            reason = self._approval_problem(plan_id)
+            if reason:
+                self._emit(self._state, f"approval refused: {reason}", plan_id, who)
+                return Decision(False, reason)
+            plan = self._offered
+            assert plan is not None
+            self._used_ids.add(plan_id)
+            self._offered = None
+            self._current = plan
+            self._idle.clear()
+            self._set("approved", "approved", plan_id, who)
+            self._commands.put(("execute", plan))
+            return Decision(True, "approved")
+
+    def reject(self, plan_id: str, who: str) -> Decision:
+        """Withdraw the offered plan `plan_id`."""
+        with self._lock:
+            plan = self._offered
+            if plan is None or plan.id != plan_id:
+                reason = f"not_offered: plan {plan_id} is not the offered plan"
+                return Decision(False, reason)
+            self._offered = None
+            self._used_ids.add(plan_id)
+            self._set("idle", "rejected", plan_id, who)
+            return Decision(True, "rejected")
+
+    def stop(self, who: str) -> None:
+        """Stop now: any motion is interrupted within one poll, the offered plan is withdrawn, and the
+        executor stays `stopped` until acknowledged. The vacuum stays as it is (a held part stays held)."""
+        with self._lock:
+            self._stop_request.set()
+            if self._offered is not None:
+                self._used_ids.add(self._offered.id)
+                self._offered = None
+            if self._state not in BUSY and self._state != "fault":
+                self._set("stopped", "stop requested", None, who)
+            else:
+                self._emit(self._state, "stop requested", self._current.id if self._current else None, who)
+
+    def acknowledge(self, who: str) -> Decision:
+        """A person looked: clear fault/stopped back to idle. Refused while a protective or emergency stop
+        is active or the link is down (the application never unlocks a protective stop itself)."""
+        with self._lock:
+            if self._state not in ("fault", "stopped"):
+                return Decision(False, f"nothing to acknowledge (state {self._state})")
+            try:
+                st = self.arm.state()
+            except DeviceError as e:
+                return Decision(False, f"arm: {e}")
+            if st.emergency_stop:
+                return Decision(False, "emergency stop engaged: release it at the robot first")
+            if st.protective_stop or st.safety_mode == 3:
+                return Decision(False, "protective stop active: a person must unlock it at the robot first")
+            if st.link != "up":
+                return Decision(False, f"arm link is {st.link}")
+            self._stop_request.clear()
+            self._set("idle", "acknowledged", None, who)
+            return Decision(True, "acknowledged")
+
+    # ----------------------------------------------------------------- internals
+
+    def _approval_problem(self, plan_id: str) -> str:
+        """Why `plan_id` cannot be approved now ('' when it can). Caller holds the lock."""
+        if plan_id in self._used_ids:
+            return f"reused: plan {plan_id} was already approved, rejected or replaced"
+        if plan_id not in self._offered_ids:
+            return f"foreign: no plan {plan_id} was offered"
+        plan = self._offered
+        if plan is None or plan.id != plan_id:
+            return f"not_offered: plan {plan_id} is not the offered plan"
+        if self._latest_frame is not None and plan.frame_id < self._latest_frame:
+            return f"stale: frame {self._latest_frame} replaced the plan's scene"
+        if self.clock() > plan.expires_at:
+            return f"expired: plan {plan_id} expired"
+        if self._state != "planned":
+            return f"state: cannot approve in state {self._state}"
+        if self._stop_request.is_set():
+            return "stopped: acknowledge first"
+        return ""
+
+    def _emit(
+        self, state: str, reason: str, plan_id: str | None, who: str, data: dict | None = None
+    ) -> Event:
+        with self._lock:
+            ev = Event(next(self._seq), self.clock(), state, reason, plan_id, who, data or {})
+            self._events.append(ev)
+            self._outbox.put(ev)
+        if self._thread is None:
+            self._deliver()
+        return ev
+
+    def _set(
+        self, state: State, reason: str, plan_id: str | None, who: str, data: dict | None = None
+    ) -> None:
+        with self._lock:
+            self._state = state
+            self._emit(state, reason, plan_id, who, data)
+
+    def _deliver(self) -> None:
+        """Hand queued events to the subscribers (executor thread, or the caller before start())."""
+        while True:
+            try:
+                ev = self._outbox.get_nowait()
+            except queue.Empty:
+                return
+            for fn in list(self._subscribers):
+                try:
+                    fn(ev)
+                except Exception:  # a subscriber's bug must not stop the arm's owner
+                    log.exception("executor subscriber failed")
+
+    def _run(self) -> None:
+        """The executor thread."""
+        while not self._closing:
+            self._deliver()
+            try:
+                cmd, plan = self._commands.get(timeout=0.05)
+            except queue.Empty:
+                self._watch_idle()
+                continue
+            if cmd == "close":
+                break
+            if cmd == "execute" and plan is not None:
+                self._execute(plan)
+                self._idle.set()
+        try:
+            self.arm.stop()
+        except DeviceError:
+            pass
+        self._deliver()
+
+    def _watch_idle(self) -> None:
+        """Between picks: report a protective / emergency stop or a lost link as a fault."""
+        if self._state in ("fault",):
+            return
+        try:
+            st = self.arm.state()
+        except DeviceError:
+            return
+        reason = ""
+        if st.emergency_stop:
+            reason = "emergency_stop"
+        elif st.protective_stop:
+            reason = "protective_stop"
+        elif st.link == "down":
+            reason = "link_down"
+        if reason:
+            with self._lock:
+                if self._state not in BUSY and self._state != "fault":
+                    if self._offered is not None:
+                        self._used_ids.add(self._offered.id)
+                        self._offered = None
+                    self._set("fault", reason, None, "arm")
+
+    def _execute(self, plan: PickPlan) -> None:
+        """Run one approved pick (executor thread)."""
+        try:
+            if self._stop_request.is_set():
+                raise _Abort("stopped", "stop requested before motion")
+            reasons = check_plan(plan, self.arm, self.cfg)
+            if reasons:
+                raise _Abort("failed", "refused at execution: " + "; ".join(reasons))
+            if not self.gripper.state().active:
+                self.gripper.activate()
+            holding = False
+            for w in plan.waypoints:
+                self._set(PHASE[w.name], w.name, plan.id, "executor", {"waypoint": w.name})
+                self._move(plan, w, watch_part=holding)
+                if w.name == "contact":
+                    self._set("gripping", "grip", plan.id, "executor")
+                    self._grip(plan)
+                    holding = True
+                elif w.name == "transfer":
+                    holding = False
+                    self._set("releasing", "release", plan.id, "executor")
+                    self._release(plan)
+            tcp = np.asarray(self.arm.state().tcp_pose, float)
+            err = float(np.linalg.norm(tcp[:3] - plan.waypoints[-1].pose[:3]))
+            self._set("done", "success", plan.id, "executor", {"outcome": "success", "final_error_m": err})
+        except _Abort as a:
+            self._abort(plan, a)
+        except DeviceError as e:
+            self._abort(plan, _Abort("fault", f"device: {e}"))
+
+    def _abort(self, plan: PickPlan, a: _Abort) -> None:
+        if a.state != "failed":
+            try:
+                self.arm.stop()
+            except DeviceError:
+                pass
+        with self._lock:
+            state = "stopped" if self._stop_request.is_set() and a.state != "fault" else a.state
+            self._set(state, a.reason, plan.id, "executor", {"outcome": "failure", "reason": a.reason})
+
+    def _check_arm(self) -> None:
+        st = self.arm.state()
+        if st.emergency_stop:
+            raise _Abort("fault", "emergency_stop")
+        if st.protective_stop or st.safety_mode == 3:
+            raise _Abort("fault", "protective_stop")
+        if st.link != "up":
+            raise _Abort("fault", f"link_{st.link}: lost the arm's controller")
+
+    def _move(self, plan: PickPlan, w: Waypoint, watch_part: bool) -> None:
+        """Start one waypoint's motion and supervise it until it arrives (executor thread)."""
+        rc = self.cfg.robot
+        if w.motion == "move_j":
+            self.arm.move_j(w.q, min(w.speed, rc.max_joint_speed), w.acceleration)
+        else:
+            cap = rc.approach_speed if w.name == "contact" else rc.max_linear_speed
+            self.arm.move_l(w.pose, min(w.speed, cap), w.acceleration)
+        deadline = time.monotonic() + 1.5 * w.duration_s + 1.0
+        while True:
+            if self._stop_request.is_set():
+                self.arm.stop()
+                raise _Abort("stopped", f"stopped during {w.name}")
+            self._check_arm()
+            if watch_part and self.gripper.state().object in ("lost", "none"):
+                self.arm.stop()
+                self.gripper.release()
+                raise _Abort("failed", f"part_lost: the part dropped during {w.name}")
+            status = self.arm.motion_status()
+            if status == "done":
+                return
+            if status == "failed":
+                self._check_arm()
+                raise _Abort("fault", f"move_failed: the {w.name} move did not complete")
+            if time.monotonic() > deadline:
+                self.arm.stop()
+                raise _Abort(
+                    "fault", f"deadline: the {w.name} move took over {1.5 * w.duration_s + 1.0:.1f} s"
+                )
+            self._deliver()
+            time.sleep(POLL_S)
+
+    def _grip(self, plan: PickPlan) -> None:
+        """Vacuum on; the part must be confirmed held within gripper.grip_timeout_s."""
+        self.gripper.grip()
+        end = time.monotonic() + self.cfg.gripper.grip_timeout_s
+        while time.monotonic() < end:
+            if self._stop_request.is_set():
+                raise _Abort("stopped", "stopped while gripping")
+            self._check_arm()
+            if self.gripper.state().object == "held":
+                self._emit("gripping", "grip confirmed", plan.id, "executor")
+                return
+            time.sleep(POLL_S)
+        self.gripper.release()
+        # Back off the surface along the approach line (at the final approach's speed) before reporting.
+        back, contact = plan.waypoint("approach"), plan.waypoint("contact")
+        retreat = Waypoint(
+            "approach", "move_l", back.pose, back.q, contact.speed, contact.acceleration, contact.duration_s
+        )
+        self._set("moving", "back off after a failed grip", plan.id, "executor")
+        self._move(plan, retreat, watch_part=False)
+        raise _Abort("failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s")
+
+    def _release(self, plan: PickPlan) -> None:
+        """Vacuum off; the release must be confirmed (no object) within gripper.grip_timeout_s."""
+        self.gripper.release()
+        end = time.monotonic() + self.cfg.gripper.grip_timeout_s
+        while time.monotonic() < end:
+            self._check_arm()
+            if self.gripper.state().object == "none":
+                self._emit("releasing", "release confirmed", plan.id, "executor")
+                return
+            time.sleep(POLL_S)
+        raise _Abort(
+            "failed", f"release_not_confirmed: the part still held after {self.cfg.gripper.grip_timeout_s} s"
+        )

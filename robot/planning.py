@@ -1,0 +1,370 @@
+"""Pick planning: from the pipeline's (SP_opt, NV_opt) to a checked sequence of UR5e waypoints.
+
+`plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: an approach pose
+`approach_offset_m` out along the surface normal NV_opt, a contact pose with the tool axis against the normal
+(its tilt from vertical limited to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`,
+a lift, a transfer to the `place` location of the object's category, a release and a retreat. Every
+waypoint carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along
+the linear segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the
+live arm (before the plan is offered and again just before motion) and returns readable refusal reasons.
+
+Frames: the pipeline's points are in the world frame (z up, origin at the bin floor's centre); waypoint
+poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose origin is
+`robot.base_in_world` and whose axes are the world's. The TCP is `robot.tool_offset_m` along the flange's
+z axis (the cup's lip). Plain functions: any thread may call them.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial.transform import Rotation, Slerp
+
+from pipeline.config import CellConfig
+from pipeline.result import PipelineResult
+from robot import kinematics
+from robot.interfaces import Arm, Joints, Pose
+
+WaypointName = Literal["approach", "contact", "lift", "transfer", "retreat"]
+Motion = Literal["move_j", "move_l"]
+
+IK_MATCH_TOL_RAD = 0.02
+"""check_plan: the arm's own IK solution must agree with the planned joints within this, per joint."""
+LINEAR_STEP_RAD = 0.25
+"""A linear segment whose joint solution jumps more than this between 1 cm samples crosses a singularity."""
+TILT_TOL_DEG = 0.05
+"""Numerical slack of the tilt check."""
+
+# The tool pointing straight down: tool z = -world z, tool x = world x.
+_R_DOWN = Rotation.from_rotvec([math.pi, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One motion of a pick."""
+
+    name: WaypointName
+    motion: Motion
+    """move_j: joint-space move to `q`; move_l: linear TCP move to `pose`."""
+    pose: Pose
+    """TCP pose at the end of the motion, base frame, (6,)."""
+    q: Joints
+    """Joint solution at the end of the motion, (6,), radians."""
+    speed: float
+    """rad/s for move_j, m/s for move_l (already capped)."""
+    acceleration: float
+    """rad/s^2 for move_j, m/s^2 for move_l."""
+    duration_s: float
+    """Planned duration from the previous waypoint (trapezoidal profile); the executor's deadline is
+    1.5 x this + 1 s."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "motion": self.motion,
+            "pose": [round(float(x), 6) for x in self.pose],
+            "q": [round(float(x), 6) for x in self.q],
+            "speed": self.speed,
+            "acceleration": self.acceleration,
+            "duration_s": round(self.duration_s, 3),
+        }
+
+
+@dataclass
+class PickPlan:
+    """A planned pick of one object, waiting for an operator's approval (single use, expires)."""
+
+    id: str
+    frame_id: int
+    object_id: int
+    created: float
+    """Clock time at planning (the executor's clock, seconds)."""
+    expires_at: float
+    """An approval after this clock time is refused (created + executor.approval_ttl_s)."""
+    category: str
+    """The object's label; its `place` location is the transfer target."""
+    point_world: npt.NDArray[np.float64]
+    """SP_opt, (3,), world frame, metres."""
+    normal_world: npt.NDArray[np.float64]
+    """NV_opt, (3,), unit, out of the surface."""
+    tilt_deg: float
+    """Tilt of the tool axis from vertical at contact (at most robot.max_tilt_deg)."""
+    score: float
+    """FinalScore (Eq. 2) of the chosen candidate under the result's weights."""
+    waypoints: list[Waypoint] = field(default_factory=list)
+
+    def waypoint(self, name: WaypointName) -> Waypoint:
+        return next(w for w in self.waypoints if w.name == name)
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(w.duration_s for w in self.waypoints))
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "frame_id": self.frame_id,
+            "object_id": self.object_id,
+            "created": self.created,
+            "expires_at": self.expires_at,
+            "category": self.category,
+            "point": [round(float(x), 5) for x in self.point_world],
+            "normal": [round(float(x), 5) for x in self.normal_world],
+            "tilt_deg": round(self.tilt_deg, 2),
+            "score": round(self.score, 5),
+            "duration_s": round(self.duration_s, 3),
+            "waypoints": [w.to_json() for w in self.waypoints],
+        }
+
+
+@dataclass
+class Refusal:
+    """Why an object cannot be picked now: readable reasons ("no_ik: contact pose unreachable", ...)."""
+
+    reasons: list[str]
+    object_id: int
+    frame_id: int
+    plan_id: str | None = None
+    """Set when a plan was made but failed its checks."""
+
+    @property
+    def reason(self) -> str:
+        return "; ".join(self.reasons)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "refused": True,
+            "reasons": list(self.reasons),
+            "object_id": self.object_id,
+            "frame_id": self.frame_id,
+            "plan_id": self.plan_id,
+        }
+
+
+def trapezoid_duration(distance: float, speed: float, acceleration: float) -> float:
+    """Time of a rest-to-rest move over `distance` with a trapezoidal (or triangular) speed profile."""
+    d = abs(distance)
+    if d == 0.0:
+        return 0.0
+    if d >= speed * speed / acceleration:
+        return d / speed + speed / acceleration
+    return 2.0 * math.sqrt(d / acceleration)
+
+
+def tilt_deg(pose: Pose) -> float:
+    """Angle between a TCP pose's tool axis (its z) and straight down, degrees."""
+    z = Rotation.from_rotvec(np.asarray(pose[3:6], float)).as_matrix()[:, 2]
+    return math.degrees(math.acos(max(-1.0, min(1.0, -float(z[2])))))
+
+
+def tool_rotation(normal: npt.ArrayLike, max_tilt_deg: float) -> tuple[Rotation, float]:
+    """Tool orientation whose axis points against `normal`, tilted from vertical by at most `max_tilt_deg`.
+
+    Returns the rotation (tool to base) and the tool's tilt in degrees. The tool is the straight-down
+    orientation turned about the horizontal axis that brings its z onto -normal, so no needless twist.
+    """
+    n = np.asarray(normal, float)
+    n = n / np.linalg.norm(n)
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(n[2])))))
+    axis = np.cross([0.0, 0.0, 1.0], n)
+    s = np.linalg.norm(axis)
+    if s < 1e-9:
+        return _R_DOWN, 0.0
+    used = min(tilt, max_tilt_deg)
+    turn = Rotation.from_rotvec(axis / s * math.radians(used))
+    return turn * _R_DOWN, used
+
+
+def _pose(position: npt.ArrayLike, rot: Rotation) -> Pose:
+    return np.concatenate([np.asarray(position, float), rot.as_rotvec()])
+
+
+class _PlanError(Exception):
+    pass
+
+
+def _ik(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) -> Joints:
+    """The solution nearest `q_near` (for a linear segment's next sample)."""
+    flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(tool)
+    q = kinematics.inverse(flange, q_near)
+    if q is None:
+        raise _PlanError(f"no_ik: {label} pose unreachable")
+    return q
+
+
+def _ik_elbow_up(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) -> Joints:
+    """For a joint-space move: the solution nearest `q_near` among those whose elbow stays above the
+    base plane (the table the robot stands on)."""
+    flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(tool)
+    sols = kinematics.inverse_all(flange)
+    qn = np.asarray(q_near, float)
+    sols = sols + np.round((qn - sols) / (2 * math.pi)) * 2 * math.pi
+    ok = [s for s in sols if kinematics.link_frames(s)[1][2, 3] > 0.0 and np.all(np.abs(s) <= 2 * math.pi)]
+    if not ok:
+        raise _PlanError(f"no_ik: {label} pose unreachable")
+    return min(ok, key=lambda s: float(np.abs(s - qn).max()))
+
+
+def _linear_ik(start: Pose, end: Pose, q_start: Joints, tool: kinematics.Mat4, label: str) -> Joints:
+    """Joint solution at the end of a straight TCP line, followed in 1 cm steps to stay on one branch."""
+    length = float(np.linalg.norm(end[:3] - start[:3]))
+    steps = max(2, int(math.ceil(length / 0.01)))
+    slerp = Slerp([0.0, 1.0], Rotation.from_rotvec([start[3:6], end[3:6]]))
+    q = q_start
+    for i in range(1, steps + 1):
+        t = i / steps
+        p = _pose(start[:3] + t * (end[:3] - start[:3]), slerp([t])[0])
+        q_next = _ik(p, q, tool, label)
+        if np.abs(q_next - q).max() > LINEAR_STEP_RAD:
+            raise _PlanError(f"singular: the {label} line passes a singularity (joint jump)")
+        q = q_next
+    return q
+
+
+def plan_pick(
+    result: PipelineResult,
+    object_id: int,
+    frame_id: int,
+    cfg: CellConfig,
+    q_now: Joints,
+    clock: Callable[[], float],
+) -> PickPlan | Refusal:
+    """Plan the pick of `object_id` from the arm's current joints `q_now` (6,), or say why not."""
+
+    def refuse(*reasons: str) -> Refusal:
+        return Refusal(list(reasons), object_id, frame_id)
+
+    if result.coordinates != "world":
+        return refuse("not_world: the result is in camera coordinates (the camera has no calibrated pose)")
+    obj = result.object(object_id)
+    if obj is None:
+        return refuse(f"unknown_object: frame {frame_id} has no object {object_id}")
+    if obj.best is None:
+        return refuse(f"no_suction_point: {obj.rejected or 'no valid candidate'}")
+    rc = cfg.robot
+    point = obj.candidates.points[obj.best].astype(float)
+    normal = obj.candidates.normals[obj.best].astype(float)
+    norm = float(np.linalg.norm(normal))
+    if not np.all(np.isfinite(point)) or not math.isfinite(norm) or norm < 1e-6:
+        return refuse("bad_candidate: suction point or normal is not finite")
+    normal = normal / norm
+    reasons: list[str] = []
+    lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
+    if np.any(point < lo) or np.any(point > hi):
+        reasons.append(f"outside_workspace: suction point {np.round(point, 3).tolist()} is outside the box")
+    surface_tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(normal[2])))))
+    if surface_tilt - rc.max_tilt_deg > cfg.grasp.phi_deg:
+        reasons.append(
+            f"tilt_limit: the surface is {surface_tilt:.1f} deg from horizontal; the tool tilts at most "
+            f"{rc.max_tilt_deg:.0f} deg and the cup seals within {cfg.grasp.phi_deg:.0f} deg more"
+        )
+    category = next((c for c in cfg.vocabulary.categories if c.name == obj.label), None)
+    if category is None:
+        reasons.append(f"no_place: label {obj.label!r} has no place location in the vocabulary")
+    if reasons:
+        return refuse(*reasons)
+    assert category is not None
+
+    base = np.array(rc.base_in_world, float)
+    tool = kinematics.tool_matrix(rc.tool_offset_m)
+    rot, used_tilt = tool_rotation(normal, rc.max_tilt_deg)
+    contact = _pose(point - base, rot)
+    approach = _pose(point + rc.approach_offset_m * normal - base, rot)
+    lift = _pose(contact[:3] + [0.0, 0.0, rc.lift_m], rot)
+    place = np.array(category.place, float) - base
+    transfer = _pose(place, _R_DOWN)
+    retreat = _pose(place + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
+
+    vj, aj = rc.max_joint_speed, rc.joint_acceleration
+    vl, al = rc.max_linear_speed, rc.linear_acceleration
+    va = min(rc.approach_speed, rc.max_linear_speed)
+    q0 = np.asarray(q_now, float)
+    try:
+        q_app = _ik_elbow_up(approach, q0, tool, "approach")
+        q_con = _linear_ik(approach, contact, q_app, tool, "contact")
+        q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
+        q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
+        q_ret = _linear_ik(transfer, retreat, q_tr, tool, "retreat")
+    except _PlanError as e:
+        return refuse(str(e))
+
+    def jdur(qa: Joints, qb: Joints) -> float:
+        return trapezoid_duration(float(np.abs(qb - qa).max()), vj, aj)
+
+    def ldur(pa: Pose, pb: Pose, v: float) -> float:
+        return trapezoid_duration(float(np.linalg.norm(pb[:3] - pa[:3])), v, al)
+
+    waypoints = [
+        Waypoint("approach", "move_j", approach, q_app, vj, aj, jdur(q0, q_app)),
+        Waypoint("contact", "move_l", contact, q_con, va, al, ldur(approach, contact, va)),
+        Waypoint("lift", "move_l", lift, q_lift, vl, al, ldur(contact, lift, vl)),
+        Waypoint("transfer", "move_j", transfer, q_tr, vj, aj, jdur(q_lift, q_tr)),
+        Waypoint("retreat", "move_l", retreat, q_ret, vl, al, ldur(transfer, retreat, vl)),
+    ]
+    now = clock()
+    return PickPlan(
+        id=uuid.uuid4().hex[:12],
+        frame_id=frame_id,
+        object_id=object_id,
+        created=now,
+        expires_at=now + cfg.executor.approval_ttl_s,
+        category=category.name,
+        point_world=point,
+        normal_world=normal,
+        tilt_deg=used_tilt,
+        score=float(obj.candidates.scores(result.weights)[obj.best]),
+        waypoints=waypoints,
+    )
+
+
+def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
+    """Refusal reasons for executing `plan` on `arm` now (empty: go).
+
+    Checks: link up, robot mode running, safety mode normal, no protective or emergency stop, the contact
+    point inside the workspace box, the contact tilt within the limit, every waypoint within the
+    controller's safety limits (`isPoseWithinSafetyLimits`) and reachable by the arm's own IK near the
+    previous joints (the current joints for the first), agreeing with the planned joints on the linear
+    segments. Called from the executor thread (and from `Executor.offer`'s caller thread).
+    """
+    reasons: list[str] = []
+    st = arm.state()
+    if st.link != "up":
+        return [f"link_{st.link}: the arm's controller link is {st.link}"]
+    if st.emergency_stop:
+        reasons.append("emergency_stop: the emergency stop is engaged")
+    if st.protective_stop:
+        reasons.append("protective_stop: the robot is protectively stopped")
+    if st.safety_mode != 1:
+        reasons.append(f"safety_mode: {st.safety_mode}, not normal (1)")
+    if st.robot_mode != 7:
+        reasons.append(f"robot_mode: {st.robot_mode}, not running (7)")
+    if reasons:
+        return reasons
+    base = np.array(cfg.robot.base_in_world, float)
+    contact = plan.waypoint("contact")
+    point = contact.pose[:3] + base
+    lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
+    if np.any(point < lo - 1e-9) or np.any(point > hi + 1e-9):
+        reasons.append(f"outside_workspace: contact point {np.round(point, 3).tolist()} is outside the box")
+    t = tilt_deg(contact.pose)
+    if t > cfg.robot.max_tilt_deg + TILT_TOL_DEG:
+        reasons.append(
+            f"tilt_limit: the tool tilts {t:.1f} deg from vertical (limit {cfg.robot.max_tilt_deg})"
+        )
+    q_prev = np.asarray(st.q, float)
+    for w in plan.waypoints:
+        if not arm.is_pose_within_safety_limits(w.pose):
+            reasons.append(f"safety_limits: {w.name} pose is outside the controller's safety limits")
+        q = arm.inverse_kinematics(w.pose, q_prev)
+        if q is None:
+            reasons.append(f"no_ik: {w.name} pose unreachable")
+        elif w.motion == "move_l" and np.abs(np.asarray(q) - w.q).max() > IK_MATCH_TOL_RAD:
+            reasons.append(f"ik_branch: {w.name} needs a different joint solution than planned")
+        q_prev = w.q
+    return reasons
