@@ -303,8 +303,8 @@ class ExemplarClassifier:
 
     def probabilities(
         self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]
-    ) -> npt.NDArray[np.float64]:
-        """Open-set probabilities over the vocabulary, (N objects, K categories).
+    ) -> tuple[list[str], npt.NDArray[np.float64]]:
+        """The vocabulary and open-set probabilities over it, (N objects, K categories).
 
         A row sums to at most 1; the rest is the probability that the object is none of the taught
         categories. Categories without examples get 0. Any thread.
@@ -314,7 +314,7 @@ class ExemplarClassifier:
             examples = [e for e in self._examples if e.category in vocabulary]
         out = np.zeros((len(masks), len(vocabulary)))
         if not examples:
-            return out
+            return vocabulary, out
         cat_index = np.array([vocabulary.index(e.category) for e in examples])
         taught = np.unique(cat_index)
         s_novel = math.exp(-NOVELTY / TAU)
@@ -326,15 +326,13 @@ class ExemplarClassifier:
             d_cat = np.array([d[cat_index == k].min() for k in taught])
             s = np.exp(-d_cat / TAU)
             out[i, taught] = s / (s_novel + s.sum())
-        return out
+        return vocabulary, out
 
     def classify(
         self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]
     ) -> list[Label]:
         """One label per mask ((H, W) bool); `points` is the organised cloud (H, W, 3). Any thread."""
-        with self._lock:
-            vocabulary = list(self._vocabulary)
-        probs = self.probabilities(frame, masks, points)
+        vocabulary, probs = self.probabilities(frame, masks, points)
         return [labels_from_probabilities(row, vocabulary, self.min_confidence, self.top_k) for row in probs]
 
 
