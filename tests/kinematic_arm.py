@@ -1,0 +1,183 @@
+"""A kinematic test arm and gripper for the planner's and executor's unit tests.
+
+`KinematicArm` implements `robot.interfaces.Arm` with the project's UR5e kinematics and time-interpolated
+joint motion (no physics, no protocol); the integration tests use the real ur_rtde client against the
+fake-ur emulator instead. Its safety flags and `safe` predicate can be set by a test.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from pipeline.result import Candidates, ObjectResult, PipelineResult, Weights
+from robot import kinematics
+from robot.interfaces import (
+    Arm,
+    ArmState,
+    GripperState,
+    Joints,
+    MotionStatus,
+    ObjectStatus,
+    Pose,
+    VacuumGripper,
+    requires_connection,
+)
+
+
+class KinematicArm(Arm):
+    def __init__(self, q: Joints, tool_offset_m: float, speedup: float = 20.0) -> None:
+        self.q = np.asarray(q, float)
+        self.tool = kinematics.tool_matrix(tool_offset_m)
+        self.speedup = speedup
+        self.moves: list[tuple[str, np.ndarray]] = []
+        self.protective_stop = False
+        self.robot_mode = 7
+        self.safe: Callable[[Pose], bool] = lambda pose: True
+        self._traj: tuple[np.ndarray, np.ndarray, float, float] | None = None
+        self._connected = False
+        self._lock = threading.Lock()
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def _advance(self) -> np.ndarray:
+        with self._lock:
+            if self._traj is None:
+                return self.q.copy()
+            q0, q1, t0, dur = self._traj
+            f = min(1.0, (time.monotonic() - t0) / dur)
+            q = q0 + f * (q1 - q0)
+            if f >= 1.0:
+                self.q, self._traj = q1.copy(), None
+            return q
+
+    @requires_connection
+    def state(self) -> ArmState:
+        q = self._advance()
+        return ArmState(
+            q=q,
+            tcp_pose=kinematics.matrix_to_pose(kinematics.forward(q, self.tool)),
+            robot_mode=self.robot_mode,
+            safety_mode=3 if self.protective_stop else 1,
+            protective_stop=self.protective_stop,
+            moving=self._traj is not None,
+        )
+
+    def _go(self, q1: Joints, dur: float) -> None:
+        q0 = self._advance()
+        with self._lock:
+            self.q = q0
+            self._traj = (q0, np.asarray(q1, float), time.monotonic(), max(dur / self.speedup, 1e-3))
+
+    @requires_connection
+    def move_j(self, q: Joints, speed: float, acceleration: float) -> None:
+        self.moves.append(("move_j", np.array(q, float)))
+        self._go(q, float(np.abs(np.asarray(q) - self._advance()).max()) / speed)
+
+    @requires_connection
+    def move_l(self, pose: Pose, speed: float, acceleration: float) -> None:
+        self.moves.append(("move_l", np.array(pose, float)))
+        q0 = self._advance()
+        q1 = self.inverse_kinematics(pose, q0)
+        assert q1 is not None, "move_l to an unreachable pose"
+        tcp = kinematics.matrix_to_pose(kinematics.forward(q0, self.tool))
+        self._go(q1, float(np.linalg.norm(np.asarray(pose[:3]) - tcp[:3])) / speed)
+
+    def move_until_contact(self, velocity: np.ndarray, acceleration: float) -> None:
+        raise NotImplementedError("the kinematic arm has no contact sensing")
+
+    def motion_status(self) -> MotionStatus:
+        if not self.moves:
+            return "idle"
+        self._advance()
+        return "moving" if self._traj is not None else "done"
+
+    def stop(self) -> None:
+        q = self._advance()
+        with self._lock:
+            self.q, self._traj = q, None
+
+    def inverse_kinematics(self, pose: Pose, q_near: Joints) -> Joints | None:
+        flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(self.tool)
+        return kinematics.inverse(flange, q_near)
+
+    def is_pose_within_safety_limits(self, pose: Pose) -> bool:
+        return self.safe(pose)
+
+
+class InstantGripper(VacuumGripper):
+    """Holds whatever it grips at once, unless `holds` is False; `drop()` loses the part."""
+
+    def __init__(self) -> None:
+        self.active = False
+        self.vacuum = False
+        self.obj: ObjectStatus = "none"
+        self.holds = True
+        self._connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def state(self) -> GripperState:
+        return GripperState(self.active, self.vacuum, self.obj)
+
+    def activate(self) -> None:
+        self.active = True
+
+    def grip(self) -> None:
+        self.vacuum = True
+        self.obj = "held" if self.holds else "regulating"
+
+    def release(self) -> None:
+        self.vacuum = False
+        self.obj = "none"
+
+    def drop(self) -> None:
+        self.obj = "lost"
+
+
+def single_object_result(
+    point: tuple[float, float, float],
+    normal: tuple[float, float, float],
+    label: str = "box",
+    object_id: int = 1,
+) -> PipelineResult:
+    """A world-frame PipelineResult with one object whose best candidate is (point, normal)."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    cands = Candidates(
+        points=np.array([point], np.float32),
+        normals=np.array([n], np.float32),
+        pixels=np.zeros((1, 2), np.int32),
+        terms=np.full((1, 3), 0.8, np.float32),
+        reason=np.zeros(1, np.int8),
+    )
+    obj = ObjectResult(
+        id=object_id,
+        mask=np.ones((4, 4), bool),
+        centroid=np.asarray(point, float),
+        plane_normal=n,
+        plane_area_m2=0.01,
+        candidates=cands,
+        best=0,
+        label=label,
+        label_confidence=0.9,
+    )
+    return PipelineResult("world", [obj], object_id, Weights())

@@ -1,0 +1,157 @@
+"""Pick planning: waypoint poses, joint solutions, the tilt limit, speed caps and refusals with reasons."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from kinematic_arm import KinematicArm, single_object_result
+from scipy.spatial.transform import Rotation
+
+from pipeline.config import CellConfig
+from robot import kinematics
+from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
+
+
+@pytest.fixture
+def cfg() -> CellConfig:
+    return CellConfig()
+
+
+def _plan(cfg: CellConfig, point, normal, label="box", now=1000.0) -> PickPlan | Refusal:
+    return plan_pick(
+        single_object_result(point, normal, label), 1, 7, cfg, np.array(cfg.robot.home_q), lambda: now
+    )
+
+
+def _tool_axis(pose: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(pose[3:6]).as_matrix()[:, 2]
+
+
+def test_vertical_pick_waypoints(cfg):
+    point = np.array([0.05, -0.03, 0.06])
+    plan = _plan(cfg, point, (0, 0, 1))
+    assert isinstance(plan, PickPlan), plan
+    base = np.array(cfg.robot.base_in_world)
+    names = [w.name for w in plan.waypoints]
+    assert names == ["approach", "contact", "lift", "transfer", "retreat"]
+    contact = plan.waypoint("contact")
+    np.testing.assert_allclose(contact.pose[:3], point - base, atol=1e-9)
+    np.testing.assert_allclose(_tool_axis(contact.pose), [0, 0, -1], atol=1e-9)
+    np.testing.assert_allclose(plan.waypoint("approach").pose[:3], point - base + [0, 0, 0.08], atol=1e-9)
+    np.testing.assert_allclose(
+        plan.waypoint("lift").pose[:3], point - base + [0, 0, cfg.robot.lift_m], atol=1e-9
+    )
+    place = np.array(cfg.vocabulary.categories[0].place) - base
+    np.testing.assert_allclose(plan.waypoint("transfer").pose[:3], place, atol=1e-9)
+    np.testing.assert_allclose(plan.waypoint("retreat").pose[:3], place + [0, 0, 0.08], atol=1e-9)
+    tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
+    for w in plan.waypoints:  # every joint solution reaches its pose
+        np.testing.assert_allclose(
+            kinematics.forward(w.q, tool), kinematics.pose_to_matrix(w.pose), atol=1e-6
+        )
+        assert w.duration_s > 0
+    assert plan.tilt_deg == pytest.approx(0.0, abs=1e-6)
+    assert plan.expires_at == pytest.approx(1000.0 + cfg.executor.approval_ttl_s)
+    assert plan.category == "box" and plan.frame_id == 7 and plan.object_id == 1
+
+
+def test_speeds_are_capped_by_the_config(cfg):
+    cfg.robot = dataclasses.replace(cfg.robot, max_joint_speed=0.5, max_linear_speed=0.1, approach_speed=0.02)
+    plan = _plan(cfg, (0.0, 0.0, 0.05), (0, 0, 1))
+    assert isinstance(plan, PickPlan)
+    speeds = {w.name: w.speed for w in plan.waypoints}
+    assert speeds == {"approach": 0.5, "contact": 0.02, "lift": 0.1, "transfer": 0.5, "retreat": 0.1}
+    # The slow final approach takes as long as its distance at the capped speed (plus ramps).
+    assert plan.waypoint("contact").duration_s == pytest.approx(trapezoid_duration(0.08, 0.02, 0.5))
+
+
+def test_tilted_normal_tool_against_normal(cfg):
+    n = np.array([math.sin(math.radians(20)), 0.0, math.cos(math.radians(20))])
+    plan = _plan(cfg, (0.1, 0.0, 0.05), n)
+    assert isinstance(plan, PickPlan), plan
+    contact = plan.waypoint("contact")
+    np.testing.assert_allclose(_tool_axis(contact.pose), -n, atol=1e-9)
+    assert plan.tilt_deg == pytest.approx(20.0)
+    assert tilt_deg(contact.pose) == pytest.approx(20.0)
+    # The approach lies out along the normal, so the final approach runs against it.
+    d = plan.waypoint("approach").pose[:3] - contact.pose[:3]
+    np.testing.assert_allclose(d, cfg.robot.approach_offset_m * n, atol=1e-9)
+
+
+def test_tilt_is_limited_to_max_tilt(cfg):
+    n = np.array([math.sin(math.radians(45)), 0.0, math.cos(math.radians(45))])
+    plan = _plan(cfg, (0.1, 0.0, 0.05), n)
+    assert isinstance(plan, PickPlan), plan
+    assert plan.tilt_deg == pytest.approx(cfg.robot.max_tilt_deg)
+    assert tilt_deg(plan.waypoint("contact").pose) == pytest.approx(35.0)
+
+
+@pytest.mark.parametrize(
+    ("point", "normal", "label", "code"),
+    [
+        (
+            (0.1, 0.0, 0.05),
+            (math.sin(math.radians(60)), 0.0, math.cos(math.radians(60))),
+            "box",
+            "tilt_limit",
+        ),
+        ((0.5, 0.0, 0.05), (0, 0, 1), "box", "outside_workspace"),
+        ((0.0, 0.0, 0.05), (0, 0, 1), "unknown", "no_place"),
+    ],
+)
+def test_refusals_name_the_reason(cfg, point, normal, label, code):
+    r = _plan(cfg, point, normal, label)
+    assert isinstance(r, Refusal)
+    assert any(reason.startswith(code + ":") for reason in r.reasons), r.reasons
+
+
+def test_unreachable_contact_is_no_ik(cfg):
+    cfg.robot = dataclasses.replace(cfg.robot, base_in_world=(0.0, -1.5, 0.0))
+    r = _plan(cfg, (0.0, 0.15, 0.02), (0, 0, 1))
+    assert isinstance(r, Refusal)
+    assert r.reasons == ["no_ik: approach pose unreachable"]
+
+
+def test_results_that_cannot_be_planned(cfg):
+    res = single_object_result((0.0, 0.0, 0.05), (0, 0, 1))
+    q = np.array(cfg.robot.home_q)
+    assert plan_pick(res, 5, 1, cfg, q, lambda: 0.0).reasons[0].startswith("unknown_object:")
+    res.objects[0].best, res.objects[0].rejected = None, "too_steep"
+    assert plan_pick(res, 1, 1, cfg, q, lambda: 0.0).reasons == ["no_suction_point: too_steep"]
+    res.coordinates = "camera"
+    assert plan_pick(res, 1, 1, cfg, q, lambda: 0.0).reasons[0].startswith("not_world:")
+
+
+def test_check_plan_passes_a_good_plan_and_names_each_problem(cfg):
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m)
+    arm.connect()
+    plan = _plan(cfg, (0.05, 0.05, 0.05), (0, 0, 1))
+    assert isinstance(plan, PickPlan)
+    assert check_plan(plan, arm, cfg) == []
+
+    arm.safe = lambda pose: pose[2] > 0.3  # only the higher waypoints are within the "safety limits"
+    reasons = check_plan(plan, arm, cfg)
+    assert "safety_limits: contact pose is outside the controller's safety limits" in reasons
+    arm.safe = lambda pose: True
+
+    arm.protective_stop = True
+    assert check_plan(plan, arm, cfg) == [
+        "protective_stop: the robot is protectively stopped",
+        "safety_mode: 3, not normal (1)",
+    ]
+    arm.protective_stop, arm.robot_mode = False, 5
+    assert check_plan(plan, arm, cfg) == ["robot_mode: 5, not running (7)"]
+    arm.robot_mode = 7
+
+    small = dataclasses.replace(cfg, workspace=dataclasses.replace(cfg.workspace, max=(0.29, 0.19, 0.04)))
+    assert any(r.startswith("outside_workspace:") for r in check_plan(plan, arm, small))
+    strict = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, max_tilt_deg=0.0))
+    tilted = _plan(cfg, (0.05, 0.05, 0.05), (0.3, 0.0, 1.0))
+    assert any(r.startswith("tilt_limit:") for r in check_plan(tilted, arm, strict))
+
+    far = dataclasses.replace(plan.waypoint("lift"), pose=plan.waypoint("lift").pose + [0, 2.0, 0, 0, 0, 0])
+    broken = dataclasses.replace(plan, waypoints=[far if w.name == "lift" else w for w in plan.waypoints])
+    assert "no_ik: lift pose unreachable" in check_plan(broken, arm, cfg)
