@@ -111,6 +111,8 @@ def _default_categories() -> list[Category]:
         Category("can", ["a photo of a {}.", "a metal {}."], (0.45, -0.55, 0.15)),
         Category("ball", ["a photo of a {}."], (-0.45, -0.35, 0.15)),
         Category("bottle", ["a photo of a {}."], (-0.45, -0.55, 0.15)),
+        Category("fruit", ["a photo of a {}.", "a piece of {}."], (0.45, -0.15, 0.15)),
+        Category("toy", ["a photo of a {}.", "a plastic {}."], (-0.45, -0.15, 0.15)),
     ]
 
 

@@ -1,0 +1,809 @@
+"""The simulated bin-picking cell: a MuJoCo scene with an RGB-D camera, a UR5e twin and a suction cup.
+
+`SimCell(cfg, level, seed, bin, camera_height)` builds a table with a bin (yellow bin, shopping basket or
+small white box), place trays at the vocabulary's `place` locations, and a heap of objects dropped in
+waves (seeded, `sim.levels`). Its devices implement the robot interfaces, so the application cannot tell
+them from real ones: `cell.camera` (`SimCamera`), `cell.arm` (`SimArm`), `cell.gripper` (`SimGripper`).
+
+Threads: every access to the MuJoCo model and data holds `cell.lock` (a re-entrant lock).
+- `camera.capture()`, `joint_states()`, `remaining_objects()`, the device `state()` snapshots and `seal_test`
+  may be called from any thread (the dashboard's controller thread captures while the arm moves).
+- The motion methods of `SimArm` and `SimGripper.grip/release` belong to the executor's thread (as for the
+  real devices); the motion itself runs on the cell's own motion thread, which steps physics in ticks of
+  `TICK_S` and releases the lock between ticks.
+- `pick()` (the bench's direct routine) and `reset()` run on the caller's thread and must not overlap an
+  arm motion (they take the lock for their whole duration).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from scipy.spatial.transform import Rotation, Slerp
+
+from pipeline.config import CellConfig, WorkspaceConfig
+from pipeline.frame import Frame, Intrinsics
+from robot import kinematics
+from robot.interfaces import (
+    Arm,
+    ArmState,
+    Camera,
+    DeviceError,
+    GripperState,
+    Joints,
+    MotionStatus,
+    Pose,
+    VacuumGripper,
+    requires_connection,
+)
+from sim import scene
+from sim.levels import level_def, make_heap
+from sim.objects import ObjectSpec
+from sim.suction import BreakReason, BreakRule, SealResult, seal_test
+
+TICK_S = 0.01
+"""The motion thread sets arm targets and checks the suction every tick (5 physics steps)."""
+WRENCH_WINDOW = 25
+"""The break rule sees the weld wrench averaged over this many steps (50 ms)."""
+RISE_OBJECT_M = 0.003
+RISE_CUP_M = 0.02
+"""The break rule starts once the object rose 3 mm, or the cup 2 cm (a pinned object)."""
+NOISE_SIGMA_A, NOISE_SIGMA_B = 0.0006, 0.0025
+"""ToF depth noise: sigma(z) = a + b z^2, metres (1.2 mm at 0.5 m, 3.1 mm at 1 m, 6.2 mm at 1.5 m)."""
+MIN_RANGE_M = 0.15
+EDGE_JUMP_M = 0.012
+"""A depth step above this (plus 1 % of depth) within 3x3 pixels is a depth edge: readings drop out there."""
+EDGE_DROP_P, DARK_DROP_P, DARK_LUMA = 0.6, 0.7, 30
+
+
+def min_jerk(s: float) -> float:
+    """Minimum-jerk progress in [0, 1] for normalised time s in [0, 1]."""
+    s = min(1.0, max(0.0, s))
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+def approach_rotation(approach: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """A rotation whose z axis is the unit `approach` direction (the cup frame), 3x3."""
+    z = approach / np.linalg.norm(approach)
+    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+@dataclass
+class PickOutcome:
+    """What one suction pick did."""
+
+    success: bool
+    reason: str
+    """"ok", a seal reason (no_object, leak, two_bodies, poke, poor_fit), a break reason (friction, torsion,
+    bending, vacuum), or "unreachable"."""
+    object_id: int = 0
+    """Object under the cup (1-based, as in masks.png), 0: none."""
+    seal: float = 0.0
+    lift_m: float = 0.0
+    """How far the object rose with the cup before it was released or lost."""
+
+
+@dataclass
+class _Suction:
+    body: int = -1
+    obj_z0: float = 0.0
+    cup_z0: float = 0.0
+    wrenches: deque[npt.NDArray[np.float64]] = field(default_factory=lambda: deque(maxlen=WRENCH_WINDOW))
+    armed: bool = False
+
+
+class SimCell:
+    """The MuJoCo cell. See the module docstring for which thread may call what."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        level: str = "easy",
+        seed: int = 0,
+        bin: str = "yellow",  # noqa: A002 - the issue's name
+        camera_height: float | None = None,
+        n_objects: int | None = None,
+        time_scale: float = 1.0,
+        heap: list[tuple[ObjectSpec, int]] | None = None,
+    ) -> None:
+        """`time_scale`: simulated seconds per wall second for arm motions (0: as fast as possible).
+        `heap` replaces the level's seeded heap (tests build small scenes this way)."""
+        self.cfg = cfg
+        self.lock = threading.RLock()
+        self.time_scale = time_scale
+        self.bin = scene.bin_spec(bin).name
+        self.camera_height = float(camera_height if camera_height is not None else cfg.camera.height_m)
+        if not 0.3 <= self.camera_height <= 2.5:
+            raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
+        self.break_rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
+        self.base = np.asarray(cfg.robot.base_in_world, dtype=float)
+        self.tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
+        self.q = np.asarray(cfg.robot.home_q, dtype=float)
+        self.renderer: mujoco.Renderer | None = None
+        self.camera = SimCamera(self)
+        self.arm = SimArm(self)
+        self.gripper = SimGripper(self)
+        self.last_break: BreakReason | None = None
+        self.build_s = 0.0
+        self.reset(level, seed, n_objects=n_objects, heap=heap)
+
+    # ---- building -------------------------------------------------------------------------------------
+    def reset(
+        self,
+        level: str = "easy",
+        seed: int = 0,
+        bin: str | None = None,  # noqa: A002
+        n_objects: int | None = None,
+        heap: list[tuple[ObjectSpec, int]] | None = None,
+    ) -> None:
+        """Build a new heap (level, seed) and drop it in waves. Any thread; waits for a running motion."""
+        self.arm.stop()
+        with self.lock:
+            t0 = time.perf_counter()
+            level_def(level)
+            self.level, self.seed = level, seed
+            if bin is not None:
+                self.bin = scene.bin_spec(bin).name
+            self.heap = heap if heap is not None else make_heap(level, seed, n_objects)
+            self.specs = [s for s, _ in self.heap]
+            xml = scene.build_xml(self.cfg, self.bin, self.specs, self.camera_height)
+            self.m = mujoco.MjModel.from_xml_string(xml)
+            self.d = mujoco.MjData(self.m)
+            self._index()
+            self.rng = np.random.default_rng([seed, 7])
+            self._light()
+            if self.renderer is not None:
+                self.renderer.close()
+            self.renderer = mujoco.Renderer(self.m, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
+            self.suction = _Suction()
+            self.last_break = None
+            self.q = np.asarray(self.cfg.robot.home_q, dtype=float)
+            self._set_twin(self.q)
+            mujoco.mj_forward(self.m, self.d)
+            self._drop_waves()
+            self.build_s = time.perf_counter() - t0
+
+    def _index(self) -> None:
+        m = self.m
+        n = len(self.specs)
+        self.obj_body = np.array([m.body(f"obj{i}").id for i in range(n)], dtype=int)
+        self.obj_qpos = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.obj_body], dtype=int)
+        self.obj_dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.obj_body], dtype=int)
+        self.body_to_obj = np.zeros(m.nbody, dtype=int)
+        self.body_to_obj[self.obj_body] = np.arange(1, n + 1)
+        self.geom_to_obj = self.body_to_obj[m.geom_bodyid].astype(np.uint16)
+        self.cup_body = m.body("cup").id
+        self.cup_mocap = m.body_mocapid[self.cup_body]
+        self.twin_mocap = [m.body_mocapid[m.body("ur_base").id]] + [
+            m.body_mocapid[m.body(f"ur_link{i}").id] for i in range(1, 7)
+        ]
+        self.weld = m.equality("suction").id
+        self.cam_id = m.camera("rgbd").id
+        self.active = np.zeros(n, dtype=bool)
+
+    def _light(self) -> None:
+        """Lighting variation per heap: key light direction and intensity."""
+        li = self.m.light("key").id
+        self.m.light_dir[li] = np.array([*self.rng.uniform(-0.35, 0.35, 2), -1.0])
+        self.m.light_diffuse[li] = np.full(3, self.rng.uniform(0.45, 0.75))
+
+    def _park(self, i: int) -> None:
+        qa, da = self.obj_qpos[i], self.obj_dof[i]
+        self.d.qpos[qa : qa + 3] = scene.park_position(i)
+        self.d.qpos[qa + 3 : qa + 7] = (1.0, 0.0, 0.0, 0.0)
+        self.d.qvel[da : da + 6] = 0.0
+        self.m.body_gravcomp[self.obj_body[i]] = 1.0
+        self.active[i] = False
+
+    def _drop_waves(self) -> None:
+        lv = level_def(self.level)
+        lx, ly, _ = scene.bin_spec(self.bin).inner
+        rng = np.random.default_rng([self.seed, 11])
+        waves = sorted({w for _, w in self.heap})
+        for wave in waves:
+            idx = [i for i, (_, w) in enumerate(self.heap) if w == wave]
+            placed: list[tuple[npt.NDArray[np.float64], float]] = []
+            top = self._heap_top()
+            grid = lv.layout == "grid" and wave == 0
+            cells = self._grid_cells(len(idx), lx, ly, rng) if grid else None
+            for k, i in enumerate(idx):
+                spec = self.specs[i]
+                rad = 0.5 * float(np.linalg.norm(spec.size_m))
+                if cells is not None:
+                    xy = cells[k]
+                    quat = self._flat_quat(spec, rng)
+                    z = self._resting_half_height(spec, quat) + 0.003
+                else:
+                    mx, my = max(0.02, lx / 2 - rad), max(0.02, ly / 2 - rad)
+                    xy = rng.uniform([-mx, -my], [mx, my])
+                    quat = Rotation.random(random_state=rng.integers(1 << 31)).as_quat(scalar_first=True)
+                    z = top + rad + 0.01
+                    for p, r in placed:  # rise above anything already placed in this wave
+                        if np.linalg.norm(p[:2] - xy) < r + rad:
+                            z = max(z, p[2] + r + rad + 0.005)
+                pos = np.array([xy[0], xy[1], z])
+                placed.append((pos, rad))
+                qa = self.obj_qpos[i]
+                self.d.qpos[qa : qa + 3] = pos
+                self.d.qpos[qa + 3 : qa + 7] = quat
+                self.d.qvel[self.obj_dof[i] : self.obj_dof[i] + 6] = 0.0
+                self.m.body_gravcomp[self.obj_body[i]] = 0.0
+                self.active[i] = True
+            self._settle(max_s=2.5 if not grid else 1.0)
+        for i in range(len(self.specs)):  # anything that bounced out of the bin is not part of the heap
+            if self.active[i] and not self._in_bin(i):
+                self._park(i)
+        mujoco.mj_forward(self.m, self.d)
+
+    @staticmethod
+    def _grid_cells(n: int, lx: float, ly: float, rng: np.random.Generator) -> list[npt.NDArray[np.float64]]:
+        cols = math.ceil(math.sqrt(n * lx / ly))
+        rows = math.ceil(n / cols)
+        cx, cy = lx / cols, ly / rows
+        cells = [
+            np.array([-lx / 2 + cx * (c + 0.5), -ly / 2 + cy * (r + 0.5)])
+            for r in range(rows)
+            for c in range(cols)
+        ]
+        order = rng.permutation(len(cells))[:n]
+        return [cells[j] + rng.uniform(-0.15, 0.15, 2) * (cx, cy) for j in order]
+
+    @staticmethod
+    def _flat_quat(spec: ObjectSpec, rng: np.random.Generator) -> npt.NDArray[np.float64]:
+        yaw = Rotation.from_euler("z", rng.uniform(0, math.pi))
+        if spec.shape == "cylinder" and rng.random() < 0.4:
+            yaw = yaw * Rotation.from_euler("x", math.pi / 2)  # a can lying on its side
+        return yaw.as_quat(scalar_first=True)
+
+    @staticmethod
+    def _resting_half_height(spec: ObjectSpec, quat: npt.NDArray[np.float64]) -> float:
+        r = Rotation.from_quat(quat, scalar_first=True).as_matrix()
+        half = np.asarray(spec.size_m) / 2
+        return float(np.abs(r[2]) @ half)
+
+    def _heap_top(self) -> float:
+        if not np.any(self.active):
+            return 0.0
+        tops = [
+            self.d.xpos[self.obj_body[i], 2] + 0.5 * float(np.linalg.norm(self.specs[i].size_m))
+            for i in np.flatnonzero(self.active)
+        ]
+        return float(max(tops))
+
+    def _settle(self, max_s: float, min_s: float = 0.3) -> None:
+        """Step until the active objects rest (speed < 3 cm/s) or `max_s` passed."""
+        steps, chunk = 0, 50
+        while steps * scene.TIMESTEP < max_s:
+            self._step(chunk)
+            steps += chunk
+            if steps * scene.TIMESTEP >= min_s and self._max_speed() < 0.03:
+                break
+
+    def _max_speed(self) -> float:
+        idx = np.flatnonzero(self.active)
+        if len(idx) == 0:
+            return 0.0
+        dofs = self.obj_dof[idx][:, None] + np.arange(3)[None, :]
+        return float(np.max(np.linalg.norm(self.d.qvel[dofs], axis=1)))
+
+    def _in_bin(self, i: int) -> bool:
+        lx, ly, h = scene.bin_spec(self.bin).inner
+        p = self.d.xpos[self.obj_body[i]]
+        return bool(abs(p[0]) <= lx / 2 and abs(p[1]) <= ly / 2 and -0.02 <= p[2] <= h + 0.3)
+
+    # ---- physics and suction ----------------------------------------------------------------------------
+    def _step(self, n: int) -> None:
+        """Advance physics n steps; with the weld on, apply the break rule each step (lock held)."""
+        for _ in range(n):
+            mujoco.mj_step(self.m, self.d)
+            if self.d.eq_active[self.weld]:
+                self._check_suction()
+
+    def _weld_wrench(self) -> npt.NDArray[np.float64]:
+        """The wrench the cup applies to the held object at the cup tip, cup frame, (6,): f (N), tau (N m)."""
+        d, m = self.d, self.m
+        rows = (d.efc_type == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id == self.weld)
+        vec = np.where(rows, d.efc_force, 0.0)
+        qfrc = np.zeros(m.nv)
+        mujoco.mj_mulJacTVec(m, d, qfrc, vec)
+        da = m.jnt_dofadr[m.body_jntadr[self.suction.body]]
+        r_obj = d.xmat[self.suction.body].reshape(3, 3)
+        force = qfrc[da : da + 3]
+        torque = r_obj @ qfrc[da + 3 : da + 6]
+        tip = d.mocap_pos[self.cup_mocap]
+        torque_tip = torque + np.cross(d.xpos[self.suction.body] - tip, force)
+        r_cup = d.xmat[self.cup_body].reshape(3, 3)
+        return np.concatenate([r_cup.T @ force, r_cup.T @ torque_tip])
+
+    def _check_suction(self) -> None:
+        s = self.suction
+        s.wrenches.append(self._weld_wrench())
+        if not s.armed:
+            rose = self.d.xpos[s.body, 2] - s.obj_z0 > RISE_OBJECT_M
+            cup_rose = self.d.mocap_pos[self.cup_mocap, 2] - s.cup_z0 > RISE_CUP_M
+            s.armed = bool(rose or cup_rose)
+            if not s.armed:
+                return
+        if len(s.wrenches) < WRENCH_WINDOW:
+            return
+        reason = self.break_rule.violated(np.mean(np.array(s.wrenches), axis=0))
+        if reason is not None:
+            self.d.eq_active[self.weld] = 0
+            self.last_break = reason
+            self.gripper._lost = True
+
+    def seal_test(self, point: npt.ArrayLike, normal: npt.ArrayLike) -> SealResult:
+        """The analytic seal test at a world point and outward normal (any thread)."""
+        with self.lock:
+            return seal_test(self.m, self.d, point, normal, self.cfg.grasp.cup_radius_m)
+
+    def _set_cup(self, pos: npt.NDArray[np.float64], rot: npt.NDArray[np.float64]) -> None:
+        self.d.mocap_pos[self.cup_mocap] = pos
+        self.d.mocap_quat[self.cup_mocap] = Rotation.from_matrix(rot).as_quat(scalar_first=True)
+
+    def _cup_pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        q = self.d.mocap_quat[self.cup_mocap]
+        return self.d.mocap_pos[self.cup_mocap].copy(), Rotation.from_quat(q, scalar_first=True).as_matrix()
+
+    def _weld_on(self, body: int) -> None:
+        """Switch the dormant weld on between the cup and `body` at their current relative pose."""
+        m, d, e = self.m, self.d, self.weld
+        mujoco.mj_forward(m, d)
+        p_cup, r_cup = self._cup_pose()
+        q_cup = Rotation.from_matrix(r_cup)
+        q_obj = Rotation.from_quat(d.xquat[body], scalar_first=True)
+        m.eq_obj2id[e] = body
+        m.eq_data[e, 0:3] = 0.0
+        m.eq_data[e, 3:6] = r_cup.T @ (d.xpos[body] - p_cup)
+        m.eq_data[e, 6:10] = (q_cup.inv() * q_obj).as_quat(scalar_first=True)
+        m.eq_data[e, 10] = 1.0
+        d.eq_active[e] = 1
+        self.suction = _Suction(body=body, obj_z0=float(d.xpos[body, 2]), cup_z0=float(p_cup[2]))
+        self.last_break = None
+
+    def _weld_off(self) -> None:
+        self.d.eq_active[self.weld] = 0
+
+    @property
+    def holding(self) -> int:
+        """Object id (1-based) held by the weld now, 0: none."""
+        with self.lock:
+            return int(self.body_to_obj[self.suction.body]) if self.d.eq_active[self.weld] else 0
+
+    # ---- the arm twin ---------------------------------------------------------------------------------
+    def _set_twin(self, q: npt.NDArray[np.float64]) -> None:
+        """Place the twin's links from the DH frames and the cup at the TCP. Caller holds the lock."""
+        frames = kinematics.link_frames(q)
+        for mocap, f in zip(self.twin_mocap[1:], frames, strict=True):
+            self.d.mocap_pos[mocap] = self.base + f[:3, 3]
+            self.d.mocap_quat[mocap] = Rotation.from_matrix(f[:3, :3]).as_quat(scalar_first=True)
+        self.d.mocap_pos[self.twin_mocap[0]] = self.base
+        tcp = frames[-1] @ self.tool
+        self._set_cup(self.base + tcp[:3, 3], tcp[:3, :3])
+        self.q = np.array(q, dtype=float)
+
+    def joint_states(self) -> npt.NDArray[np.float64]:
+        """The twin's joint angles, (6,), radians (any thread)."""
+        with self.lock:
+            return self.q.copy()
+
+    # ---- scene queries --------------------------------------------------------------------------------
+    def remaining_objects(self) -> list[int]:
+        """Ids (1-based, as in masks.png) of the objects still in the bin (any thread)."""
+        with self.lock:
+            return [i + 1 for i in range(len(self.specs)) if self.active[i] and self._in_bin(i)]
+
+    def workspace(self) -> WorkspaceConfig:
+        """The pipeline's workspace box for this cell's bin (the yellow bin matches the defaults)."""
+        lx, ly, h = scene.bin_spec(self.bin).inner
+        ws = copy.deepcopy(self.cfg.workspace)
+        ws.min = (-lx / 2, -ly / 2, -0.01)
+        ws.max = (lx / 2, ly / 2, max(0.3, h + 0.1))
+        return ws
+
+    def object_info(self, object_id: int) -> dict[str, Any]:
+        """Ground truth of one object (1-based id)."""
+        return self.specs[object_id - 1].ground_truth()
+
+    # ---- rendering ------------------------------------------------------------------------------------
+    def intrinsics(self) -> Intrinsics:
+        f = (scene.IMAGE_HEIGHT / 2) / math.tan(math.radians(scene.CAMERA_FOVY_DEG) / 2)
+        return Intrinsics(
+            scene.IMAGE_WIDTH,
+            scene.IMAGE_HEIGHT,
+            f,
+            f,
+            scene.IMAGE_WIDTH / 2 - 0.5,
+            scene.IMAGE_HEIGHT / 2 - 0.5,
+        )
+
+    def T_world_camera(self) -> npt.NDArray[np.float64]:  # noqa: N802 - the frame format's name
+        """Camera pose in the world, OpenCV axes (x right, y down, z forward), 4x4."""
+        t = np.eye(4)
+        t[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+        t[:3, 3] = (0.0, 0.0, self.camera_height)
+        return t
+
+    def render(self, noise: bool = True) -> Frame:
+        """One RGB-D frame with ground truth (any thread): masks of the visible objects, objects.json."""
+        with self.lock:
+            r = self.renderer
+            assert r is not None
+            mujoco.mj_forward(self.m, self.d)
+            r.update_scene(self.d, camera=self.cam_id)
+            rgb = r.render().copy()
+            r.enable_depth_rendering()
+            depth = r.render().astype(np.float32)
+            r.disable_depth_rendering()
+            r.enable_segmentation_rendering()
+            seg = r.render()
+            r.disable_segmentation_rendering()
+            ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+            masks = np.where(ids >= 0, self.geom_to_obj[np.clip(ids, 0, None)], 0).astype(np.uint16)
+            rng = np.random.default_rng(self.rng.integers(1 << 31))
+            present = np.unique(masks)
+            objects = {}
+            for oid in present[present > 0]:
+                info = self.object_info(int(oid))
+                i = int(oid) - 1
+                info["position"] = [round(float(x), 4) for x in self.d.xpos[self.obj_body[i]]]
+                info["visible_px"] = int(np.count_nonzero(masks == oid))
+                objects[str(int(oid))] = info
+        if noise:
+            rgb, depth = self._sensor_noise(rgb, depth, rng)
+        meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": self.bin}
+        return Frame(rgb, depth, self.intrinsics(), self.T_world_camera(), masks, objects, meta)
+
+    @staticmethod
+    def _sensor_noise(
+        rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], rng: np.random.Generator
+    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
+        """ToF-like depth (noise ~ z^2, holes at depth edges and on dark surfaces) and an RGB gain."""
+        z = depth
+        kernel = np.ones((3, 3), np.uint8)
+        jump = cv2.dilate(z, kernel) - cv2.erode(z, kernel)
+        edge = jump > EDGE_JUMP_M + 0.01 * z
+        luma = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+        dark = luma < DARK_LUMA
+        u = rng.random(z.shape, dtype=np.float32)
+        holes = (edge & (u < EDGE_DROP_P)) | (dark & (u < DARK_DROP_P)) | (z < MIN_RANGE_M)
+        sigma = NOISE_SIGMA_A + NOISE_SIGMA_B * z * z
+        noisy = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
+        noisy[holes] = 0.0
+        gain = rng.uniform(0.85, 1.15) * rng.uniform(0.95, 1.05, 3)
+        col = rgb.astype(np.float32) * gain.astype(np.float32) + rng.normal(0.0, 2.0, rgb.shape).astype(
+            np.float32
+        )
+        return np.clip(col, 0, 255).astype(np.uint8), noisy.astype(np.float32)
+
+    # ---- the bench's direct pick routine -------------------------------------------------------------------
+    def pick(
+        self, point: npt.ArrayLike, normal: npt.ArrayLike, place: npt.ArrayLike | None = None
+    ) -> PickOutcome:
+        """Execute one suction pick with the cup moved kinematically (caller's thread, no arm motion running).
+
+        Approach along -normal to the first touch, seal test, weld, minimum-jerk lift of `robot.lift_m`,
+        transfer to `place` (world, (3,); default: the object's category's place location), release. The
+        same suction physics as the executor's path; the twin stays where it is.
+        """
+        n = np.asarray(normal, dtype=float)
+        n = n / np.linalg.norm(n)
+        with self.lock:
+            if n[2] < math.cos(math.radians(self.cfg.robot.max_tilt_deg)) - 1e-9:
+                return PickOutcome(False, "unreachable")
+            seal = seal_test(self.m, self.d, point, n, self.cfg.grasp.cup_radius_m)
+            oid = int(self.body_to_obj[seal.body]) if seal.body >= 0 else 0
+            if not seal.sealed:
+                return PickOutcome(False, seal.reason, oid, seal.score)
+            rot = approach_rotation(-n)
+            self._set_cup(seal.contact, rot)
+            self._weld_on(seal.body)
+            lift = self.cfg.robot.lift_m
+            start = seal.contact.copy()
+            if not self._move_cup(lambda s: start + np.array([0.0, 0.0, lift * min_jerk(s)]), rot, 0.8):
+                return self._lost(oid, seal.score)
+            up = start + np.array([0.0, 0.0, lift])
+            if place is None:
+                cat = self.specs[oid - 1].category
+                place = next(
+                    (c.place for c in self.cfg.vocabulary.categories if c.name == cat), (0.0, -0.45, 0.15)
+                )
+            # Clear the bin's walls with the object hanging below the cup, then cross to the place location.
+            hang = float(up[2] - self.d.xpos[seal.body, 2]) + 0.5 * float(
+                np.linalg.norm(self.specs[oid - 1].size_m)
+            )
+            safe = max(float(up[2]), scene.bin_spec(self.bin).inner[2] + hang + 0.03, float(place[2]) + hang)
+            above = np.array([up[0], up[1], safe])
+            dest = np.array([place[0], place[1], safe])
+            for a, b in ((up, above), (above, dest)):
+                dur = max(0.3, float(np.linalg.norm(b - a)) / 0.5)
+                if not self._move_cup(lambda s, a=a, b=b: a + (b - a) * min_jerk(s), rot, dur):
+                    return self._lost(oid, seal.score)
+            self._weld_off()
+            self._park(oid - 1)
+            self._set_cup(np.array([0.0, 0.0, 0.6]), approach_rotation(np.array([0.0, 0.0, -1.0])))
+            return PickOutcome(True, "ok", oid, seal.score, lift)
+
+    def _move_cup(self, path: Any, rot: npt.NDArray[np.float64], duration: float) -> bool:
+        """Drive the cup along path(s), s in [0, 1], over `duration` s; False when the grasp broke."""
+        steps = max(1, int(round(duration / scene.TIMESTEP)))
+        for k in range(1, steps + 1):
+            self._set_cup(path(k / steps), rot)
+            self._step(1)
+            if not self.d.eq_active[self.weld]:
+                return False
+        return True
+
+    def _lost(self, oid: int, score: float) -> PickOutcome:
+        body = self.suction.body
+        risen = float(self.d.xpos[body, 2] - self.suction.obj_z0) if body >= 0 else 0.0
+        reason = self.last_break or "lost"
+        self._set_cup(np.array([0.0, 0.0, 0.6]), approach_rotation(np.array([0.0, 0.0, -1.0])))
+        self._settle(max_s=1.0, min_s=0.2)
+        for i in range(len(self.specs)):
+            if self.active[i] and not self._in_bin(i):
+                self._park(i)
+        return PickOutcome(False, reason, oid, score, risen)
+
+    def close(self) -> None:
+        """Stop the motion thread and free the renderer (any thread)."""
+        self.arm.disconnect()
+        with self.lock:
+            if self.renderer is not None:
+                self.renderer.close()
+                self.renderer = None
+
+
+class SimCamera(Camera):
+    """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`: any thread."""
+
+    def __init__(self, cell: SimCell) -> None:
+        self.cell = cell
+        self._connected = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @requires_connection
+    def capture(self) -> Frame:
+        return self.cell.render()
+
+
+class SimArm(Arm):
+    """The UR5e twin. Motion methods belong to the executor's thread; a move runs on the cell's motion thread.
+
+    Poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame (the TCP is the cup's lip).
+    """
+
+    def __init__(self, cell: SimCell) -> None:
+        self.cell = cell
+        self._connected = False
+        self._thread: threading.Thread | None = None
+        self._cancel = threading.Event()
+        self._status: MotionStatus = "idle"
+        self._t = 0.0
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self.stop()
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @requires_connection
+    def state(self) -> ArmState:
+        with self.cell.lock:
+            q = self.cell.q.copy()
+        return ArmState(
+            q=q,
+            tcp_pose=kinematics.matrix_to_pose(kinematics.forward(q, self.cell.tool)),
+            moving=self._status == "moving",
+            timestamp=self._t,
+        )
+
+    def motion_status(self) -> MotionStatus:
+        return self._status
+
+    def stop(self) -> None:
+        self._cancel.set()
+        t = self._thread
+        if t is not None and t is not threading.current_thread():
+            t.join()
+        self._thread = None
+        if self._status == "moving":
+            self._status = "done"
+
+    def inverse_kinematics(self, pose: Pose, q_near: Joints) -> Joints | None:
+        flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(self.cell.tool)
+        return kinematics.inverse(flange, q_near)
+
+    def is_pose_within_safety_limits(self, pose: Pose) -> bool:
+        p = np.asarray(pose, dtype=float)
+        return bool(np.linalg.norm(p[:3]) <= 0.85 and p[2] + self.cell.base[2] > -0.02)
+
+    @requires_connection
+    def move_j(self, q: Joints, speed: float, acceleration: float) -> None:
+        q0 = self.cell.joint_states()
+        q1 = np.asarray(q, dtype=float)
+        dur = max(0.05, float(np.max(np.abs(q1 - q0))) / max(speed, 1e-3) * 1.5)
+        self._start(lambda s: q0 + (q1 - q0) * min_jerk(s), dur)
+
+    @requires_connection
+    def move_l(self, pose: Pose, speed: float, acceleration: float) -> None:
+        q0 = self.cell.joint_states()
+        t0 = kinematics.forward(q0, self.cell.tool)
+        t1 = kinematics.pose_to_matrix(pose)
+        if self.inverse_kinematics(np.asarray(pose, dtype=float), q0) is None:
+            raise DeviceError(f"move_l: pose {np.round(pose, 4).tolist()} is out of reach")
+        slerp = Slerp([0.0, 1.0], Rotation.from_matrix([t0[:3, :3], t1[:3, :3]]))
+        dist = float(np.linalg.norm(t1[:3, 3] - t0[:3, 3]))
+        ang = float((Rotation.from_matrix(t0[:3, :3]).inv() * Rotation.from_matrix(t1[:3, :3])).magnitude())
+        dur = max(0.05, 1.5 * max(dist / max(speed, 1e-3), ang / 1.0))
+        state = {"q": q0}
+
+        def q_at(s: float) -> npt.NDArray[np.float64] | None:
+            a = min_jerk(s)
+            m = np.eye(4)
+            m[:3, :3] = slerp(a).as_matrix()
+            m[:3, 3] = t0[:3, 3] + (t1[:3, 3] - t0[:3, 3]) * a
+            q = kinematics.inverse(m @ np.linalg.inv(self.cell.tool), state["q"], max_joint_step=0.5)
+            if q is not None:
+                state["q"] = q
+            return q
+
+        self._start(q_at, dur)
+
+    @requires_connection
+    def move_until_contact(self, velocity: npt.NDArray[np.float64], acceleration: float) -> None:
+        v = np.asarray(velocity, dtype=float)[:3]
+        speed = float(np.linalg.norm(v))
+        if speed <= 0:
+            raise DeviceError("move_until_contact: zero velocity")
+        q0 = self.cell.joint_states()
+        t0 = kinematics.forward(q0, self.cell.tool)
+        max_travel = 0.3
+        dur = max_travel / speed
+        state = {"q": q0}
+
+        def q_at(s: float) -> npt.NDArray[np.float64] | None:
+            m = t0.copy()
+            m[:3, 3] = t0[:3, 3] + v * dur * s
+            q = kinematics.inverse(m @ np.linalg.inv(self.cell.tool), state["q"], max_joint_step=0.5)
+            if q is not None:
+                state["q"] = q
+            return q
+
+        def touched() -> bool:
+            pos, rot = self.cell._cup_pose()
+            res = seal_test(self.cell.m, self.cell.d, pos, -rot[:, 2], self.cell.cfg.grasp.cup_radius_m)
+            return res.body >= 0 and float(np.dot(res.contact - pos, -rot[:, 2])) >= -0.001
+
+        self._start(q_at, dur, until=touched, fail_at_end=True)
+
+    def _start(self, q_at: Any, duration: float, until: Any = None, fail_at_end: bool = False) -> None:
+        self.stop()
+        self._cancel.clear()
+        self._status = "moving"
+        self._thread = threading.Thread(
+            target=self._run, args=(q_at, duration, until, fail_at_end), name="sim-arm-motion", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, q_at: Any, duration: float, until: Any, fail_at_end: bool) -> None:
+        """The motion thread: one tick sets the twin and the cup, then steps physics with the lock held."""
+        cell = self.cell
+        ticks = max(1, int(math.ceil(duration / TICK_S)))
+        steps = int(round(TICK_S / scene.TIMESTEP))
+        wall0 = time.monotonic()
+        for k in range(1, ticks + 1):
+            if self._cancel.is_set():
+                return
+            with cell.lock:
+                q = q_at(k / ticks)
+                if q is None:
+                    self._status = "failed"
+                    return
+                cell._set_twin(q)
+                cell._step(steps)
+                self._t += TICK_S
+                if until is not None and until():
+                    self._status = "done"
+                    return
+            if cell.time_scale > 0:
+                lag = wall0 + k * TICK_S / cell.time_scale - time.monotonic()
+                if lag > 0:
+                    time.sleep(lag)
+        self._status = "failed" if fail_at_end else "done"
+
+
+class SimGripper(VacuumGripper):
+    """The suction cup at the twin's TCP. `grip`/`release`: the executor's thread; `state`: any thread."""
+
+    def __init__(self, cell: SimCell) -> None:
+        self.cell = cell
+        self._connected = False
+        self._active = False
+        self._vacuum = False
+        self._lost = False
+        self.last_seal: SealResult | None = None
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    @requires_connection
+    def activate(self) -> None:
+        self._active = True
+
+    @requires_connection
+    def state(self) -> GripperState:
+        held = self.cell.holding
+        if held:
+            obj = "held"
+        elif self._vacuum and self._lost:
+            obj = "lost"
+        else:
+            obj = "none"
+        extra: dict[str, Any] = {"object_id": held, "break_reason": self.cell.last_break}
+        if self.last_seal is not None:
+            extra["seal"] = round(self.last_seal.score, 3)
+            extra["seal_reason"] = self.last_seal.reason
+        kpa = self.cell.cfg.gripper.vacuum_kpa if held else (2.0 if self._vacuum else 0.0)
+        return GripperState(self._active, self._vacuum, obj, kpa, 0, extra)  # type: ignore[arg-type]
+
+    @requires_connection
+    def grip(self) -> None:
+        if not self._active:
+            raise DeviceError("grip: the gripper is not activated")
+        cell = self.cell
+        with cell.lock:
+            self._vacuum = True
+            self._lost = False
+            mujoco.mj_forward(cell.m, cell.d)
+            pos, rot = cell._cup_pose()
+            res = seal_test(cell.m, cell.d, pos, -rot[:, 2], cell.cfg.grasp.cup_radius_m)
+            # The lip must touch the surface (within 3 mm) for the vacuum to build.
+            touching = float(np.dot(res.contact - pos, -rot[:, 2])) >= -0.003
+            self.last_seal = res
+            if res.sealed and touching:
+                cell._weld_on(res.body)
+
+    @requires_connection
+    def release(self) -> None:
+        cell = self.cell
+        with cell.lock:
+            self._vacuum = False
+            self._lost = False
+            cell._weld_off()
+            cell._settle(max_s=0.6, min_s=0.3)

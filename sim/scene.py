@@ -1,0 +1,233 @@
+"""The MuJoCo model of the cell as MJCF: table, bin, place trays, heap objects, suction cup, UR5e twin.
+
+World frame: z up, origin at the centre of the bin floor's inner surface, metres. Geom groups: 0 the
+environment and the objects (what the seal test's rays see), 2 the cup and the arm twin (drawn, never
+hit by the seal test's rays, colliding with nothing: the cup's contact is the analytic seal test).
+Objects not in the bin (not dropped yet, or removed) are parked far away with gravity compensation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.config import CellConfig
+from robot import kinematics
+from sim.objects import ObjectSpec, Part, ycb_hull
+
+TIMESTEP = 0.002
+"""Physics step, seconds."""
+WELD_SOLREF = "0.004 1"
+WELD_SOLIMP = "0.95 0.99 0.001"
+PARK_ORIGIN = np.array([30.0, 30.0, 0.0])
+"""Parked objects wait at PARK_ORIGIN + a 0.6 m grid offset, gravity-compensated."""
+IMAGE_WIDTH, IMAGE_HEIGHT = 640, 576
+
+
+@dataclass(frozen=True)
+class BinSpec:
+    """A bin: inner extents, wall thickness, colour, wall openings."""
+
+    name: str
+    inner: tuple[float, float, float]
+    """Inner length (x), width (y) and wall height (z), metres."""
+    wall: float
+    rgba: tuple[float, float, float, float]
+    openings: bool = False
+    """Walls made of horizontal slats with gaps (a shopping basket)."""
+
+
+BINS: dict[str, BinSpec] = {
+    "yellow": BinSpec("yellow", (0.58, 0.38, 0.20), 0.012, (0.93, 0.78, 0.10, 1.0)),
+    "basket": BinSpec("basket", (0.44, 0.30, 0.20), 0.006, (0.80, 0.12, 0.12, 1.0), openings=True),
+    "white": BinSpec("white", (0.34, 0.24, 0.14), 0.005, (0.92, 0.92, 0.90, 1.0)),
+}
+"""The paper's three bins: a large yellow bin, a shopping basket, a small white box."""
+
+
+def bin_spec(name: str) -> BinSpec:
+    """The bin called `name`. Raises ValueError naming the choices."""
+    if name not in BINS:
+        raise ValueError(f"unknown bin {name!r}: choose one of {', '.join(BINS)}")
+    return BINS[name]
+
+
+def park_position(i: int) -> np.ndarray:
+    """Where object i waits while not in the bin, (3,)."""
+    return PARK_ORIGIN + np.array([0.6 * (i % 8), 0.6 * (i // 8), 0.0])
+
+
+def _f(v: object) -> str:
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return " ".join(f"{float(x):.6g}" for x in v)
+    return f"{float(v):.6g}"  # type: ignore[arg-type]
+
+
+def _bin_xml(b: BinSpec) -> str:
+    lx, ly, h = b.inner
+    t = b.wall
+    rgba = _f(b.rgba)
+    out = [
+        f'<geom name="bin_floor" type="box" size="{_f((lx / 2 + t, ly / 2 + t, 0.005))}" '
+        f'pos="0 0 -0.005" rgba="{rgba}"/>'
+    ]
+    walls = [
+        ("x+", (lx / 2 + t / 2, 0.0), (t / 2, ly / 2 + t)),
+        ("x-", (-lx / 2 - t / 2, 0.0), (t / 2, ly / 2 + t)),
+        ("y+", (0.0, ly / 2 + t / 2), (lx / 2, t / 2)),
+        ("y-", (0.0, -ly / 2 - t / 2), (lx / 2, t / 2)),
+    ]
+    for name, (x, y), (sx, sy) in walls:
+        if not b.openings:
+            out.append(
+                f'<geom name="bin_wall_{name}" type="box" size="{_f((sx, sy, h / 2))}" '
+                f'pos="{_f((x, y, h / 2))}" '
+                f'rgba="{rgba}"/>'
+            )
+            continue
+        # A basket: a bottom band, then slats with 2.5 cm gaps, and a top rim.
+        z0, k = 0.0, 0
+        for band in (0.04, 0.02, 0.02, 0.02, 0.025):
+            out.append(
+                f'<geom name="bin_wall_{name}_{k}" type="box" size="{_f((sx, sy, band / 2))}" '
+                f'pos="{_f((x, y, z0 + band / 2))}" rgba="{rgba}"/>'
+            )
+            z0 += band + 0.025
+            k += 1
+        for side in (-1, 1):  # corner posts hold the slats
+            px, py = (x, side * (ly / 2 + t / 2)) if name[0] == "x" else (side * (lx / 2 - t / 2), y)
+            out.append(
+                f'<geom type="box" size="{_f((t / 2, t / 2, h / 2))}" '
+                f'pos="{_f((px, py, h / 2))}" rgba="{rgba}"/>'
+            )
+    return "\n".join(out)
+
+
+def _tray_xml(i: int, place: tuple[float, float, float]) -> str:
+    x, y = place[0], place[1]
+    rim = "0.55 0.55 0.6 1"
+    return "\n".join(
+        [
+            f'<geom name="tray{i}" type="box" size="0.08 0.08 0.004" pos="{_f((x, y, -0.006))}" '
+            'rgba="0.35 0.35 0.4 1"/>',
+            f'<geom type="box" size="0.08 0.004 0.02" pos="{_f((x, y + 0.08, 0.01))}" rgba="{rim}"/>',
+            f'<geom type="box" size="0.08 0.004 0.02" pos="{_f((x, y - 0.08, 0.01))}" rgba="{rim}"/>',
+            f'<geom type="box" size="0.004 0.08 0.02" pos="{_f((x + 0.08, y, 0.01))}" rgba="{rim}"/>',
+            f'<geom type="box" size="0.004 0.08 0.02" pos="{_f((x - 0.08, y, 0.01))}" rgba="{rim}"/>',
+        ]
+    )
+
+
+def _part_volume(p: Part) -> float:
+    if p.type == "box":
+        return 8 * p.size[0] * p.size[1] * p.size[2]
+    if p.type == "cylinder":
+        return math.pi * p.size[0] ** 2 * 2 * p.size[1]
+    if p.type == "sphere":
+        return 4 / 3 * math.pi * p.size[0] ** 3
+    if p.type == "capsule":
+        return math.pi * p.size[0] ** 2 * (2 * p.size[1] + 4 / 3 * p.size[0])
+    return 1.0
+
+
+def _object_xml(i: int, spec: ObjectSpec) -> str:
+    vols = [_part_volume(p) for p in spec.parts]
+    total = sum(vols)
+    geoms = []
+    for k, (p, v) in enumerate(zip(spec.parts, vols, strict=True)):
+        shape = f'mesh="{p.mesh}"' if p.type == "mesh" else f'size="{_f(p.size)}"'
+        geoms.append(
+            f'<geom name="obj{i}_{k}" type="{p.type}" {shape} pos="{_f(p.pos)}" quat="{_f(p.quat)}" '
+            f'mass="{spec.mass_kg * v / total:.6g}" rgba="{_f(spec.rgba)}" group="0"/>'
+        )
+    pos = _f(park_position(i))
+    joint = f'<freejoint name="obj{i}_joint"/>'
+    return f'<body name="obj{i}" pos="{pos}" gravcomp="1">{joint}{"".join(geoms)}</body>'
+
+
+def _twin_xml(base: tuple[float, float, float]) -> str:
+    """The UR5e twin: one mocap body per DH frame, capsules from the previous frame's origin."""
+    out = [
+        f'<body name="ur_base" mocap="true" pos="{_f(base)}">'
+        '<geom type="cylinder" size="0.065 0.045" pos="0 0 0.045" rgba="0.3 0.32 0.35 1" group="2" '
+        'contype="0" conaffinity="0"/></body>'
+    ]
+    for i in range(6):
+        ca, sa = math.cos(kinematics.ALPHA[i]), math.sin(kinematics.ALPHA[i])
+        a, d = kinematics.A[i], kinematics.D[i]
+        # Origin of frame i seen from frame i+1: Rx(-alpha) (-a, 0, -d).
+        prev = np.array([-a, -d * sa, -d * ca])
+        colour = "0.55 0.62 0.70 1" if i % 2 == 0 else "0.2 0.45 0.75 1"
+        geoms = [
+            '<geom type="cylinder" size="0.045 0.05" rgba="0.25 0.27 0.3 1" group="2" contype="0" '
+            'conaffinity="0"/>'
+        ]
+        if np.linalg.norm(prev) > 1e-6:
+            geoms.append(
+                f'<geom type="capsule" size="0.038" fromto="0 0 0 {_f(prev)}" rgba="{colour}" group="2" '
+                'contype="0" conaffinity="0"/>'
+            )
+        out.append(f'<body name="ur_link{i + 1}" mocap="true" pos="{_f(base)}">{"".join(geoms)}</body>')
+    return "\n".join(out)
+
+
+CAMERA_FOVY_DEG = 65.0
+"""Vertical field of view of the depth camera (Azure Kinect NFOV: about 75 x 65 degrees; square pixels here
+give 70.5 x 65)."""
+
+
+def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_height: float) -> str:
+    """The whole cell as MJCF text."""
+    b = bin_spec(bin_name)
+    r = cfg.grasp.cup_radius_m
+    tool = cfg.robot.tool_offset_m
+    assets = []
+    for name in sorted({s.ycb for s in heap if s.ycb}):
+        assets.append(f'<mesh name="ycb_{name}" vertex="{_f(ycb_hull(name).ravel())}"/>')
+    trays = "\n".join(_tray_xml(i, c.place) for i, c in enumerate(cfg.vocabulary.categories))
+    objects = "\n".join(_object_xml(i, s) for i, s in enumerate(heap))
+    first_obj = "obj0" if heap else "table_anchor"
+    return f"""
+<mujoco model="seg2grasp_cell">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="pyramidal" iterations="30"
+          ls_iterations="10"/>
+  <size memory="128M"/>
+  <statistic extent="2" center="0 0 0"/>
+  <visual>
+    <global offwidth="{IMAGE_WIDTH}" offheight="{IMAGE_HEIGHT}"/>
+    <quality shadowsize="0" offsamples="0"/>
+    <map znear="0.005" zfar="2.5"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.3 0.3 0.3" specular="0 0 0"/>
+  </visual>
+  <default>
+    <geom friction="0.7 0.01 0.001" solref="0.004 1" condim="3"/>
+  </default>
+  <asset>{"".join(assets)}</asset>
+  <worldbody>
+    <light name="key" directional="true" pos="0.3 0.2 2" dir="-0.15 -0.1 -1" diffuse="0.6 0.6 0.6"
+           castshadow="false"/>
+    <geom name="table" type="box" size="1.0 1.0 0.02" pos="0 -0.3 -0.03" rgba="0.45 0.42 0.38 1"/>
+    {_bin_xml(b)}
+    {trays}
+    <camera name="rgbd" pos="0 0 {camera_height:.6g}" xyaxes="1 0 0 0 1 0" fovy="{CAMERA_FOVY_DEG}"/>
+    <body name="table_anchor" pos="0 0 -0.5"/>
+    {objects}
+    <body name="cup" mocap="true" pos="0 0 0.6" quat="0 1 0 0">
+      <geom name="cup_lip" type="cylinder" size="{r:.6g} 0.006" pos="0 0 -0.006" rgba="0.15 0.15 0.15 1"
+            group="2"
+            contype="0" conaffinity="0"/>
+      <geom name="cup_tube" type="cylinder" size="0.012 {(tool - 0.012) / 2:.6g}"
+            pos="0 0 {-(tool + 0.012) / 2:.6g}"
+            rgba="0.6 0.6 0.62 1" group="2" contype="0" conaffinity="0"/>
+    </body>
+    {_twin_xml(cfg.robot.base_in_world)}
+  </worldbody>
+  <equality>
+    <weld name="suction" body1="cup" body2="{first_obj}" active="false" solref="{WELD_SOLREF}"
+          solimp="{WELD_SOLIMP}"/>
+  </equality>
+</mujoco>
+"""
