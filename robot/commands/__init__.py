@@ -1,0 +1,1 @@
+"""Command-line subcommands of the robot layer (see `app.cli.COMMANDS`)."""

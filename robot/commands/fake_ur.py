@@ -1,0 +1,103 @@
+"""`seg2grasp fake-ur`: serve a protocol-level UR5e controller emulator for the real ur_rtde client.
+
+Examples:
+
+    seg2grasp fake-ur --host 127.0.0.2
+    seg2grasp fake-ur --host 127.0.0.3 --speed 5 --object 0.45,-0.10,0.05,0.02 --object -0.40,0.20,0.03
+    printf 'state\\n' | nc -q1 127.0.0.2 29998      # query it through the control channel
+
+It prints one line when every port listens (`fake-ur ready on HOST ...`) and runs until interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import math
+import signal
+import sys
+import threading
+
+from pipeline.errors import UserError
+
+
+def _object(text: str) -> tuple[float, float, float, float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (3, 4) or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected x,y,z[,radius] in metres, got {text!r}")
+    if len(values) == 3:
+        values.append(0.02)
+    if values[3] <= 0:
+        raise argparse.ArgumentTypeError(f"the radius must be positive, got {values[3]:g}")
+    return values[0], values[1], values[2], values[3]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--host", default="127.0.0.2", help="loopback address to serve on (default 127.0.0.2)"
+    )
+    parser.add_argument("--speed", type=float, default=1.0, help="time factor K: motions run K times faster")
+    parser.add_argument("--control-port", type=int, default=29998, help="fault-injection channel port")
+    parser.add_argument(
+        "--object",
+        type=_object,
+        action="append",
+        default=[],
+        metavar="X,Y,Z[,R]",
+        help="a part the cup can grip: top-surface centre in the robot base frame and radius (m); repeatable",
+    )
+    parser.add_argument(
+        "--safety-plane-z",
+        type=float,
+        default=-0.05,
+        help="base-frame z below which the tool protective-stops",
+    )
+    parser.add_argument(
+        "--grip-tolerance", type=float, default=0.005, help="cup-to-surface distance for a grip (m)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from robot.fake_ur import FakeUR, FakeURConfig
+
+    try:
+        if not ipaddress.ip_address(args.host).is_loopback:
+            raise UserError(f"--host must be a loopback address (127.x.y.z), got {args.host}")
+    except ValueError as e:
+        raise UserError(f"--host is not an IP address: {args.host}") from e
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise UserError(f"--speed must be positive, got {args.speed}")
+    if not 1 <= args.control_port <= 65535:
+        raise UserError(f"--control-port must be a TCP port, got {args.control_port}")
+    config = FakeURConfig(
+        host=args.host,
+        speed=args.speed,
+        control_port=args.control_port,
+        objects=list(args.object),
+        safety_plane_z=args.safety_plane_z,
+        grip_tolerance_m=args.grip_tolerance,
+    )
+    ur = FakeUR(config)
+    try:
+        ur.start()
+    except OSError as e:
+        raise UserError(str(e)) from e
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    print(
+        f"fake-ur ready on {args.host} (dashboard 29999, script 30001-30003, rtde 30004, robotiq 63352, "
+        f"control {args.control_port}; speed x{args.speed:g})",
+        flush=True,
+    )
+    try:
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        ur.close()
+    sys.stdout.flush()
+    return 0
