@@ -13,3 +13,9 @@ class FrameError(UserError):
 
 class ConfigError(UserError):
     """A cell configuration file with an unknown key, a wrong type or a value out of range."""
+
+
+def one_line(e: BaseException, limit: int = 240) -> str:
+    """An exception's message as one line of at most `limit` characters, for a UserError's message."""
+    text = " ".join(str(e).split()) or type(e).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -42,7 +42,7 @@ import numpy.typing as npt
 from pipeline.classify import Label
 from pipeline.classify.exemplar import ExemplarClassifier, labels_from_probabilities
 from pipeline.config import Category, ClassificationConfig
-from pipeline.errors import UserError
+from pipeline.errors import UserError, one_line
 from pipeline.frame import Frame
 
 DEFAULT_PROMPT = "a photo of a {}."
@@ -86,12 +86,6 @@ def mask_clip_input(
     region[m] = src[m]
     interp = cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
     return cv2.resize(crop, (size, size), interpolation=interp)
-
-
-def one_line(e: BaseException, limit: int = 240) -> str:
-    """An exception's message as one line of at most `limit` characters (for a UserError)."""
-    text = " ".join(str(e).split()) or type(e).__name__
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ClipClassifier:

@@ -6,6 +6,7 @@ Backends: `geometric` (weight-free, depth only; `pipeline.segment.geometric`) an
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -33,11 +34,13 @@ class Segmenter(Protocol):
 
 
 def make_segmenter(cfg: CellConfig) -> Segmenter:
-    """The segmenter named by `cfg.segmentation.backend`."""
+    """The segmenter named by `cfg.segmentation.backend`; a relative checkpoint path resolves against the
+    configuration file's directory (the current directory for the built-in defaults)."""
     if cfg.segmentation.backend == "mask2former":
         from pipeline.segment.mask2former import Mask2FormerSegmenter
 
-        return Mask2FormerSegmenter(cfg.segmentation)
+        base_dir = Path(cfg.source).parent if cfg.source else None
+        return Mask2FormerSegmenter(cfg.segmentation, base_dir=base_dir)
     from pipeline.segment.geometric import GeometricSegmenter
 
     return GeometricSegmenter(cfg.segmentation)

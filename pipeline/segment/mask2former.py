@@ -1,0 +1,159 @@
+"""Class-agnostic Mask2Former on the fused input of Eq. 1 (paper: Mask Proposal).
+
+The paper trains Mask2Former (100 queries) on UOAIS-SIM to propose class-agnostic object masks from the
+fused image I (depth-weighted colour). This backend runs any saved `Mask2FormerForUniversalSegmentation`
+from a local directory (`segmentation.mask2former_checkpoint`, as written by `save_pretrained`:
+`config.json` and `model.safetensors`, optionally `preprocessor_config.json`):
+
+1. Input: I in [0, 1] is scaled to 0-255 uint8 and given to the image processor saved beside the model;
+   without one, a `Mask2FormerImageProcessor` that keeps the native resolution (no resize), rescales by
+   1/255, normalises with the ImageNet mean and std and pads to a multiple of 32.
+2. Class-agnostic scores: for each query, p_object = 1 - p("no object") (every other class counts as an
+   object), times the mask quality (the mean sigmoid over the pixels its mask claims, as in Mask2Former's
+   instance post-processing). Queries scoring below `mask2former_score_threshold` are dropped.
+3. Masks: mask logits are upsampled to the padded input, cropped to the image, resized to the frame and
+   thresholded at sigmoid 0.5; a pixel claimed by several masks goes to the best-scoring one; masks are
+   restricted to the workspace, those under `min_area_px` are dropped, and ids 1..N follow the score
+   (1 = best).
+
+Weights are never downloaded (`local_files_only`). The model is loaded once, in the constructor, so a bad
+directory fails at start-up with one `UserError` line naming the path.
+
+Thread ownership: `segment` is called by the pipeline's thread (one call at a time per instance).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.config import SegmentationConfig
+from pipeline.errors import UserError, one_line
+from pipeline.frame import Frame
+
+
+class Mask2FormerSegmenter:
+    """The `mask2former` backend of `pipeline.segment.Segmenter`."""
+
+    def __init__(self, cfg: SegmentationConfig, base_dir: Path | None = None) -> None:
+        import torch
+        from transformers import Mask2FormerForUniversalSegmentation, Mask2FormerImageProcessor
+        from transformers.utils import logging as hf_logging
+
+        self._torch = torch
+        self.cfg = cfg
+        if not cfg.mask2former_checkpoint:
+            raise UserError(
+                "segmentation.mask2former_checkpoint is not set: the mask2former backend needs a local "
+                "directory with a saved Mask2FormerForUniversalSegmentation"
+            )
+        path = Path(cfg.mask2former_checkpoint).expanduser()
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        self.path = path
+        if not path.is_dir():
+            raise UserError(f"segmentation.mask2former_checkpoint: directory not found: {path}")
+        if not (path / "config.json").is_file():
+            raise UserError(
+                f"segmentation.mask2former_checkpoint: {path} has no config.json (not a save_pretrained dir)"
+            )
+        hf_logging.disable_progress_bar()  # no per-load progress bars in the operator's log
+        try:
+            model = Mask2FormerForUniversalSegmentation.from_pretrained(path, local_files_only=True)
+        except Exception as e:  # missing weights, wrong model type, corrupt file: one line for a person
+            raise UserError(
+                f"segmentation.mask2former_checkpoint: {path} does not load as Mask2Former: {one_line(e)}"
+            ) from None
+        self.device = torch.device(cfg.device)
+        self.model = model.to(self.device).eval()
+        if (path / "preprocessor_config.json").is_file():
+            try:
+                self.processor = Mask2FormerImageProcessor.from_pretrained(path, local_files_only=True)
+            except Exception as e:
+                raise UserError(
+                    f"segmentation.mask2former_checkpoint: {path / 'preprocessor_config.json'} is not a "
+                    f"Mask2Former image processor: {one_line(e)}"
+                ) from None
+        else:
+            self.processor = Mask2FormerImageProcessor(
+                do_resize=False, size_divisor=32, do_reduce_labels=False
+            )
+
+    @property
+    def num_queries(self) -> int:
+        return int(self.model.config.num_queries)
+
+    def query_scores_and_masks(
+        self, fused: npt.NDArray[np.float32]
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
+        """Run the network on the fused image (H, W, 3) in [0, 1].
+
+        Returns the class-agnostic score of every query, (Q,); the queries scoring at least the threshold,
+        (M,); and their mask logits at the frame's resolution, (M, H, W).
+        """
+        torch = self._torch
+        h, w = fused.shape[:2]
+        image = np.clip(np.round(fused * 255.0), 0, 255).astype(np.uint8)
+        inputs = self.processor(images=image, return_tensors="pt", input_data_format="channels_last")
+        pixel_values = inputs["pixel_values"].to(self.device)
+        pixel_mask = inputs.get("pixel_mask")
+        hp, wp = pixel_values.shape[-2:]
+        if pixel_mask is not None:
+            hr = int(pixel_mask[0].any(dim=1).sum())
+            wr = int(pixel_mask[0].any(dim=0).sum())
+            pixel_mask = pixel_mask.to(self.device)
+        else:
+            hr, wr = hp, wp
+        with torch.inference_mode():
+            out = self.model(pixel_values=pixel_values, pixel_mask=pixel_mask)
+            cls = out.class_queries_logits[0].float()  # (Q, C + 1), the last class is "no object"
+            low = out.masks_queries_logits[0].float()  # (Q, hp / 4, wp / 4)
+            p_object = 1.0 - cls.softmax(dim=-1)[:, -1]
+            # mask quality at the network's resolution, over the un-padded part of the image
+            lh = max(1, round(low.shape[-2] * hr / hp))
+            lw = max(1, round(low.shape[-1] * wr / wp))
+            prob = low[:, :lh, :lw].sigmoid()
+            claimed = prob > 0.5
+            quality = (prob * claimed).flatten(1).sum(1) / claimed.flatten(1).sum(1).clamp_min(1)
+            scores = p_object * quality
+            keep = torch.nonzero(scores >= self.cfg.mask2former_score_threshold).flatten()
+            if keep.numel():
+                up = torch.nn.functional.interpolate(
+                    low[keep][None], size=(hp, wp), mode="bilinear", align_corners=False
+                )[:, :, :hr, :wr]
+                up = torch.nn.functional.interpolate(up, size=(h, w), mode="bilinear", align_corners=False)[0]
+            else:
+                up = torch.zeros((0, h, w))
+        return scores.cpu().numpy(), keep.cpu().numpy(), up.cpu().numpy()
+
+    def segment(
+        self,
+        frame: Frame,
+        fused: npt.NDArray[np.float32],
+        valid: npt.NDArray[np.bool_],
+        workspace: npt.NDArray[np.bool_],
+    ) -> npt.NDArray[np.uint16]:
+        """Instance ids, (H, W) uint16, 0 = background, 1..N by descending score, inside `workspace`.
+
+        `fused` is Eq. 1's I, (H, W, 3) float32 in [0, 1]; `valid` and `workspace` are (H, W) bool.
+        """
+        h, w = fused.shape[:2]
+        if fused.shape != (h, w, 3) or workspace.shape != (h, w):
+            raise UserError(f"mask2former: fused input {fused.shape} and workspace {workspace.shape} differ")
+        scores, kept, logits = self.query_scores_and_masks(fused)
+        ids = np.zeros((h, w), np.uint16)
+        if kept.size == 0:
+            return ids
+        order = np.argsort(-scores[kept], kind="stable")
+        masks = logits[order] > 0.0  # (M, H, W), sigmoid > 0.5, best score first
+        claimed = masks.any(axis=0) & workspace
+        # a pixel goes to the best-scoring mask claiming it: masks are in descending score order
+        owner = np.argmax(masks, axis=0)
+        areas = np.bincount(owner[claimed], minlength=order.size)
+        survivors = np.flatnonzero(areas >= self.cfg.min_area_px)
+        new_id = np.zeros(order.size, np.uint16)
+        new_id[survivors] = np.arange(1, survivors.size + 1, dtype=np.uint16)
+        ids[claimed] = new_id[owner[claimed]]
+        return ids
