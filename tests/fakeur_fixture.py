@@ -2,7 +2,7 @@
 
 Use the `fake_ur` fixture from `tests/conftest.py`, or this module directly:
 
-    from tests.fakeur_fixture import FakeURProcess, start_fake_ur
+    from fakeur_fixture import FakeURProcess, start_fake_ur
 
     with start_fake_ur(speed=10.0, objects=[(0.45, -0.1, 0.05, 0.02)]) as ur:
         rtde_receive.RTDEReceiveInterface(ur.host)
