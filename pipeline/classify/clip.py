@@ -159,13 +159,16 @@ class ClipClassifier:
             cats = list(self._categories)
             key = tuple((c.name, *prompts_for(c)) for c in cats)
             if self._text is None or self._text[0] != key:
-                rows = []
-                with torch.inference_mode():
-                    for c in cats:
-                        tokens = self.tokenizer(prompts_for(c)).to(self.device)
-                        f = self.model.encode_text(tokens, normalize=True).float().mean(dim=0)
-                        rows.append(f / f.norm().clamp_min(1e-12))
-                emb = torch.stack(rows) if rows else torch.zeros((0, 1))
+                texts = [prompts_for(c) for c in cats]
+                emb = torch.zeros((0, 1))
+                if cats:
+                    # every prompt of every category in one text-tower batch, then a mean per category
+                    owner = torch.tensor([k for k, t in enumerate(texts) for _ in t], device=self.device)
+                    with torch.inference_mode():
+                        tokens = self.tokenizer([p for t in texts for p in t]).to(self.device)
+                        f = self.model.encode_text(tokens, normalize=True).float()
+                        sums = torch.zeros((len(cats), f.shape[1]), device=f.device).index_add_(0, owner, f)
+                        emb = sums / sums.norm(dim=1, keepdim=True).clamp_min(1e-12)
                 self._text = (key, emb)
                 self.text_encodings += 1
             emb = self._text[1]
