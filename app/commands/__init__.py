@@ -1,0 +1,1 @@
+"""The dashboard's subcommands: `serve`, `replay`, `rerun` (see docs/dashboard.md)."""

@@ -1,0 +1,439 @@
+"""The viser 3D scene of the dashboard, drawn from the controller's `Snapshot`s.
+
+What is drawn (scene node names in brackets):
+- the latest frame's point cloud [/cloud], voxel-downsampled to `app.cloud_voxel_m`, float16 positions and
+  uint8 colours, re-sent only when the frame or the colour mode changes; colours by image, by instance
+  (every mask gets its colour) or by one score term S_theta / S_d / S_g of the nearest candidate;
+- the workspace box [/workspace] and the camera frustum [/camera];
+- every object's suction candidates as one batched mesh coloured by FinalScore (Eq. 2) [/candidates/valid]
+  and the rejected ones coloured by reason [/candidates/rejected];
+- the target's chosen point SP_opt with its normal arrow NV_opt and the cup's disc [/chosen/*];
+- a label above each object with its confidence; the target marked; `unknown` shown as such [/labels/*];
+- the UR5e twin from the live joint states [/robot] and the planned path of the offered pick [/plan].
+
+Clicks come back as rays (point clouds cannot be clicked): `pick_object(ray)` finds the first cloud point
+near the ray and the mask it belongs to, and `describe(...)` says what is there (score and its three terms
+w_theta*S_theta, w_d*S_d, w_g*S_g, or the reason a candidate or object was rejected).
+
+Threads: `render` runs on the controller thread; `set_color_mode` on viser's thread pool (a GUI callback);
+`update_twin` on the twin thread. A lock serialises them; viser handles may be updated from any thread and
+`server.atomic()` sends one render's messages in one websocket frame.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import viser
+
+from pipeline.config import CellConfig
+from pipeline.result import REASONS, ObjectResult, PipelineResult
+from robot import kinematics
+
+ColorMode = Literal["image", "instance", "S_theta", "S_d", "S_g"]
+COLOR_MODES: tuple[ColorMode, ...] = ("image", "instance", "S_theta", "S_d", "S_g")
+REASON_COLORS = {
+    "too_steep": (140, 140, 140),
+    "cup_off_surface": (230, 120, 40),
+    "near_wall": (200, 40, 200),
+    "outside_workspace": (120, 60, 20),
+}
+MAX_CANDIDATES = 4000
+"""At most this many valid and this many rejected candidates are drawn (evenly subsampled)."""
+
+
+def instance_colors(n: int) -> npt.NDArray[np.uint8]:
+    """n distinct colours, (n, 3) uint8 (golden-ratio hues)."""
+    h = (np.arange(n) * 0.618034) % 1.0
+    hsv = np.stack([h * 179, np.full(n, 200), np.full(n, 230)], -1).astype(np.uint8)[None]
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0]
+
+
+def score_colors(s: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
+    """A blue (low) to yellow (high) ramp for values in [0, 1], (N,) -> (N, 3) uint8."""
+    s = np.clip(np.nan_to_num(np.asarray(s, np.float64)), 0.0, 1.0)[:, None]
+    lo = np.array([40, 40, 160.0])
+    mid = np.array([30, 180, 120.0])
+    hi = np.array([250, 230, 30.0])
+    out = np.where(s < 0.5, lo + (mid - lo) * (s / 0.5), mid + (hi - mid) * ((s - 0.5) / 0.5))
+    return out.astype(np.uint8)
+
+
+@dataclass
+class Cloud:
+    """The downsampled cloud last sent: positions (N, 3) float32 world, pixels (N, 2) int (row, col)."""
+
+    points: npt.NDArray[np.float32]
+    pixels: npt.NDArray[np.int32]
+
+
+def voxel_downsample(
+    points: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], voxel: float, stride: int = 2
+) -> Cloud:
+    """One point per occupied voxel of an organised cloud (H, W, 3), keeping its pixel; stride subsamples
+    the pixel grid first (cheaper than voxelising every pixel)."""
+    h, w = valid.shape
+    rows, cols = np.nonzero(valid[::stride, ::stride])
+    rows = rows * stride
+    cols = cols * stride
+    p = points[rows, cols]
+    keys = np.floor(p / voxel).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return Cloud(p[first].astype(np.float32), np.stack([rows[first], cols[first]], -1).astype(np.int32))
+
+
+def _octahedron(r: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32]]:
+    v = np.array([[r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0], [0, 0, r], [0, 0, -r]], np.float32)
+    f = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]], np.int32
+    )
+    return v, f
+
+
+def _disc(
+    center: npt.NDArray, normal: npt.NDArray, radius: float, n: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
+    """A flat disc mesh (vertices (n+1, 3), faces (n, 3)) at `center` facing `normal`."""
+    nz = normal / (np.linalg.norm(normal) + 1e-12)
+    a = np.array([1.0, 0, 0]) if abs(nz[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(nz, a)
+    u /= np.linalg.norm(u)
+    v = np.cross(nz, u)
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = center + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v) + 0.001 * nz
+    verts = np.vstack([center + 0.001 * nz, ring]).astype(np.float32)
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)], np.int32)
+    return verts, faces
+
+
+def _box_edges(lo: npt.ArrayLike, hi: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    edges = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
+    return np.array([[c[a], c[b]] for a, b in edges], np.float32)
+
+
+def _wxyz_from_matrix(r: npt.NDArray) -> tuple[float, float, float, float]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(r).as_quat()
+    return (float(w), float(x), float(y), float(z))
+
+
+class Scene:
+    """Draws snapshots into a viser server's shared scene (see the module docstring for threads)."""
+
+    def __init__(self, server: viser.ViserServer, cfg: CellConfig) -> None:
+        self.server = server
+        self.cfg = cfg
+        self.color_mode: ColorMode = "image"
+        self.cloud: Cloud | None = None
+        self.cloud_labels: npt.NDArray[np.int32] | None = None
+        """Mask id of each cloud point (0 = background), (N,)."""
+        self.cloud_bytes = 0
+        """Bytes of the last point-cloud update (positions float16 + colours uint8)."""
+        self.cloud_key: tuple[int, str] | None = None
+        self.snapshot: Any = None
+        self.last_render_ms = 0.0
+        self._lock = threading.RLock()
+        self._handles: dict[str, Any] = {}
+        self._mesh_v, self._mesh_f = _octahedron(0.003)
+        ws = cfg.workspace
+        server.scene.set_up_direction("+z")
+        server.scene.add_line_segments(
+            "/workspace", _box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
+        )
+        server.scene.add_grid("/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001))
+        self.robot_handle: Any = None
+        self.base = np.asarray(cfg.robot.base_in_world, float)
+
+    # controller thread
+
+    def render(self, snap: Any) -> None:
+        """Redraw what `snap.changed` says changed; the cloud only when the frame or colour mode changed."""
+        t0 = time.perf_counter()
+        with self._lock, self.server.atomic():
+            self.snapshot = snap
+            if snap.frame is not None and snap.result is not None:
+                if self.cloud_key != (snap.frame_id, self.color_mode):
+                    self._draw_cloud(snap)
+                if snap.changed == "frame":
+                    self._draw_camera(snap)
+                if snap.changed in ("frame", "rerank"):
+                    self._draw_candidates(snap)
+                self._draw_choice(snap)
+                self._draw_labels(snap)
+                self._draw_plan(snap)
+        self.server.flush()
+        self.last_render_ms = (time.perf_counter() - t0) * 1e3
+
+    def _draw_cloud(self, snap: Any) -> None:
+        frame, result = snap.frame, snap.result
+        pts = result.points if result.points is not None else frame.points_world()
+        self.cloud = voxel_downsample(pts, frame.valid, self.cfg.app.cloud_voxel_m)
+        r, c = self.cloud.pixels[:, 0], self.cloud.pixels[:, 1]
+        ids = np.zeros(frame.shape, np.int32)
+        for o in result.objects:
+            ids[o.mask] = o.id
+        self.cloud_labels = ids[r, c]
+        colors = self._colors(frame, result, ids, r, c)
+        p16 = self.cloud.points.astype(np.float16)
+        self.server.scene.add_point_cloud(
+            "/cloud", p16, colors, point_size=self.cfg.app.cloud_voxel_m * 1.2, point_shape="square"
+        )
+        self.cloud_bytes = p16.nbytes + colors.nbytes
+        self.cloud_key = (snap.frame_id, self.color_mode)
+
+    def _colors(
+        self, frame: Any, result: PipelineResult, ids: np.ndarray, r: np.ndarray, c: np.ndarray
+    ) -> npt.NDArray[np.uint8]:
+        mode = self.color_mode
+        if mode == "image":
+            return np.ascontiguousarray(frame.color[r, c])
+        if mode == "instance":
+            lab = ids[r, c]
+            pal = instance_colors(int(ids.max()) + 1)
+            out = (frame.color[r, c] // 3).astype(np.uint8)
+            m = lab > 0
+            out[m] = pal[lab[m]]
+            return out
+        term = COLOR_MODES.index(mode) - 2
+        stride = max(1, self.cfg.grasp.candidate_stride_px)
+        h, w = frame.shape
+        grid = np.full((h // stride + 2, w // stride + 2), np.nan, np.float32)
+        for o in result.objects:
+            cand = o.candidates
+            if len(cand):
+                grid[
+                    np.round(cand.pixels[:, 0] / stride).astype(int),
+                    np.round(cand.pixels[:, 1] / stride).astype(int),
+                ] = np.where(cand.reason == 0, cand.terms[:, term], np.nan)
+        vals = grid[np.round(r / stride).astype(int), np.round(c / stride).astype(int)]
+        out = score_colors(vals)
+        out[np.isnan(vals)] = (90, 90, 90)
+        return out
+
+    def _draw_camera(self, snap: Any) -> None:
+        frame = snap.frame
+        if frame.T_world_camera is None:
+            return
+        k = frame.intrinsics
+        fov = 2 * np.arctan2(k.height / 2, k.fy)
+        t = frame.T_world_camera
+        self.server.scene.add_camera_frustum(
+            "/camera",
+            fov=float(fov),
+            aspect=k.width / k.height,
+            scale=0.1,
+            thickness=0.002,
+            color=(30, 30, 200),
+            wxyz=_wxyz_from_matrix(t[:3, :3]),
+            position=tuple(float(x) for x in t[:3, 3]),
+        )
+
+    def _draw_candidates(self, snap: Any) -> None:
+        w = snap.weights
+        valid_p, valid_s, rej_p, rej_c = [], [], [], []
+        for o in snap.result.objects:
+            cand = o.candidates
+            if not len(cand):
+                continue
+            ok = cand.reason == 0
+            valid_p.append(cand.points[ok])
+            valid_s.append(cand.terms[ok].astype(np.float64) @ w.as_array())
+            rej_p.append(cand.points[~ok])
+            rej_c.append(cand.reason[~ok])
+        self._batched("/candidates/valid", valid_p, lambda s: score_colors(s), valid_s)
+        self._batched(
+            "/candidates/rejected",
+            rej_p,
+            lambda codes: np.array([REASON_COLORS[REASONS[int(x)]] for x in codes], np.uint8).reshape(-1, 3),
+            rej_c,
+        )
+
+    def _batched(self, name: str, pts: list, color_fn: Any, vals: list) -> None:
+        if not pts or sum(len(p) for p in pts) == 0:
+            self._hide(name)
+            return
+        p = np.concatenate(pts).astype(np.float32)
+        v = np.concatenate(vals)
+        if len(p) > MAX_CANDIDATES:
+            keep = np.linspace(0, len(p) - 1, MAX_CANDIDATES).astype(int)
+            p, v = p[keep], v[keep]
+        n = len(p)
+        self._handles[name] = self.server.scene.add_batched_meshes_simple(
+            name,
+            self._mesh_v,
+            self._mesh_f,
+            batched_wxyzs=np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, 1)),
+            batched_positions=p,
+            batched_colors=color_fn(v),
+            cast_shadow=False,
+            receive_shadow=False,
+            lod="off",
+        )
+
+    def _draw_choice(self, snap: Any) -> None:
+        target = snap.result.object(snap.target) if snap.target is not None else None
+        if target is None or target.best is None:
+            for n in ("/chosen/point", "/chosen/normal", "/chosen/cup"):
+                self._hide(n)
+            return
+        p = target.candidates.points[target.best].astype(np.float64)
+        nrm = target.candidates.normals[target.best].astype(np.float64)
+        h = self._handles
+        h["/chosen/point"] = self.server.scene.add_icosphere(
+            "/chosen/point", radius=0.005, color=(255, 30, 30), position=tuple(p)
+        )
+        h["/chosen/normal"] = self.server.scene.add_arrows(
+            "/chosen/normal",
+            np.array([[p, p + 0.06 * nrm]], np.float32),
+            (255, 30, 30),
+            shaft_radius=0.002,
+            head_radius=0.005,
+            head_length=0.012,
+        )
+        v, f = _disc(p, nrm, snap.grasp.cup_radius_m)
+        h["/chosen/cup"] = self.server.scene.add_mesh_simple(
+            "/chosen/cup", v, f, color=(255, 120, 120), opacity=0.6, side="double"
+        )
+
+    def _draw_labels(self, snap: Any) -> None:
+        for o in snap.result.objects:
+            text = object_label(o, o.id == snap.target, o.id in snap.skipped)
+            self._handles[f"/labels/{o.id}"] = self.server.scene.add_label(
+                f"/labels/{o.id}", text, position=tuple(float(x) for x in o.centroid + np.array([0, 0, 0.03]))
+            )
+        # Labels of objects from an earlier frame are removed.
+        keep = {f"/labels/{o.id}" for o in snap.result.objects}
+        for name in [n for n in self._handles if n.startswith("/labels/") and n not in keep]:
+            self._hide(name)
+
+    def _draw_plan(self, snap: Any) -> None:
+        plan = snap.plan
+        if plan is None or not getattr(plan, "waypoints", None):
+            self._hide("/plan")
+            return
+        pts = np.array([np.asarray(wp.pose[:3], float) + self.base for wp in plan.waypoints])
+        segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+        self._handles["/plan"] = self.server.scene.add_line_segments(
+            "/plan", segs, (255, 150, 0), thickness=0.004
+        )
+
+    def _hide(self, name: str) -> None:
+        handle = self._handles.pop(name, None)
+        if handle is not None:
+            handle.remove()
+
+    # twin thread
+
+    def update_twin(self, q: npt.ArrayLike) -> None:
+        """Draw the UR5e twin at joint angles q (6,): the links as thick segments between joint frames."""
+        frames = kinematics.link_frames(np.asarray(q, float))
+        origins = np.array([self.base] + [self.base + f[:3, 3] for f in frames])
+        segs = np.stack([origins[:-1], origins[1:]], axis=1).astype(np.float32)
+        with self._lock:
+            if self.robot_handle is None:
+                self.robot_handle = self.server.scene.add_line_segments(
+                    "/robot", segs, (70, 110, 200), thickness=0.03
+                )
+            else:
+                self.robot_handle.points = segs
+
+    # viser thread pool
+
+    def set_color_mode(self, mode: str) -> None:
+        """Switch the cloud's colouring (a view setting, not cell state) and re-send the cloud."""
+        if mode not in COLOR_MODES:
+            raise ValueError(f"colour mode must be one of {', '.join(COLOR_MODES)}")
+        with self._lock:
+            self.color_mode = mode  # type: ignore[assignment]
+            if self.snapshot is not None and self.snapshot.frame is not None:
+                with self.server.atomic():
+                    self._draw_cloud(self.snapshot)
+
+    def pick_object(
+        self, ray_origin: npt.ArrayLike, ray_direction: npt.ArrayLike, radius: float = 0.008
+    ) -> tuple[int, npt.NDArray[np.float64]] | None:
+        """The mask id and world point of the first cloud point within `radius` of a click ray, or None
+        (id 0 = background). Any thread."""
+        with self._lock:
+            cloud, labels = self.cloud, self.cloud_labels
+        if cloud is None or labels is None or not len(cloud.points):
+            return None
+        o = np.asarray(ray_origin, float)
+        d = np.asarray(ray_direction, float)
+        d = d / (np.linalg.norm(d) + 1e-12)
+        rel = cloud.points.astype(np.float64) - o
+        t = rel @ d
+        dist = np.linalg.norm(rel - t[:, None] * d, axis=1)
+        near = np.nonzero((dist < radius) & (t > 0))[0]
+        if not len(near):
+            return None
+        i = near[np.argmin(t[near])]
+        return int(labels[i]), cloud.points[i].astype(np.float64)
+
+
+def object_label(o: ObjectResult, is_target: bool, skipped: bool = False) -> str:
+    """The text above an object: label and confidence, target / skipped / rejected marks."""
+    text = f"{o.id}: {o.label} {o.label_confidence:.2f}"
+    if is_target:
+        text = "TARGET " + text
+    if skipped:
+        text += " (skipped)"
+    if o.best is None:
+        text += " - not pickable"
+    return text
+
+
+def describe(result: PipelineResult, weights: Any, object_id: int, point: npt.ArrayLike | None) -> str:
+    """Markdown saying what is at a clicked object/point: the nearest candidate's score and its three
+    weighted terms, or why that candidate or the object was rejected."""
+    o = result.object(object_id)
+    if o is None:
+        return "Background (no object)."
+    lines = [f"**Object {o.id}**: {o.label} ({o.label_confidence:.2f})"]
+    if o.top_k:
+        lines.append("top-k: " + ", ".join(f"{n} {p:.2f}" for n, p in o.top_k))
+    if o.rejected:
+        lines.append(f"Not pickable: {o.rejected}")
+    cand = o.candidates
+    if len(cand) and point is not None:
+        i = int(np.argmin(np.linalg.norm(cand.points - np.asarray(point, np.float32), axis=1)))
+        reason = REASONS[int(cand.reason[i])]
+        t = cand.terms[i].astype(float)
+        wv = weights.as_array()
+        if reason:
+            lines.append(f"Nearest candidate #{i}: rejected, **{reason}**")
+        else:
+            lines.append(
+                f"Nearest candidate #{i}: score {float(t @ wv):.3f} = w_theta*S_theta {wv[0] * t[0]:.3f}"
+                f" + w_d*S_d {wv[1] * t[1]:.3f} + w_g*S_g {wv[2] * t[2]:.3f}"
+            )
+    if o.best is not None:
+        lines.append(f"Best: {o.suction_json(weights)['score']:.3f}")
+    return "  \n".join(lines)
+
+
+def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:
+    """The colour image with every mask tinted (target outlined), downscaled to `width`, (h, w, 3) uint8."""
+    img = frame.color.astype(np.float32)
+    pal = instance_colors(max([o.id for o in result.objects], default=0) + 1).astype(np.float32)
+    for o in result.objects:
+        img[o.mask] = 0.55 * img[o.mask] + 0.45 * pal[o.id]
+    out = img.astype(np.uint8)
+    t = result.object(target) if target is not None else None
+    if t is not None:
+        cnts, _ = cv2.findContours(t.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(out, cnts, -1, (255, 0, 0), 3)
+    h, w = out.shape[:2]
+    return cv2.resize(out, (width, int(h * width / w)), interpolation=cv2.INTER_AREA)

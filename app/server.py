@@ -1,0 +1,171 @@
+"""Assembly of the dashboard: the cell's devices, the pipeline, the executor, the controller, viser and
+FastAPI, served by uvicorn on the public port.
+
+Threads and who owns what:
+- main thread (or the caller's): builds everything; `serve_forever` runs uvicorn's event loop here
+  (`start` runs it on a background thread instead: tests and benchmarks);
+- uvicorn's loop: HTTP handlers and the websocket pass-through; blocking calls go to Starlette's workers;
+- viser's own thread and loop (127.0.0.1, an ephemeral port) plus its 32-thread callback pool;
+- the controller thread: the only owner of the cell's state (`app.controller`);
+- the executor thread: the only code that moves the arm (`robot.executor`);
+- the twin thread: redraws the UR5e twin from joint states (`app.gui`);
+- the pipeline's classification pool.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+
+from app.auth import Auth
+from app.controller import Controller
+from app.gui import Dashboard
+from app.recording import RecordingCamera
+from app.web import make_app
+from pipeline.config import CellConfig
+from pipeline.errors import UserError
+from robot.interfaces import Camera
+
+
+@dataclass
+class Cell:
+    """The devices the dashboard drives, and how to release them."""
+
+    camera: Camera
+    arm: Any
+    gripper: Any
+    backend: str
+    joint_states: Callable[[], Any] | None = None
+    closers: list[Callable[[], None]] = field(default_factory=list)
+
+
+def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: Any) -> Cell:
+    """The simulated cell (the default) or the real backends the cell file names; `replay` serves a
+    recording as the camera instead of the cell's camera."""
+    closers: list[Callable[[], None]] = []
+    joint_states = None
+    sim_cell = None
+    if cfg.robot.backend == "sim" or cfg.gripper.backend == "sim" or cfg.camera.backend == "sim":
+        from sim.cell import SimCell
+
+        sim_cell = SimCell(cfg, **sim_kwargs)
+        closers.append(sim_cell.close)
+    if cfg.robot.backend == "sim":
+        assert sim_cell is not None
+        arm = sim_cell.arm
+        joint_states = sim_cell.joint_states
+    else:
+        from robot import devices
+
+        arm = devices.make_arm(cfg)
+    if cfg.gripper.backend == "sim":
+        assert sim_cell is not None
+        gripper = sim_cell.gripper
+    else:
+        from robot import devices
+
+        gripper = devices.make_gripper(cfg)
+    if replay is not None:
+        camera: Camera = RecordingCamera(replay)
+    elif cfg.camera.backend == "sim":
+        assert sim_cell is not None
+        camera = sim_cell.camera
+    else:
+        raise UserError("camera.backend = 'replay' needs a recording: use `seg2grasp replay DIR`")
+    for dev in (camera, arm, gripper):
+        if not dev.is_connected:
+            dev.connect()
+        closers.insert(0, dev.disconnect)
+    backend = cfg.robot.backend
+    return Cell(camera, arm, gripper, backend, joint_states, closers)
+
+
+class DashboardServer:
+    """Everything of one dashboard process. `start()` serves in a background thread; `serve_forever()`
+    on the caller's thread; `close()` stops it all (threads joined, devices released)."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        cell: Cell,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token: str | None = None,
+        pipeline: Any = None,
+        camera_period_s: float = 1.0,
+        ground_truth_masks: bool = False,
+    ) -> None:
+        from pipeline.run import Pipeline
+        from robot.executor import Executor
+
+        self.cfg = cfg
+        self.cell = cell
+        self.auth = Auth(cfg.app.users, token)
+        self.pipeline = pipeline if pipeline is not None else Pipeline(cfg)
+        self.executor = Executor(cell.arm, cell.gripper, cfg)
+        self.controller = Controller(
+            cfg,
+            cell.camera,
+            self.pipeline,
+            self.executor,
+            backend=cell.backend,
+            camera_period_s=camera_period_s,
+            ground_truth_masks=ground_truth_masks,
+        )
+        self.dashboard = Dashboard(self.controller, cfg, joint_states=cell.joint_states)
+        self.app = make_app(self.controller, self.dashboard, self.auth)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise UserError(f"cannot listen on {host}:{port}: {e.strerror}") from None
+        self.host = host
+        self.port = self.sock.getsockname()[1]
+        self.uvicorn = uvicorn.Server(
+            uvicorn.Config(self.app, log_level="warning", ws_max_size=64 * 1024 * 1024, lifespan="off")
+        )
+        self._thread: threading.Thread | None = None
+        self.executor.start()
+        self.controller.start()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    @property
+    def login_link(self) -> str:
+        return f"{self.url}/?token={self.auth.token}"
+
+    def serve_forever(self) -> None:
+        self.uvicorn.run(sockets=[self.sock])
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self.serve_forever, name="uvicorn", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + 20
+        while not self.uvicorn.started and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.uvicorn.should_exit = True
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self.controller.close()
+        self.executor.close()
+        self.dashboard.close()
+        with contextlib.suppress(Exception):
+            self.pipeline.close()
+        for fn in self.cell.closers:
+            with contextlib.suppress(Exception):
+                fn()
+        self.sock.close()
