@@ -150,6 +150,16 @@ class PipelineResult:
     """Camera centre in result coordinates, (3,), for the "nearest" rule."""
     up: npt.NDArray[np.float64] = field(default_factory=lambda: np.array([0.0, 0.0, 1.0]))
     """The "up" direction in result coordinates, (3,): world +z, or camera -z without a pose."""
+    masks: npt.NDArray[np.uint16] | None = None
+    """The instance ids used, (H, W), 0 = background (the segmenter's, or the given masks)."""
+    points: npt.NDArray[np.float32] | None = None
+    """The organised cloud in result coordinates, (H, W, 3), metres; (0, 0, 0) where depth is invalid."""
+    normals: npt.NDArray[np.float32] | None = None
+    """Image-space unit normals in result coordinates toward the camera, (H, W, 3); 0 where invalid."""
+    normal_ok: npt.NDArray[np.bool_] | None = None
+    """Pixels with a valid normal, (H, W)."""
+    workspace_mask: npt.NDArray[np.bool_] | None = None
+    """Valid pixels inside the workspace box, (H, W) (every valid pixel without a world pose)."""
 
     def object(self, object_id: int) -> ObjectResult | None:
         return next((o for o in self.objects if o.id == object_id), None)

@@ -43,4 +43,4 @@ def make_segmenter(cfg: CellConfig) -> Segmenter:
         return Mask2FormerSegmenter(cfg.segmentation, base_dir=base_dir)
     from pipeline.segment.geometric import GeometricSegmenter
 
-    return GeometricSegmenter(cfg.segmentation)
+    return GeometricSegmenter(cfg.segmentation, cfg.workspace)

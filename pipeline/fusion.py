@@ -1,0 +1,119 @@
+"""Input preparation (paper: Input Preparation): the valid-depth mask, the fused input I of Eq. 1 and the
+workspace mask.
+
+Eq. 1: S'_D = 1 - (S_D - S_Dmin) / (S_Dmax - S_Dmin), with the minimum and maximum taken over the pixels
+that have a depth reading; the fused input is I = S_C * S'_D (colour scaled to [0, 1]). Pixels without a
+reading are 0 in I, so a hole never looks like the nearest surface.
+
+The workspace box (the bin volume) is given in the world frame. A frame without `T_world_camera` has no
+world frame, so the workspace cannot be applied: every valid pixel counts as inside (and the result says
+so through `workspace_applies`).
+
+Arrays: depth (H, W) metres; colour (H, W, 3) uint8 RGB; points (H, W, 3) metres; masks (H, W) bool.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.config import WorkspaceConfig
+from pipeline.frame import Frame
+
+
+def valid_depth(depth: npt.NDArray[np.floating]) -> npt.NDArray[np.bool_]:
+    """Pixels with a depth reading: finite and positive, (H, W)."""
+    d = np.asarray(depth)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(d) & (d > 0)
+
+
+def inverted_depth(depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
+    """S'_D of Eq. 1, (H, W) float32 in [0, 1]: 1 at the nearest valid pixel, 0 at the farthest and at
+    every invalid pixel. A frame whose valid depths are all equal gives 1 on every valid pixel."""
+    d = np.where(valid, depth, 0.0).astype(np.float64)
+    if not np.any(valid):
+        return np.zeros(d.shape, np.float32)
+    d_min = float(d[valid].min())
+    d_max = float(d[valid].max())
+    span = d_max - d_min
+    if span > 0:
+        inv = 1.0 - (d - d_min) / span
+    else:
+        inv = np.ones_like(d)
+    return np.where(valid, inv, 0.0).astype(np.float32)
+
+
+def fused_input(
+    color: npt.NDArray[np.uint8], depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_] | None = None
+) -> npt.NDArray[np.float32]:
+    """Eq. 1's network input I = S_C * S'_D, (H, W, 3) float32 in [0, 1] (colour divided by 255)."""
+    if valid is None:
+        valid = valid_depth(depth)
+    inv = inverted_depth(depth, valid)
+    return (color.astype(np.float32) / 255.0) * inv[..., None]
+
+
+def workspace_mask(
+    points_world: npt.NDArray[np.floating],
+    valid: npt.NDArray[np.bool_],
+    workspace: WorkspaceConfig,
+    has_pose: bool,
+) -> npt.NDArray[np.bool_]:
+    """Valid pixels whose world point lies inside the workspace box, (H, W).
+
+    Without a camera pose (`has_pose` False) there is no world frame and no restriction: the valid mask.
+    """
+    if not has_pose:
+        return valid.copy()
+    lo = np.asarray(workspace.min, dtype=np.float32)
+    hi = np.asarray(workspace.max, dtype=np.float32)
+    inside = np.all((points_world >= lo) & (points_world <= hi), axis=-1)
+    return inside & valid
+
+
+def prepare(frame: Frame, workspace: WorkspaceConfig) -> PreparedInput:
+    """Everything the stages after input preparation need from a frame (computed once per frame)."""
+    valid = valid_depth(frame.depth)
+    depth = np.where(valid, frame.depth, 0.0).astype(np.float32)
+    points_camera = frame.points_camera()
+    points_camera[~valid] = 0.0
+    if frame.T_world_camera is not None:
+        r = frame.T_world_camera[:3, :3].astype(np.float32)
+        t = frame.T_world_camera[:3, 3].astype(np.float32)
+        points = points_camera @ r.T + t
+        points[~valid] = 0.0
+    else:
+        points = points_camera
+    has_pose = frame.T_world_camera is not None
+    return PreparedInput(
+        valid=valid,
+        depth=depth,
+        fused=fused_input(frame.color, depth, valid),
+        points_camera=points_camera,
+        points=points,
+        workspace=workspace_mask(points, valid, workspace, has_pose),
+        workspace_applies=has_pose,
+    )
+
+
+@dataclass(frozen=True)
+class PreparedInput:
+    """The prepared arrays of one frame. Read-only once built; safe to share between threads."""
+
+    valid: npt.NDArray[np.bool_]
+    """Pixels with a depth reading, (H, W)."""
+    depth: npt.NDArray[np.float32]
+    """Depth in metres with invalid pixels set to 0, (H, W)."""
+    fused: npt.NDArray[np.float32]
+    """Eq. 1's fused input I, (H, W, 3) float32 in [0, 1]."""
+    points_camera: npt.NDArray[np.float32]
+    """Organised cloud in the camera frame, (H, W, 3); invalid pixels (0, 0, 0)."""
+    points: npt.NDArray[np.float32]
+    """Organised cloud in result coordinates (world with a pose, else camera), (H, W, 3)."""
+    workspace: npt.NDArray[np.bool_]
+    """Valid pixels inside the workspace box (every valid pixel without a pose), (H, W)."""
+    workspace_applies: bool
+    """Whether the workspace box restricted anything (False: the frame has no world pose)."""

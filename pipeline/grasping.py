@@ -1,0 +1,297 @@
+"""Suction grasping (Alg. 2 and Eq. 2), vectorised over every candidate of every object at once.
+
+Candidates are the mask's pixels on a grid of stride `grasp.candidate_stride_px` that have a valid
+image-space normal NV_T(p) (`pipeline.normals`). For each candidate p with normal n_p:
+
+1. **Cup disc.** `DISC_SAMPLES` (37) points on a disc of radius r_suction in p's tangent plane (rings of
+   1, 6, 12 and 18 at 0, r/3, 2r/3 and r), projected into the image with the camera intrinsics, so the
+   disc's pixel size follows the depth. Sample j reads the measured point q_j and normal n_j under its pixel.
+2. **Graspable points G** (Alg. 2's filter): sample j counts when its pixel lies on the same object's mask,
+   has a valid normal, n_j is within phi of n_p, and q_j lies within r/2 of the disc sample (no step).
+3. **Plane fit** per candidate over G: weighted mean and covariance C, and its smallest eigenvector (a
+   batched shifted power iteration on tr(C) I - C from n_p); that plane normal N_plane, toward the camera,
+   is the candidate's normal.
+4. **Terms**, each in [0, 1] (docs/perception.md defines them):
+   - S_theta = clip(1 - theta / (90 deg - delta), 0, 1), theta the angle between N_plane and "up";
+   - S_d = clip(1 - d / R, 0, 1), d = |p - C_T| the distance to Alg. 1's centroid, R the largest such
+     distance over the object's candidates (its radius seen from C_T);
+   - S_g = |G| / 37, the supported fraction of the cup disc.
+   FinalScore = w_theta S_theta + w_d S_d + w_g S_g (Eq. 2; `pipeline.result.Candidates.scores`).
+5. **Rejections** (first that applies, codes of `pipeline.result.REASONS`): outside_workspace (p outside
+   the workspace box), too_steep (the elevation of n_p or N_plane above the horizontal is <= delta),
+   cup_off_surface (|G| < psi), near_wall (the disc, of half extent r sqrt(1 - n_x^2) along world x and
+   likewise along y, crosses a side face of the workspace box moved in by `workspace.wall_margin_m`).
+   Without a world pose the workspace tests are skipped (there is no world frame to hold the box in).
+
+No per-point Python loop: one gather of (candidates x 37) samples, batched algebra, a loop over objects
+only to slice results.
+
+Arrays (result coordinates: world with a pose, else camera): points and normals (H, W, 3) float32,
+normal_ok (H, W) bool, labels (H, W) integer instance ids.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.config import GraspConfig, WorkspaceConfig
+from pipeline.frame import Intrinsics
+from pipeline.result import REASONS, Candidates, Weights
+
+
+def _disc_pattern() -> npt.NDArray[np.float64]:
+    rings = [(0.0, 1), (1 / 3, 6), (2 / 3, 12), (1.0, 18)]
+    pts = []
+    for radius, count in rings:
+        for i in range(count):
+            a = 2 * math.pi * (i + 0.5 * (count % 2 == 0)) / count
+            pts.append((radius * math.cos(a), radius * math.sin(a)))
+    return np.array(pts)
+
+
+DISC = _disc_pattern()
+"""Unit-disc sample offsets of the cup, (37, 2): rings of 1, 6, 12 and 18 at 0, r/3, 2r/3 and r."""
+DISC_SAMPLES = len(DISC)
+
+_POWER_STEPS = 12
+"""Power-iteration steps of the per-candidate plane fit."""
+
+_CODE = {name: i for i, name in enumerate(REASONS)}
+
+
+@dataclass
+class GraspScene:
+    """What Alg. 2 reads from one frame; built once per frame and reused by `regrasp`.
+
+    Read-only once built (the packed camera-frame copy is made on first use); use one per thread.
+    """
+
+    points: npt.NDArray[np.float32]
+    """Organised cloud in result coordinates, (H, W, 3), metres."""
+    normals: npt.NDArray[np.float32]
+    """Unit normals in result coordinates toward the camera, (H, W, 3); 0 where invalid."""
+    normal_ok: npt.NDArray[np.bool_]
+    """Pixels with a valid normal, (H, W)."""
+    labels: npt.NDArray[np.integer]
+    """Instance ids, (H, W), 0 = none."""
+    intrinsics: Intrinsics
+    T_camera_result: npt.NDArray[np.float64]
+    """4x4 transform from result coordinates to the camera frame (identity without a pose)."""
+    up: npt.NDArray[np.float64]
+    """Unit "up" in result coordinates, (3,)."""
+    workspace_applies: bool
+    """Whether the workspace box's tests apply (the frame has a world pose)."""
+    points_camera: npt.NDArray[np.float32] | None = None
+    """The cloud in the camera frame, (H, W, 3), when the caller has it (else derived)."""
+    normals_camera: npt.NDArray[np.float32] | None = None
+    """The normals in the camera frame, (H, W, 3), when the caller has it (else derived)."""
+    _camera: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32]] | None = field(
+        default=None, repr=False
+    )
+
+    def camera_arrays(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32]]:
+        """Flat camera-frame points (H*W, 3), normals (H*W, 3), and the instance id of every pixel with a
+        valid normal (0 elsewhere), (H*W,): what each cup sample gathers."""
+        if self._camera is None:
+            rot = self.T_camera_result[:3, :3].astype(np.float32)
+            pc = self.points_camera
+            if pc is None:
+                pc = self.points @ rot.T + self.T_camera_result[:3, 3].astype(np.float32)
+            nc = self.normals_camera if self.normals_camera is not None else self.normals @ rot.T
+            own = np.where(self.normal_ok, self.labels, 0).astype(np.int32).reshape(-1)
+            self._camera = (
+                np.ascontiguousarray(pc, np.float32).reshape(-1, 3),
+                np.ascontiguousarray(nc, np.float32).reshape(-1, 3),
+                own,
+            )
+        return self._camera
+
+
+def grasp_objects(
+    scene: GraspScene,
+    objects: dict[int, npt.NDArray[np.float64]],
+    cfg: GraspConfig,
+    workspace: WorkspaceConfig,
+) -> dict[int, Candidates]:
+    """Alg. 2's candidates of every object, by id. `objects` maps id -> Alg. 1's centroid C_T, (3,)."""
+    ids = np.array(sorted(objects), dtype=np.int64)
+    stride = max(1, int(cfg.candidate_stride_px))
+    grid = np.zeros(scene.labels.shape, bool)
+    grid[::stride, ::stride] = True
+    sel = grid & scene.normal_ok & np.isin(scene.labels, ids)
+    rows, cols = np.nonzero(sel)
+    cand_ids = scene.labels[rows, cols].astype(np.int64)
+    result = evaluate(scene, rows, cols, cand_ids, objects, cfg, workspace)
+    order = np.argsort(cand_ids, kind="stable")
+    bounds = (
+        np.searchsorted(cand_ids[order], ids, side="left"),
+        np.searchsorted(cand_ids[order], ids, "right"),
+    )
+    out: dict[int, Candidates] = {}
+    for object_id, lo, hi in zip(ids, bounds[0], bounds[1], strict=True):
+        idx = order[lo:hi]
+        out[int(object_id)] = Candidates(
+            points=result.points[idx],
+            normals=result.normals[idx],
+            pixels=result.pixels[idx],
+            terms=result.terms[idx],
+            reason=result.reason[idx],
+        )
+    return out
+
+
+def evaluate(
+    scene: GraspScene,
+    rows: npt.NDArray[np.integer],
+    cols: npt.NDArray[np.integer],
+    cand_ids: npt.NDArray[np.integer],
+    centroids: dict[int, npt.NDArray[np.float64]],
+    cfg: GraspConfig,
+    workspace: WorkspaceConfig,
+) -> Candidates:
+    """Evaluate the candidates at pixels (rows, cols), (N,), of objects `cand_ids`, (N,): one packed set."""
+    n = len(rows)
+    if n == 0:
+        return Candidates.empty()
+    r = float(cfg.cup_radius_m)
+    p = scene.points[rows, cols].astype(np.float32)  # (N, 3)
+    n_p = scene.normals[rows, cols].astype(np.float32)  # (N, 3)
+    up = scene.up.astype(np.float32)
+    sin_delta = math.sin(math.radians(cfg.delta_deg))
+    # Alg. 2 evaluates the cup only where the point's own normal rises above delta (the rest: too_steep).
+    steep_p = n_p @ up <= sin_delta
+    e = np.nonzero(~steep_p)[0]
+    count = np.zeros(n, np.int64)
+    n_plane = n_p.astype(np.float64)
+    if len(e):
+        count[e], n_plane[e] = _cup_support(scene, rows[e], cols[e], cand_ids[e], cfg)
+
+    # 4. The normalised terms.
+    p = p.astype(np.float64)
+    up = scene.up
+    cos_theta = np.clip(n_plane @ up, -1.0, 1.0)
+    theta = np.degrees(np.arccos(cos_theta))
+    span = max(90.0 - float(cfg.delta_deg), 1e-6)
+    s_theta = np.clip(1.0 - theta / span, 0.0, 1.0)
+    table = np.zeros((int(cand_ids.max()) + 1, 3))
+    for object_id, centroid in centroids.items():
+        if object_id < len(table):
+            table[object_id] = centroid
+    d = np.linalg.norm(p - table[cand_ids], axis=1)
+    radius = np.zeros(int(cand_ids.max()) + 1)
+    np.maximum.at(radius, cand_ids, d)
+    obj_r = radius[cand_ids]
+    s_d = np.where(obj_r > 0, np.clip(1.0 - d / np.where(obj_r > 0, obj_r, 1.0), 0.0, 1.0), 1.0)
+    s_g = count / DISC_SAMPLES
+
+    # 5. Rejections, the first that applies.
+    steep = steep_p | (cos_theta <= sin_delta)
+    off_surface = count < int(cfg.psi)
+    reason = np.zeros(n, np.int8)
+    if scene.workspace_applies:
+        lo = np.asarray(workspace.min, float)
+        hi = np.asarray(workspace.max, float)
+        outside = np.any((p < lo) | (p > hi), axis=1)
+        reach = r * np.sqrt(np.clip(1.0 - n_plane[:, :2] ** 2, 0.0, 1.0))  # disc half extent along x, y
+        m = float(workspace.wall_margin_m)
+        wall = np.any((p[:, :2] - reach < lo[:2] + m) | (p[:, :2] + reach > hi[:2] - m), axis=1)
+    else:
+        outside = np.zeros(n, bool)
+        wall = np.zeros(n, bool)
+    for name, hit in (
+        ("near_wall", wall),
+        ("cup_off_surface", off_surface),
+        ("too_steep", steep),
+        ("outside_workspace", outside),
+    ):
+        reason[hit] = _CODE[name]
+
+    return Candidates(
+        points=p.astype(np.float32),
+        normals=n_plane.astype(np.float32),
+        pixels=np.stack([rows, cols], axis=1).astype(np.int32),
+        terms=np.stack([s_theta, s_d, s_g], axis=1).astype(np.float32),
+        reason=reason,
+    )
+
+
+def _cup_support(
+    scene: GraspScene,
+    rows: npt.NDArray[np.integer],
+    cols: npt.NDArray[np.integer],
+    cand_ids: npt.NDArray[np.integer],
+    cfg: GraspConfig,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Steps 1-3 of Alg. 2 for K candidates at pixels (rows, cols): |G| (K,) and N_plane (K, 3) in result
+    coordinates. Works in the camera frame (distances and angles do not depend on the frame)."""
+    h, w = scene.labels.shape
+    points, normals, own_ids = scene.camera_arrays()
+    r = np.float32(cfg.cup_radius_m)
+    p = np.take(points, rows * w + cols, axis=0)
+    n_p = np.take(normals, rows * w + cols, axis=0)
+    # 1. The cup disc in each candidate's tangent plane (offsets o, (K, M, 3)), projected into the image.
+    helper = np.where(np.abs(n_p[:, :1]) < 0.9, np.float32([[1, 0, 0]]), np.float32([[0, 1, 0]]))
+    u = np.cross(n_p, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n_p, u)
+    a = (r * DISC[:, 0]).astype(np.float32)
+    b = (r * DISC[:, 1]).astype(np.float32)
+    offsets = a[None, :, None] * u[:, None, :] + b[None, :, None] * v[:, None, :]
+    disc = offsets + p[:, None, :]
+    k = scene.intrinsics
+    z = disc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        px = np.rint(np.float32(k.fx) * disc[..., 0] / z + np.float32(k.cx))
+        py = np.rint(np.float32(k.fy) * disc[..., 1] / z + np.float32(k.cy))
+    inside = (z > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h)
+    flat = np.where(inside, py * w + px, 0).astype(np.intp)
+
+    # 2. Graspable points G: same object with a valid normal, within phi of n_p, no step.
+    own = np.take(own_ids, flat) == cand_ids[:, None]
+    d = np.take(points, flat, axis=0) - p[:, None, :]  # (K, M, 3), relative to the candidate
+    n_q = np.take(normals, flat, axis=0)
+    aligned = (n_q @ n_p[:, :, None])[..., 0] >= np.float32(math.cos(math.radians(cfg.phi_deg)))
+    step = d - offsets
+    near = np.einsum("kmi,kmi->km", step, step) <= (0.5 * r) ** 2
+    g = inside & own & aligned & near  # (K, M)
+    count = g.sum(axis=1)
+
+    # 3. A plane per candidate: weighted covariance C of G and its smallest eigenvector, found by a
+    # shifted power iteration on tr(C) I - C started at n_p (batched; the disc's two large eigenvalues
+    # make it converge in a few steps, about 0.5^k).
+    gw = g.astype(np.float32)
+    cnt = np.maximum(count, 1).astype(np.float32)
+    mean = (gw[:, None, :] @ d)[:, 0, :] / cnt[:, None]
+    cov = np.swapaxes(d * gw[..., None], 1, 2) @ d / cnt[:, None, None] - mean[:, :, None] * mean[:, None, :]
+    shifted = np.trace(cov, axis1=1, axis2=2)[:, None, None] * np.eye(3, dtype=np.float32) - cov
+    n_plane = n_p.copy()
+    for _ in range(_POWER_STEPS):
+        n_plane = (shifted @ n_plane[:, :, None])[:, :, 0]
+        n_plane /= np.maximum(np.linalg.norm(n_plane, axis=1, keepdims=True), np.float32(1e-20))
+    n_plane = n_plane.astype(np.float64)
+    # Toward the camera (the camera frame's origin): n . p < 0.
+    n_plane *= np.where(np.einsum("nk,nk->n", n_plane, p) > 0, -1.0, 1.0)[:, None]
+    n_plane = np.where((count >= 3)[:, None], n_plane, n_p.astype(np.float64))
+    rot = scene.T_camera_result[:3, :3]
+    return count, n_plane @ rot  # camera -> result: R^T n, row-wise n @ R
+
+
+def rejection_summary(candidates: Candidates) -> str:
+    """Why an object offers no suction point, e.g. "no candidate: cup_off_surface (34), near_wall (3)"."""
+    if len(candidates) == 0:
+        return "no candidate: no valid surface normal on the mask"
+    codes, counts = np.unique(candidates.reason, return_counts=True)
+    parts = sorted(
+        ((int(n), REASONS[int(c)]) for c, n in zip(codes, counts, strict=True) if c != 0), reverse=True
+    )
+    return "no candidate: " + ", ".join(f"{name} ({n})" for n, name in parts)
+
+
+def best_and_reason(candidates: Candidates, weights: Weights) -> tuple[int | None, str | None]:
+    """(SP_opt, NV_opt)'s index under `weights`, or None with the readable rejection reason."""
+    best = candidates.best(weights)
+    return (best, None) if best is not None else (None, rejection_summary(candidates))

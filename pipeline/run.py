@@ -1,0 +1,273 @@
+"""The whole perception path in one call: a frame in, a typed `PipelineResult` out.
+
+Stages (one module each): input preparation (`pipeline.fusion`: valid depth, Eq. 1, workspace mask),
+segmentation (`pipeline.segment`), mask filtering (`pipeline.filtering`, Alg. 1), suction grasping
+(`pipeline.normals` + `pipeline.grasping`, Alg. 2 and Eq. 2) and classification (`pipeline.classify`),
+which runs in a thread pool in parallel with filtering and grasping, as the paper says.
+
+Timings (milliseconds, wall clock): "segmentation" includes input preparation; "grasping" includes the
+image-space normals; "classification" is the classifier's own time in its worker threads (it overlaps
+filtering and grasping); "total" is the whole call.
+
+Threads: `Pipeline.run` and `Pipeline.regrasp` may be called from any one thread at a time (the
+application's controller or a worker); calls must not overlap on one instance. The classification
+pool's threads only ever run `Classifier.classify`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.classify import Classifier, Label, make_classifier
+from pipeline.config import CellConfig, GraspConfig
+from pipeline.errors import FrameError
+from pipeline.filtering import filter_masks
+from pipeline.frame import Frame
+from pipeline.fusion import prepare
+from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
+from pipeline.normals import estimate_normals, rotate_normals
+from pipeline.result import ObjectResult, PipelineResult, Weights, choose_target
+from pipeline.segment import Segmenter, make_segmenter
+
+
+class Pipeline:
+    """Seg2Grasp's perception pipeline for one cell configuration.
+
+    `segmenter` and `classifier` default to the backends `cfg` names (the segmenter is built only when
+    a frame needs segmenting, so `run(frame, masks)` works without segmentation weights).
+    """
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        segmenter: Segmenter | None = None,
+        classifier: Classifier | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self._segmenter = segmenter
+        base_dir = Path(cfg.source).parent if cfg.source else None
+        self.classifier = classifier if classifier is not None else make_classifier(cfg, base_dir)
+        self._pool = ThreadPoolExecutor(
+            max_workers=max(1, int(cfg.classification.threads)), thread_name_prefix="classify"
+        )
+
+    @property
+    def segmenter(self) -> Segmenter:
+        if self._segmenter is None:
+            self._segmenter = make_segmenter(self.cfg)
+        return self._segmenter
+
+    def close(self) -> None:
+        """Stop the classification threads."""
+        self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> Pipeline:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(self, frame: Frame, masks: npt.NDArray[np.integer] | None = None) -> PipelineResult:
+        """Frame -> masks, Alg. 1 planes, Alg. 2 candidates, target T, labels and stage timings.
+
+        `masks`: instance ids (H, W), 0 = background, to use instead of the segmenter; object ids are then
+        the mask ids. Raises FrameError when their shape differs from the frame's.
+        """
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        prep = prepare(frame, cfg.workspace)
+        if masks is None:
+            labels = np.asarray(
+                self.segmenter.segment(frame, prep.fused, prep.valid, prep.workspace), np.uint16
+            )
+        else:
+            if masks.shape != frame.shape:
+                raise FrameError(
+                    f"masks are {masks.shape[1]}x{masks.shape[0]} but the frame is "
+                    f"{frame.shape[1]}x{frame.shape[0]} (W x H)"
+                )
+            labels = np.asarray(masks, np.uint16)
+        ids = [int(i) for i in np.unique(labels) if i != 0]
+        object_masks = {i: labels == i for i in ids}
+        t_seg = time.perf_counter()
+
+        futures = self._classify_async(frame, [object_masks[i] for i in ids], prep.points)
+
+        planes = filter_masks(prep.points_camera, prep.valid, labels, frame.intrinsics, cfg.filtering)
+        t_filter = time.perf_counter()
+
+        rot, trans = _result_transform(frame)
+        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics)
+        scene = GraspScene(
+            points=prep.points,
+            normals=rotate_normals(normals_cam, rot if frame.T_world_camera is not None else None),
+            normal_ok=normal_ok,
+            labels=labels,
+            intrinsics=frame.intrinsics,
+            T_camera_result=_camera_from_result(frame),
+            up=_up(frame),
+            workspace_applies=prep.workspace_applies,
+            points_camera=prep.points_camera,
+            normals_camera=normals_cam,
+        )
+        objects: list[ObjectResult] = []
+        for i in ids:
+            plane = planes.get(i)
+            if plane is None:
+                objects.append(
+                    ObjectResult(
+                        id=i,
+                        mask=object_masks[i],
+                        centroid=np.zeros(3),
+                        plane_normal=np.zeros(3),
+                        plane_area_m2=0.0,
+                        rejected="fewer than 3 depth readings on the mask",
+                    )
+                )
+                continue
+            objects.append(
+                ObjectResult(
+                    id=i,
+                    mask=object_masks[i],
+                    centroid=rot @ plane.centroid + trans,
+                    plane_normal=rot @ plane.normal,
+                    plane_area_m2=plane.area_m2,
+                )
+            )
+        weights = _weights(cfg.grasp)
+        _grasp(scene, objects, cfg.grasp, cfg, weights)
+        t_grasp = time.perf_counter()
+
+        labels_out, t_classify = _gather(futures, len(ids))
+        for o, lab in zip(objects, labels_out, strict=True):
+            o.label, o.label_confidence, o.top_k = lab.label, float(lab.confidence), list(lab.top_k)
+        t_end = time.perf_counter()
+
+        camera_position = trans.copy()
+        result = PipelineResult(
+            coordinates="world" if frame.T_world_camera is not None else "camera",
+            objects=objects,
+            target=None,
+            weights=weights,
+            target_rule=cfg.filtering.target_rule,
+            timings_ms={
+                "segmentation": (t_seg - t0) * 1e3,
+                "filtering": (t_filter - t_seg) * 1e3,
+                "grasping": (t_grasp - t_filter) * 1e3,
+                "classification": t_classify * 1e3,
+                "total": (t_end - t0) * 1e3,
+            },
+            camera_position=camera_position,
+            up=scene.up,
+            masks=labels,
+            points=prep.points,
+            normals=scene.normals,
+            normal_ok=normal_ok,
+            workspace_mask=prep.workspace,
+        )
+        result.target = choose_target(objects, result.target_rule, result.camera_position, result.up)
+        return result
+
+    def regrasp(self, frame: Frame, result: PipelineResult, grasp_cfg: GraspConfig) -> PipelineResult:
+        """Alg. 2 again on the frozen frame with new grasp parameters (cup radius, phi, psi, delta, weights,
+        stride), reusing the result's cloud, normals, masks, Alg. 1 planes and labels. Returns a new result
+        (the given one is not changed); its "grasping" and "total" timings are the regrasp's own."""
+        if (
+            result.points is None
+            or result.normals is None
+            or result.normal_ok is None
+            or result.masks is None
+        ):
+            raise ValueError("regrasp needs a result produced by Pipeline.run (cloud, normals and masks)")
+        t0 = time.perf_counter()
+        scene = GraspScene(
+            points=result.points,
+            normals=result.normals,
+            normal_ok=result.normal_ok,
+            labels=result.masks,
+            intrinsics=frame.intrinsics,
+            T_camera_result=_camera_from_result(frame),
+            up=result.up,
+            workspace_applies=result.coordinates == "world",
+        )
+        objects = [dataclasses.replace(o) for o in result.objects]
+        weights = _weights(grasp_cfg)
+        _grasp(scene, objects, grasp_cfg, self.cfg, weights)
+        ms = (time.perf_counter() - t0) * 1e3
+        out = dataclasses.replace(
+            result,
+            objects=objects,
+            weights=weights,
+            timings_ms={**result.timings_ms, "grasping": ms, "total": ms},
+        )
+        out.target = choose_target(objects, out.target_rule, out.camera_position, out.up)
+        return out
+
+    def _classify_async(
+        self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]
+    ) -> list[Future[tuple[list[Label], float]]]:
+        """Split the masks over the pool's threads; each future gives (labels, seconds)."""
+        if not masks:
+            return []
+        chunks = np.array_split(np.arange(len(masks)), min(len(masks), self._pool._max_workers))
+
+        def work(idx: npt.NDArray[np.intp]) -> tuple[list[Label], float]:
+            t = time.perf_counter()
+            out = self.classifier.classify(frame, [masks[i] for i in idx], points)
+            return list(out), time.perf_counter() - t
+
+        return [self._pool.submit(work, c) for c in chunks if len(c)]
+
+
+def _grasp(
+    scene: GraspScene, objects: list[ObjectResult], grasp_cfg: GraspConfig, cfg: CellConfig, weights: Weights
+) -> None:
+    """Fill every object's candidates, best and rejection reason, in place."""
+    graspable = {o.id: o.centroid for o in objects if o.plane_area_m2 > 0}
+    candidates = grasp_objects(scene, graspable, grasp_cfg, cfg.workspace) if graspable else {}
+    for o in objects:
+        if o.id not in candidates:
+            continue
+        o.candidates = candidates[o.id]
+        o.best, o.rejected = best_and_reason(o.candidates, weights)
+
+
+def _gather(futures: list[Future[tuple[list[Label], float]]], n: int) -> tuple[list[Label], float]:
+    labels: list[Label] = []
+    seconds = 0.0
+    for f in futures:
+        out, s = f.result()
+        labels.extend(out)
+        seconds = max(seconds, s)
+    if len(labels) != n:
+        raise RuntimeError(f"the classifier returned {len(labels)} labels for {n} masks")
+    return labels, seconds
+
+
+def _weights(g: GraspConfig) -> Weights:
+    return Weights.normalised(g.weight_angle, g.weight_distance, g.weight_count)
+
+
+def _result_transform(frame: Frame) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Rotation (3, 3) and translation (3,) from the camera frame to result coordinates."""
+    if frame.T_world_camera is None:
+        return np.eye(3), np.zeros(3)
+    t = np.asarray(frame.T_world_camera, np.float64)
+    return t[:3, :3], t[:3, 3]
+
+
+def _camera_from_result(frame: Frame) -> npt.NDArray[np.float64]:
+    if frame.T_world_camera is None:
+        return np.eye(4)
+    return np.linalg.inv(np.asarray(frame.T_world_camera, np.float64))
+
+
+def _up(frame: Frame) -> npt.NDArray[np.float64]:
+    """World +z, or toward the camera (camera -z) without a pose."""
+    return np.array([0.0, 0.0, 1.0]) if frame.T_world_camera is not None else np.array([0.0, 0.0, -1.0])
