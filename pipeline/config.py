@@ -83,13 +83,13 @@ class GraspConfig:
     """w_g: weight of the graspable-point-count term S_g."""
     cup_radius_m: float = 0.015
     """r_suction: radius of the suction cup's lip, metres."""
-    phi_deg: float = 15.0
+    phi_deg: float = 25.0
     """phi: a point in the cup disc counts as graspable when its normal is within phi of the centre's."""
-    psi: int = 12
-    """psi: minimum number of graspable points (after the candidate grid's downsampling) in the disc."""
+    psi: int = 30
+    """psi: minimum number of graspable points among the cup disc's 37 samples (30 = about 80 % of it)."""
     delta_deg: float = 40.0
     """delta: a point is a candidate only when its normal's elevation above the horizontal exceeds delta."""
-    candidate_stride_px: int = 3
+    candidate_stride_px: int = 4
     """Candidates are evaluated on a grid of this pixel stride over each mask."""
 
 
@@ -291,6 +291,14 @@ def validate(cfg: CellConfig) -> None:
     for name in ("cup_radius_m",):
         if not getattr(g, name) > 0:
             raise ConfigError(f"grasp.{name} must be positive")
+    if not 0 < g.phi_deg <= 90:
+        raise ConfigError("grasp.phi_deg must lie in (0, 90]")
+    if not 0 <= g.delta_deg < 90:
+        raise ConfigError("grasp.delta_deg must lie in [0, 90)")
+    if not 0 <= g.psi <= 37:
+        raise ConfigError("grasp.psi must lie in [0, 37] (the cup disc has 37 samples)")
+    if g.candidate_stride_px < 1:
+        raise ConfigError("grasp.candidate_stride_px must be at least 1")
     if not all(a < b for a, b in zip(cfg.workspace.min, cfg.workspace.max, strict=True)):
         raise ConfigError("workspace.min must be below workspace.max on every axis")
     names = [c.name for c in cfg.vocabulary.categories]
