@@ -21,6 +21,7 @@ import copy
 import math
 import threading
 import time
+import weakref
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -64,6 +65,15 @@ MIN_RANGE_M = 0.15
 EDGE_JUMP_M = 0.012
 """A depth step above this (plus 1 % of depth) within 3x3 pixels is a depth edge: readings drop out there."""
 EDGE_DROP_P, DARK_DROP_P, DARK_LUMA = 0.6, 0.7, 30
+
+
+PICK_SPEED, PICK_ACCELERATION = 0.5, 2.0
+"""Peak speed (m/s) and acceleration (m/s^2) of the direct pick routine's minimum-jerk segments."""
+
+
+def min_jerk_duration(dist: float) -> float:
+    """Duration of a minimum-jerk segment of `dist` metres within the pick speed and acceleration, s."""
+    return max(0.2, 1.875 * dist / PICK_SPEED, math.sqrt(5.774 * dist / PICK_ACCELERATION))
 
 
 def min_jerk(s: float) -> float:
@@ -134,6 +144,8 @@ class SimCell:
         self.tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
         self.q = np.asarray(cfg.robot.home_q, dtype=float)
         self.renderer: mujoco.Renderer | None = None
+        self._renderers: list[mujoco.Renderer] = []
+        weakref.finalize(self, _close_renderers, self._renderers)
         self.camera = SimCamera(self)
         self.arm = SimArm(self)
         self.gripper = SimGripper(self)
@@ -166,9 +178,9 @@ class SimCell:
             self._index()
             self.rng = np.random.default_rng([seed, 7])
             self._light()
-            if self.renderer is not None:
-                self.renderer.close()
+            _close_renderers(self._renderers)
             self.renderer = mujoco.Renderer(self.m, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
+            self._renderers.append(self.renderer)
             self.suction = _Suction()
             self.last_break = None
             self.q = np.asarray(self.cfg.robot.home_q, dtype=float)
@@ -514,7 +526,9 @@ class SimCell:
             self._weld_on(seal.body)
             lift = self.cfg.robot.lift_m
             start = seal.contact.copy()
-            if not self._move_cup(lambda s: start + np.array([0.0, 0.0, lift * min_jerk(s)]), rot, 0.8):
+            if not self._move_cup(
+                lambda s: start + np.array([0.0, 0.0, lift * min_jerk(s)]), rot, min_jerk_duration(lift)
+            ):
                 return self._lost(oid, seal.score)
             up = start + np.array([0.0, 0.0, lift])
             if place is None:
@@ -530,7 +544,7 @@ class SimCell:
             above = np.array([up[0], up[1], safe])
             dest = np.array([place[0], place[1], safe])
             for a, b in ((up, above), (above, dest)):
-                dur = max(0.3, float(np.linalg.norm(b - a)) / 0.5)
+                dur = min_jerk_duration(float(np.linalg.norm(b - a)))
                 if not self._move_cup(lambda s, a=a, b=b: a + (b - a) * min_jerk(s), rot, dur):
                     return self._lost(oid, seal.score)
             self._weld_off()
@@ -563,9 +577,14 @@ class SimCell:
         """Stop the motion thread and free the renderer (any thread)."""
         self.arm.disconnect()
         with self.lock:
-            if self.renderer is not None:
-                self.renderer.close()
-                self.renderer = None
+            _close_renderers(self._renderers)
+            self.renderer = None
+
+
+def _close_renderers(renderers: list[mujoco.Renderer]) -> None:
+    """Free the OSMesa contexts (also run at interpreter exit, before ctypes is torn down)."""
+    while renderers:
+        renderers.pop().close()
 
 
 class SimCamera(Camera):

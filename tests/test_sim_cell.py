@@ -1,0 +1,227 @@
+"""The simulated cell: suction physics (seal, weld, break rule), rendering with ground truth, devices."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import time
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from pipeline.config import CellConfig
+from pipeline.frame import load_frame
+from robot.interfaces import NotConnectedError
+from sim.cell import SimCell
+from sim.levels import LEVEL_DEFS, make_heap
+from sim.objects import ObjectSpec, Part
+from sim.suction import BreakRule
+
+pytestmark = pytest.mark.slow
+
+
+def box(ext: tuple[float, float, float], mass: float, name: str = "box") -> ObjectSpec:
+    return ObjectSpec(
+        name, "box", "box", mass, (0.8, 0.5, 0.2, 1.0), [Part("box", tuple(e / 2 for e in ext))], ext
+    )
+
+
+def place(cell: SimCell, poses: list[list[float]]) -> None:
+    """Put the heap's objects at given positions (upright) and let them settle."""
+    with cell.lock:
+        for i, pos in enumerate(poses):
+            qa = cell.obj_qpos[i]
+            cell.d.qpos[qa : qa + 3] = pos
+            cell.d.qpos[qa + 3 : qa + 7] = (1.0, 0.0, 0.0, 0.0)
+        cell._settle(max_s=1.0)
+
+
+@pytest.fixture
+def cfg() -> CellConfig:
+    return CellConfig()
+
+
+def one_box(cfg: CellConfig, mass: float) -> SimCell:
+    cell = SimCell(cfg, heap=[(box((0.10, 0.08, 0.05), mass), 0)], time_scale=0.0)
+    place(cell, [[0.0, 0.0, 0.025]])
+    return cell
+
+
+def test_centred_pick_on_a_light_box_succeeds(cfg: CellConfig) -> None:
+    cell = one_box(cfg, 0.2)
+    try:
+        out = cell.pick([0.0, 0.0, 0.05], [0.0, 0.0, 1.0])
+        assert out.success, out
+        assert out.reason == "ok" and out.object_id == 1 and out.seal > 0.9
+        assert cell.remaining_objects() == []
+    finally:
+        cell.close()
+
+
+def test_cup_on_the_seam_of_two_touching_boxes_does_not_seal(cfg: CellConfig) -> None:
+    cell = SimCell(
+        cfg, heap=[(box((0.1, 0.08, 0.05), 0.2), 0), (box((0.1, 0.08, 0.05), 0.2), 0)], time_scale=0.0
+    )
+    try:
+        place(cell, [[-0.05, 0.0, 0.025], [0.05, 0.0, 0.025]])
+        seal = cell.seal_test([0.004, 0.0, 0.05], [0.0, 0.0, 1.0])
+        assert not seal.sealed and seal.reason == "two_bodies"
+        out = cell.pick([0.004, 0.0, 0.05], [0.0, 0.0, 1.0])
+        assert not out.success and out.reason == "two_bodies"
+        assert cell.remaining_objects() == [1, 2]
+        # The same cup well inside one box seals.
+        assert cell.seal_test([0.05, 0.0, 0.05], [0.0, 0.0, 1.0]).sealed
+    finally:
+        cell.close()
+
+
+def test_box_heavier_than_the_vacuum_allows_pulls_off(cfg: CellConfig) -> None:
+    rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
+    mass = 1.3 * rule.vacuum_force / 9.81  # 30 % more weight than the vacuum holds
+    cell = one_box(cfg, mass)
+    try:
+        out = cell.pick([0.0, 0.0, 0.05], [0.0, 0.0, 1.0])
+        assert not out.success and out.reason == "vacuum"
+        assert cell.remaining_objects() == [1]
+    finally:
+        cell.close()
+    light = one_box(cfg, 0.7 * rule.vacuum_force / 9.81)
+    try:
+        assert light.pick([0.0, 0.0, 0.05], [0.0, 0.0, 1.0]).success
+    finally:
+        light.close()
+
+
+def test_object_pinned_under_a_heavy_one_slips(cfg: CellConfig) -> None:
+    heap = [(box((0.22, 0.04, 0.02), 0.3, "bar"), 0), (box((0.08, 0.12, 0.04), 3.0, "slab"), 0)]
+    cell = SimCell(cfg, heap=heap, time_scale=0.0)
+    try:
+        place(cell, [[0.0, 0.0, 0.01], [0.07, 0.0, 0.04]])
+        out = cell.pick([-0.08, 0.0, 0.02], [0.0, 0.0, 1.0])
+        assert out.seal > 0.9  # it sealed ...
+        assert not out.success and out.reason in (
+            "vacuum",
+            "friction",
+            "bending",
+            "torsion",
+        )  # ... then slipped
+        assert out.lift_m < 0.05
+        assert cell.remaining_objects() == [1, 2]
+    finally:
+        cell.close()
+
+
+def test_ground_truth_masks_match_the_rendered_depth(cfg: CellConfig) -> None:
+    cell = SimCell(cfg, "easy", seed=3, time_scale=0.0)
+    try:
+        t0 = time.perf_counter()
+        frame = cell.render(noise=False)
+        render_ms = (time.perf_counter() - t0) * 1e3
+        assert frame.gt_masks is not None and frame.gt_objects is not None
+        pts = frame.points_world()
+        assert set(np.unique(frame.gt_masks)) - {0} == {int(k) for k in frame.gt_objects}
+        for key, info in frame.gt_objects.items():
+            m = frame.gt_masks == int(key)
+            p = pts[m]
+            centre = np.asarray(info["position"])
+            reach = 0.5 * float(np.linalg.norm(info["size_m"])) + 0.003
+            # Every masked pixel's depth lands on the object (within its bounding sphere), above the floor.
+            assert np.all(np.linalg.norm(p - centre, axis=1) <= reach), key
+            assert np.all(p[:, 2] > -0.001) and np.median(p[:, 2]) > 0.01
+        # Background pixels inside the bin are floor (z = 0), not objects.
+        bg = (frame.gt_masks == 0) & (np.abs(pts[..., 0]) < 0.25) & (np.abs(pts[..., 1]) < 0.15)
+        assert np.median(np.abs(pts[bg][:, 2])) < 0.002
+        print(f"render {render_ms:.0f} ms")
+        noisy = cell.render()
+        assert 0.9 < noisy.valid.mean() < 1.0  # holes at edges and on dark surfaces, but mostly readings
+        err = (noisy.depth - frame.depth)[noisy.valid & frame.valid]
+        assert 0.0005 < float(np.std(err)) < 0.005  # ToF-like noise at 0.3-0.5 m
+    finally:
+        cell.close()
+
+
+def test_sim_frame_output_loads_through_the_frame_loader(tmp_path) -> None:
+    out = tmp_path / "frame"
+    assert (
+        main(["sim-frame", "--level", "medium", "--seed", "1", "--camera-height", "1.0", "--out", str(out)])
+        == 0
+    )
+    frame = load_frame(out)
+    assert frame.shape == (576, 640) and frame.color.shape == (576, 640, 3)
+    assert frame.T_world_camera is not None and frame.T_world_camera[2, 3] == pytest.approx(1.0)
+    assert frame.gt_masks is not None and frame.gt_objects is not None
+    ids = {int(k) for k in frame.gt_objects}
+    assert set(np.unique(frame.gt_masks)) - {0} == ids and len(ids) >= 10
+    assert {v["category"] for v in frame.gt_objects.values()} <= {
+        c.name for c in CellConfig().vocabulary.categories
+    }
+
+
+def test_sim_frame_rejects_a_bad_camera_height(tmp_path, capsys) -> None:
+    assert main(["sim-frame", "--camera-height", "7", "--out", str(tmp_path / "f")]) == 2
+    assert "camera-height" in capsys.readouterr().err
+    assert not (tmp_path / "f").exists()
+
+
+def test_heaps_are_reproducible_and_follow_the_level() -> None:
+    for name, lv in LEVEL_DEFS.items():
+        a, b = make_heap(name, 5), make_heap(name, 5)
+        assert [(s.name, s.mass_kg, w) for s, w in a] == [(s.name, s.mass_kg, w) for s, w in b]
+        assert lv.count[0] <= len(a) <= lv.count[1]
+        assert all(lv.mass_kg[0] <= s.mass_kg <= max(lv.mass_kg[1], 1.0) for s, _ in a)
+    assert make_heap("hard", 1) != make_heap("hard", 2)
+
+
+def test_sim_devices_follow_the_interface_contracts(cfg: CellConfig) -> None:
+    cell = one_box(cfg, 0.2)
+    arm, gripper, camera = cell.arm, cell.gripper, cell.camera
+    try:
+        with pytest.raises(NotConnectedError):
+            arm.state()
+        with pytest.raises(NotConnectedError):
+            arm.move_l(np.zeros(6), 0.1, 1.0)
+        with pytest.raises(NotConnectedError):
+            gripper.grip()
+        with pytest.raises(NotConnectedError):
+            camera.capture()
+        arm.connect(), gripper.connect(), camera.connect()
+        gripper.activate()
+        base = cell.base
+
+        def wait() -> str:
+            while arm.motion_status() == "moving":
+                time.sleep(0.002)
+            return arm.motion_status()
+
+        above = np.array([*(np.array([0.0, 0.0, 0.13]) - base), np.pi, 0.0, 0.0])
+        arm.move_j(arm.inverse_kinematics(above, arm.state().q), 1.0, 1.0)
+        assert wait() == "done"
+        target = above.copy()
+        target[0] += 0.03
+        arm.move_l(target, 0.25, 1.2)
+        assert wait() == "done"
+        assert np.allclose(arm.state().tcp_pose[:3], target[:3], atol=1e-3)
+        arm.move_l(above, 0.25, 1.2)
+        wait()
+        arm.move_until_contact(np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]), 0.5)
+        assert wait() == "done"
+        assert arm.state().tcp_pose[2] + base[2] == pytest.approx(0.05, abs=0.003)  # the box's top face
+        gripper.grip()
+        assert gripper.state().object == "held"
+        lifted = arm.state().tcp_pose.copy()
+        lifted[2] += 0.2
+        arm.move_l(lifted, 0.25, 1.2)
+        assert wait() == "done"
+        assert gripper.state().object == "held"
+        assert cell.d.xpos[cell.obj_body[0], 2] > 0.2  # the box rose with the cup
+        assert camera.capture().depth.shape == (576, 640)  # the camera works while the arm holds the box
+        gripper.release()
+        assert gripper.state().object == "none"
+        assert cell.joint_states().shape == (6,)
+    finally:
+        cell.close()
+    with pytest.raises(NotConnectedError):
+        arm.state()
