@@ -50,7 +50,7 @@ class FakeURProcess:
         self.control_port = CONTROL_PORT
         self.args = [sys.executable, "-m", "app.cli", "fake-ur", "--host", host, "--speed", str(speed)]
         for obj in objects:
-            self.args += ["--object", ",".join(str(v) for v in obj)]
+            self.args.append("--object=" + ",".join(str(v) for v in obj))
         self.args += list(extra_args)
         self.timeout_s = timeout_s
         self.proc: subprocess.Popen[str] | None = None

@@ -165,6 +165,7 @@ class Controller:
         self._stop = threading.Event()
         self._snapshot: dict[str, Any] | None = None
         self._snapshot_at = 0.0
+        self._motion_clock = 0.0
 
     # ----- time, events ---------------------------------------------------------------------------
     def now(self) -> float:
@@ -334,10 +335,10 @@ class Controller:
             self.changed.notify_all()
 
     def output_values(self) -> dict[str, Any]:
-        """The dynamic output fields, one snapshot (RTDE writer threads); cached for 2 ms."""
+        """The dynamic output fields, one snapshot (RTDE writer threads); cached for 0.5 ms."""
         with self.lock:
             now = time.monotonic()
-            if self._snapshot is not None and now - self._snapshot_at < 0.002:
+            if self._snapshot is not None and now - self._snapshot_at < 0.0005:
                 return self._snapshot
             self._snapshot = self._output_values()
             self._snapshot_at = now
@@ -453,6 +454,7 @@ class Controller:
         if self.motion is not None and not self.motion.done:
             self._end_motion("stopped", hard=True)
         self.motion = motion
+        self._motion_clock = time.monotonic()
 
     def stop_motion(self, decel: float) -> None:
         """stopl / stopj: decelerate the current motion to rest at `decel` (path units/s^2)."""
@@ -538,6 +540,10 @@ class Controller:
         m = self.motion
         if m is None or m.done:
             return
+        # A motion's clock starts when it was set, not at the previous tick (its planning held the lock).
+        now = time.monotonic()
+        dt = min(dt, now - self._motion_clock)
+        self._motion_clock = now
         k = self.config.speed * self.speed_slider
         q_before = self.q.copy()
         if isinstance(m, _SpeedMotion):
@@ -553,7 +559,7 @@ class Controller:
                     return
             else:
                 remaining = m.length - m.u
-                v_brake = math.sqrt(2 * a * max(remaining, 0.0)) + a * dt
+                v_brake = math.sqrt(2 * a * max(remaining, 0.0))
                 m.v = min(m.v + a * dt, m.vmax * k, v_brake)
                 if remaining <= m.v * dt or remaining <= 1e-9:
                     m.u = m.length
@@ -634,15 +640,21 @@ class _VacuumGripper:
         elif var == "POS":
             self.pr = value
             if self.gto:
-                self._request_at = now
+                self._new_request(now)
         elif var == "GTO":
             self.gto = int(bool(value))
             if self.gto:
-                self._request_at = now
+                self._new_request(now)
         elif var in ("SPE", "FOR"):
             pass
         else:
             raise KeyError(var)
+
+    def _new_request(self, now: float) -> None:
+        """A grip or release request starts: OBJ reads 0 (regulating) until the vacuum settles."""
+        self._request_at = now
+        if self.sta == 3 and not (self.pr < 100 and self.held is not None):
+            self.obj = 0
 
     def get(self, var: str) -> int:
         if var == "POS":
