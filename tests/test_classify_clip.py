@@ -94,6 +94,10 @@ def test_loads_from_disk_and_matches_open_clip(weights):
         assert [p for _, p in lb.top_k] == sorted(row, reverse=True)
         assert lb.confidence == pytest.approx(row.max())
 
+    empty = np.zeros((H, W), bool)
+    (lb,) = clf.classify(frame, [empty], frame.points_camera())
+    assert (lb.label, lb.confidence, lb.top_k) == (UNKNOWN, 0.0, [])
+
 
 def test_below_confidence_is_unknown(weights):
     clf = make_classifier(config(min_confidence=0.99), base_dir=weights)

@@ -184,7 +184,8 @@ class ClipClassifier:
     def probabilities(
         self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]
     ) -> tuple[list[str], npt.NDArray[np.float64]]:
-        """The vocabulary and softmax probabilities over it, (N objects, K categories); rows sum to 1.
+        """The vocabulary and softmax probabilities over it, (N objects, K categories); rows sum to 1
+        (an empty mask's row is all zero, so it is labelled "unknown").
 
         Any thread."""
         torch = self._torch
@@ -195,8 +196,9 @@ class ClipClassifier:
         with torch.inference_mode():
             img = self.model.encode_image(batch, normalize=True).float()
             logits = self.model.logit_scale.exp().float() * img @ torch.from_numpy(text).to(img.device).T
-            probs = logits.softmax(dim=-1)
-        return names, probs.cpu().numpy().astype(np.float64)
+            probs = logits.softmax(dim=-1).cpu().numpy().astype(np.float64)
+        probs[[not m.any() for m in masks]] = 0.0  # an empty mask shows nothing to classify
+        return names, probs
 
     def classify(
         self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]

@@ -162,16 +162,24 @@ def describe(frame: Frame, mask: npt.NDArray[np.bool_], points: npt.NDArray[np.f
     )
 
 
-def distance(a: Descriptor, b: Descriptor) -> float:
-    """Weighted descriptor distance in [0, 1] (0: identical)."""
-    bc = float(np.sum(np.sqrt(np.asarray(a.hist) * np.asarray(b.hist))))
-    d_colour = math.sqrt(max(0.0, 1.0 - bc))
-    ratios = np.abs(np.log(np.asarray(a.extents) / np.asarray(b.extents)))
-    d_size = min(1.0, float(ratios.mean()) / math.log(2.0))
-    d_shape = min(
-        1.0,
-        (abs(a.planarity - b.planarity) + abs(a.bend[0] - b.bend[0]) + abs(a.bend[1] - b.bend[1])) / 3.0,
+def _pack(descs: list[Descriptor]) -> tuple[npt.NDArray[np.float64], ...]:
+    """Descriptors as arrays: histograms (E, HIST_BINS), extents (E, 2), shape numbers (E, 3)."""
+    return (
+        np.array([d.hist for d in descs], np.float64).reshape(len(descs), HIST_BINS),
+        np.array([d.extents for d in descs], np.float64).reshape(len(descs), 2),
+        np.array([(d.planarity, *d.bend) for d in descs], np.float64).reshape(len(descs), 3),
     )
+
+
+def distances(a: Descriptor, examples: tuple[npt.NDArray[np.float64], ...]) -> npt.NDArray[np.float64]:
+    """Weighted descriptor distance in [0, 1] (0: identical) from `a` to each of E examples packed by
+    `_pack`; (E,)."""
+    (ha,), (ea,), (sa,) = _pack([a])
+    hist, ext, shape = examples
+    bc = np.sqrt(hist * ha).sum(axis=1)
+    d_colour = np.sqrt(np.maximum(0.0, 1.0 - bc))
+    d_size = np.minimum(1.0, np.abs(np.log(ext / ea)).mean(axis=1) / math.log(2.0))
+    d_shape = np.minimum(1.0, np.abs(shape - sa).mean(axis=1))
     return WEIGHTS["colour"] * d_colour + WEIGHTS["size"] * d_size + WEIGHTS["shape"] * d_shape
 
 
@@ -317,12 +325,13 @@ class ExemplarClassifier:
             return vocabulary, out
         cat_index = np.array([vocabulary.index(e.category) for e in examples])
         taught = np.unique(cat_index)
+        packed = _pack([e.descriptor for e in examples])
         s_novel = math.exp(-NOVELTY / TAU)
         for i, mask in enumerate(masks):
             desc = describe(frame, mask, points)
             if desc is None:
                 continue
-            d = np.array([distance(desc, e.descriptor) for e in examples])
+            d = distances(desc, packed)
             d_cat = np.array([d[cat_index == k].min() for k in taught])
             s = np.exp(-d_cat / TAU)
             out[i, taught] = s / (s_novel + s.sum())
