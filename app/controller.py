@@ -208,6 +208,8 @@ class Controller:
         self.last_error: str | None = None
         self.executor_state = "idle"
         self._attempt_plans: set[str] = set()
+        self._plan_frames: dict[str, int] = {}
+        """Frame id each offered plan was made for (to say "stale" when the scene changed since)."""
         self.profiles_path = Path(cfg.app.recordings_dir) / "profiles.json"
         self.profiles: dict[str, dict[str, Any]] = self._read_profiles()
         # Published by the controller thread; read by any thread (a dict swap is atomic).
@@ -393,6 +395,7 @@ class Controller:
         offered = self.executor.offer(self.result, target, self.frame_id)
         if getattr(offered, "waypoints", None) is not None and getattr(offered, "id", None):
             self.plan = offered
+            self._plan_frames[offered.id] = self.frame_id
             doc = _plan_json(offered)
             if self.recorder is not None:
                 self.recorder.log("plan", frame_id=self.frame_id, **doc)
@@ -435,6 +438,13 @@ class Controller:
             self.plan = None
             self._publish("plan")
             return Reply(202, "approved", {"plan_id": plan_id})
+        made_for = self._plan_frames.get(plan_id)
+        if made_for is not None and made_for < self.frame_id:
+            return Reply(
+                409,
+                f"approval refused: stale: plan {plan_id} was made for frame {made_for}, the scene is now "
+                f"frame {self.frame_id} ({d.reason})",
+            )
         return Reply(409, f"approval refused: {d.reason}")
 
     def _executor_event(self, ev: Any) -> None:

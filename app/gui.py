@@ -49,9 +49,7 @@ class Dashboard:
         self.controller = controller
         self.cfg = cfg
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-        self.server.gui.configure_theme(
-            show_share_button=False, control_layout="fixed", control_width="large"
-        )
+        self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
         self._principals: dict[str, Principal] = {}
@@ -92,14 +90,18 @@ class Dashboard:
 
     # viser thread pool
 
-    def _on_connect(self, client: viser.ClientHandle) -> None:
-        who = self.principal_of(client)
-        panel = Panel(self, who, client.gui, client)
+    def add_panel(self, who: Principal, gui: Any, client: viser.ClientHandle | None = None) -> Panel:
+        """Build `who`'s controls in `gui` (a client's, or the shared one in tests) and keep them synced."""
+        panel = Panel(self, who, gui, client)
         with self._lock:
-            self.panels[client.client_id] = panel
+            self.panels[client.client_id if client is not None else -id(panel)] = panel
         snap = self.controller.submit("snapshot", None).data
         if snap is not None:
             panel.sync(snap)
+        return panel
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        self.add_panel(self.principal_of(client), client.gui, client)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:

@@ -1,0 +1,66 @@
+"""Shared set-up of the dashboard tests: a real dashboard on the simulated cell (MuJoCo camera, arm and
+gripper, the real executor and pipeline), with ground-truth masks (segmentation has its own tests) and
+users of every role."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+from app.auth import hash_password  # noqa: E402
+from app.server import DashboardServer, build_cell  # noqa: E402
+from pipeline.config import CellConfig, User, load_config  # noqa: E402
+
+PASSWORDS = {"vera": "viewer-pass", "otto": "operator-pass", "ingrid": "integrator-pass"}
+ROLES = {"vera": "viewer", "otto": "operator", "ingrid": "integrator"}
+TOKEN = "test-token-0123456789"
+
+
+def test_config(tmp_path: Path) -> CellConfig:
+    cfg = load_config(None)
+    cfg.app.recordings_dir = str(tmp_path / "recordings")
+    cfg.classification.exemplar_file = str(tmp_path / "exemplars.json")
+    cfg.app.users = [User(n, ROLES[n], hash_password(p, iterations=1000)) for n, p in PASSWORDS.items()]  # type: ignore[arg-type]
+    return cfg
+
+
+def make_server(tmp_path: Path, seed: int = 1, n_objects: int = 6, start: bool = True) -> DashboardServer:
+    """A dashboard on 127.0.0.1 (ephemeral port) whose camera only captures when asked or after a pick."""
+    cfg = test_config(tmp_path)
+    cell = build_cell(cfg, level="easy", seed=seed, n_objects=n_objects, time_scale=0.0)
+    server = DashboardServer(
+        cfg, cell, host="127.0.0.1", port=0, token=TOKEN, camera_period_s=1e6, ground_truth_masks=True
+    )
+    if start:
+        server.start()
+    wait_for(lambda: server.controller.frame_id >= 1, 60, "the first frame")
+    return server
+
+
+def wait_for(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def teach_ground_truth(server: DashboardServer) -> int:
+    """Teach every object of the current frame its simulated category (as an integrator would, by
+    example), then re-classify; returns how many objects were taught."""
+    c = server.controller
+    snap = c.submit("snapshot", None).data
+    names = {cat.name for cat in server.cfg.vocabulary.categories}
+    taught = 0
+    for o in snap.result.objects:
+        cat = (snap.frame.gt_objects or {}).get(str(o.id), {}).get("category")
+        if cat in names:
+            assert c.submit("teach", None, object_id=o.id, category=cat).ok
+            taught += 1
+    assert c.submit("reclassify", None).ok
+    return taught

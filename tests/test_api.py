@@ -1,0 +1,220 @@
+"""The REST API on a real dashboard (uvicorn on 127.0.0.1, the simulated cell, the real executor):
+roles, stale and reused approvals, bad input (422, never 500), concurrent approvals, events."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import httpx
+import pytest
+from dashboard_helpers import PASSWORDS, TOKEN, make_server, teach_ground_truth, wait_for
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    s = make_server(tmp_path_factory.mktemp("api"))
+    teach_ground_truth(s)
+    yield s
+    s.close()
+
+
+def client(server, user: str | None = None) -> httpx.Client:
+    c = httpx.Client(base_url=server.url, timeout=30)
+    if user is not None:
+        r = c.post("/api/login", json={"name": user, "password": PASSWORDS[user]})
+        assert r.status_code == 200, r.text
+        assert r.json()["name"] == user
+    return c
+
+
+def plan_id(c: httpx.Client) -> str:
+    doc = c.get("/api/detections/latest").json()
+    assert doc["plan"] is not None, doc.get("refusal")
+    return doc["plan"]["id"]
+
+
+def test_login_and_roles(server):
+    anon = client(server)
+    for method, path, body in [
+        ("GET", "/api/status", None),
+        ("GET", "/api/detections/latest", None),
+        ("PUT", "/api/weights", {"angle": 1, "distance": 1, "count": 1}),
+        ("POST", "/api/picks/x/approve", None),
+        ("POST", "/api/robot/stop", None),
+        ("GET", "/api/vocabulary", None),
+        ("GET", "/api/recordings", None),
+    ]:
+        assert anon.request(method, path, json=body).status_code == 401, path
+    assert anon.post("/api/login", json={"name": "otto", "password": "wrong"}).status_code == 401
+    assert anon.post("/api/login", json={"name": "nobody", "password": "x"}).status_code == 401
+    assert anon.get("/", follow_redirects=False).headers["location"] == "/login"
+    assert "Sign in" in anon.get("/login").text
+
+    viewer = client(server, "vera")
+    st = viewer.get("/api/status").json()
+    assert set(st) >= {"mode", "robot", "gripper", "camera", "frame_id", "stats"}
+    assert set(st["robot"]) >= {"backend", "connected", "state"} and "fps" in st["camera"]
+    assert set(st["stats"]) >= {"attempts", "successes", "pr", "or", "picks_per_hour"}
+    det = viewer.get("/api/detections/latest").json()
+    assert det["frame_id"] == st["frame_id"] and set(det["plan"]) == {"id", "object_id", "expires_at"}
+    assert {"coordinates", "target", "objects", "timings_ms"} <= set(det)
+    assert viewer.put("/api/weights", json={"angle": 1, "distance": 1, "count": 1}).status_code == 403
+    assert viewer.post(f"/api/picks/{det['plan']['id']}/approve").status_code == 403
+    assert viewer.post("/api/robot/stop").status_code == 403
+    assert viewer.post("/api/target", json={"object_id": None}).status_code == 403
+
+    operator = client(server, "otto")
+    assert operator.put("/api/weights", json={"angle": 1, "distance": 1, "count": 1}).status_code == 403
+    assert operator.post("/api/target", json={"object_id": None}).status_code == 200
+
+    integrator = client(server, "ingrid")
+    r = integrator.put("/api/weights", json={"angle": 2, "distance": 1, "count": 1})
+    assert r.status_code == 200 and r.json()["data"]["angle"] == pytest.approx(0.5)
+    bearer = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"})
+    assert bearer.get("/api/whoami").json() == {"name": "token", "role": "integrator"}
+    assert httpx.get(f"{server.url}/api/status", headers={"Authorization": "Bearer nope"}).status_code == 401
+    link = client(server).get(f"/?token={TOKEN}", follow_redirects=False)
+    assert link.status_code == 303 and "seg2grasp_session" in link.headers["set-cookie"]
+    assert "openapi" in client(server).get("/openapi.json").text
+
+
+BAD = [
+    ("PUT", "/api/weights", {"angle": -1, "distance": 1, "count": 1}),
+    ("PUT", "/api/weights", {"angle": 0, "distance": 0, "count": 0}),
+    ("PUT", "/api/weights", {"angle": "a lot", "distance": 1, "count": 1}),
+    ("PUT", "/api/weights", {"angle": 1, "distance": 1}),
+    ("PUT", "/api/weights", {"angle": 1, "distance": 1, "count": 1, "extra": 2}),
+    ("PUT", "/api/weights", '{"angle": NaN, "distance": 1, "count": 1}'),
+    ("PUT", "/api/weights", '{"angle": Infinity, "distance": 1, "count": 1}'),
+    ("PUT", "/api/weights", "{not json"),
+    ("PUT", "/api/weights", [1, 2, 3]),
+    ("PUT", "/api/grasp", {"psi": 0}),
+    ("PUT", "/api/grasp", {"cup_radius_m": -0.01}),
+    ("PUT", "/api/grasp", {"phi_deg": 1000}),
+    ("POST", "/api/target", {"object_id": "three"}),
+    ("POST", "/api/target", {"object_id": 99999}),
+    ("POST", "/api/target", {}),
+    ("PUT", "/api/vocabulary", {"categories": []}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "a"}, {"name": "a"}]}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "a", "place": [0, 0]}]}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "a", "place": [0, 0, 99]}]}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "", "prompts": []}]}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "a", "prompts": "not a list"}]}),
+    ("PUT", "/api/mode", {"mode": "fast"}),
+    ("POST", "/api/replay", {"name": "../etc"}),
+    ("POST", "/api/replay", {"name": "missing"}),
+    ("POST", "/api/replay/step", {"n": 1}),
+    ("POST", "/api/picks/not-a-plan/approve", None),
+    ("POST", "/api/picks/not-a-plan/reject", None),
+    ("POST", "/api/recordings/stop", None),
+]
+
+
+@pytest.mark.parametrize(("method", "path", "body"), BAD, ids=[f"{m} {p} {b}"[:60] for m, p, b in BAD])
+def test_bad_input_is_a_4xx_with_a_message(server, method, path, body):
+    c = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
+    before = server.controller.weights
+    if isinstance(body, str):
+        r = c.request(method, path, content=body, headers={"Content-Type": "application/json"})
+    else:
+        r = c.request(method, path, json=body)
+    assert 400 <= r.status_code < 500, (r.status_code, r.text)
+    detail = r.json().get("detail")
+    assert isinstance(detail, str) and detail, r.text
+    assert server.controller.weights == before
+
+
+def test_reused_and_stale_approvals_are_refused(server):
+    op = client(server, "otto")
+    wait_for(lambda: server.controller.plan is not None, 30, "a plan")
+    old = plan_id(op)
+    frame = op.get("/api/status").json()["frame_id"]
+    assert op.post("/api/capture").status_code == 200  # the scene changed since the plan was shown
+    assert op.get("/api/status").json()["frame_id"] == frame + 1
+    r = op.post(f"/api/picks/{old}/approve")
+    assert r.status_code == 409 and "stale" in r.json()["detail"], r.text
+    pid = plan_id(op)
+    r = op.post(f"/api/picks/{pid}/approve")
+    assert r.status_code == 202, r.text
+    r2 = op.post(f"/api/picks/{pid}/approve")
+    assert r2.status_code == 409, r2.text
+    wait_for(
+        lambda: server.controller.stats.attempts >= 1 and not server.controller._attempt_plans, 60, "the pick"
+    )
+    st = op.get("/api/status").json()["stats"]
+    assert st["attempts"] >= 1
+
+
+def test_concurrent_approvals_of_one_plan_exactly_one_accepted(server):
+    wait_for(
+        lambda: server.controller.plan is not None and server.executor.state not in ("moving",), 60, "a plan"
+    )
+    wait_for(lambda: server.controller.plan is not None, 60, "a plan")
+    clients = [client(server, "otto") for _ in range(6)] + [
+        httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
+        for _ in range(2)
+    ]
+    pid = plan_id(clients[0])
+    barrier = threading.Barrier(len(clients))
+    codes: list[int] = []
+
+    def go(c: httpx.Client) -> None:
+        barrier.wait()
+        codes.append(c.post(f"/api/picks/{pid}/approve").status_code)
+
+    threads = [threading.Thread(target=go, args=(c,)) for c in clients]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [202] + [409] * (len(clients) - 1)
+    wait_for(lambda: not server.controller._attempt_plans, 60, "the pick to end")
+
+
+def test_events_stream_reports_transitions(server):
+    seq = server.controller.bus.last_seq
+    got: list[dict] = []
+
+    def listen() -> None:
+        with httpx.stream(
+            "GET",
+            f"{server.url}/api/events",
+            params={"since": seq},
+            headers={"Authorization": f"Bearer {TOKEN}"},
+            timeout=30,
+        ) as r:
+            assert r.headers["content-type"].startswith("text/event-stream")
+            for line in r.iter_lines():
+                if line.startswith("data: "):
+                    got.append(json.loads(line[6:]))
+                    if any(e["kind"] == "action" and e["what"] == "capture" for e in got):
+                        return
+
+    t = threading.Thread(target=listen)
+    t.start()
+    c = client(server, "otto")
+    assert c.post("/api/capture").status_code == 200
+    t.join(timeout=30)
+    kinds = [e["kind"] for e in got]
+    assert "detections" in kinds and "plan" in kinds and kinds[-1] == "action"
+    assert got[-1]["who"] == "otto" and got[-1]["code"] == 200
+    assert all(e["seq"] > seq for e in got)
+
+
+def test_vocabulary_round_trip_and_recordings(server):
+    c = client(server, "ingrid")
+    voc = c.get("/api/vocabulary").json()
+    voc["categories"].append({"name": "mug", "prompts": ["a photo of a {}."], "place": [0.4, -0.4, 0.15]})
+    r = c.put("/api/vocabulary", json=voc)
+    assert r.status_code == 200, r.text
+    assert "mug" in [x["name"] for x in c.get("/api/vocabulary").json()["categories"]]
+    assert c.post("/api/recordings/start").status_code == 200
+    assert c.post("/api/recordings/start").status_code == 409
+    assert c.post("/api/capture").status_code == 200
+    r = c.post("/api/recordings/stop")
+    assert r.status_code == 200 and r.json()["data"]["frames"] == 2
+    recs = c.get("/api/recordings").json()["recordings"]
+    assert recs[-1]["frames"] == 2 and recs[-1]["complete"]

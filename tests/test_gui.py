@@ -1,0 +1,126 @@
+"""GUI logic of the dashboard, driven by setting viser handle values from Python (no browser).
+
+Setting `handle.value` runs the handle's callbacks in this thread with `event.client is None`, exactly
+the code a browser's change runs on viser's thread pool; the panel then hands the change to the
+controller thread. A real dashboard on the simulated cell (no HTTP server started).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from dashboard_helpers import make_server, teach_ground_truth
+
+from app.auth import Principal
+from app.gui import Panel
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    s = make_server(tmp_path_factory.mktemp("gui"), start=False)
+    teach_ground_truth(s)
+    yield s
+    s.close()
+
+
+def panel(server, role: str) -> Panel:
+    return server.dashboard.add_panel(Principal(f"a-{role}", role), server.dashboard.server.gui)
+
+
+def best_points(server) -> dict[int, tuple]:
+    snap = server.controller.submit("snapshot", None).data
+    return {
+        o.id: tuple(np.round(o.candidates.points[o.best], 5))
+        for o in snap.result.objects
+        if o.best is not None
+    }
+
+
+def test_weight_slider_reranks_the_frozen_frame_and_stays_normalised(server):
+    p = panel(server, "integrator")
+    frame_before = server.controller.frame_id
+    p.w_theta.value = 1.0  # all weight on S_theta
+    assert p.last_reply is not None and p.last_reply.code == 200, p.last_reply
+    w = server.controller.weights
+    assert (
+        w.angle == pytest.approx(1.0) and w.distance == pytest.approx(0.0) and w.count == pytest.approx(0.0)
+    )
+    angle_only = best_points(server)
+    p.w_g.value = 1.0  # all weight on S_g
+    w = server.controller.weights
+    assert w.count == pytest.approx(1.0) and w.angle + w.distance == pytest.approx(0.0)
+    count_only = best_points(server)
+    assert server.controller.frame_id == frame_before, "re-ranking must not capture a new frame"
+    assert angle_only.keys() == count_only.keys()
+    assert any(angle_only[k] != count_only[k] for k in angle_only), "no chosen point moved"
+    # The sliders of every panel show the normalised weights.
+    assert (p.w_theta.value, p.w_d.value, p.w_g.value) == pytest.approx((0.0, 0.0, 1.0), abs=1e-3)
+    p.w_d.value = 0.5  # the moved weight stays; the others share the rest in proportion
+    w = server.controller.weights
+    assert (w.angle, w.distance, w.count) == pytest.approx((0.0, 0.5, 0.5))
+    assert p.last_reply.data["angle"] + p.last_reply.data["distance"] + p.last_reply.data[
+        "count"
+    ] == pytest.approx(1)
+    server.controller.submit("reset_tuning", None)
+    assert server.controller.weights.angle == pytest.approx(0.5)
+
+
+def test_a_viewers_callbacks_are_refused(server):
+    v = panel(server, "viewer")
+    before = server.controller.weights
+    v.w_theta.value = 0.9
+    assert v.last_reply.code == 403
+    assert server.controller.weights == before
+    plan = server.controller.plan
+    assert plan is not None
+    v.shown_plan_id = plan.id
+    v.approve._impl.value = None  # noqa: SLF001 - buttons have no value; trigger their callbacks instead
+    for cb in v.approve._impl.update_cb:  # noqa: SLF001
+        cb(None)
+    assert v.last_reply.code == 403
+    assert server.controller.plan is not None and server.controller.plan.id == plan.id
+    v.mode.value = "automatic"
+    assert v.last_reply.code == 403 and server.controller.mode == "manual"
+
+
+def test_suction_parameters_regrasp_without_a_capture(server):
+    p = panel(server, "integrator")
+    frame_before = server.controller.frame_id
+    n_valid = sum(int((o.candidates.reason == 0).sum()) for o in server.controller.result.objects)
+    p.delta.value = 80.0  # only nearly horizontal surfaces stay candidates
+    assert p.last_reply.code == 200, p.last_reply
+    n_steep = sum(int((o.candidates.reason == 0).sum()) for o in server.controller.result.objects)
+    assert n_steep < n_valid
+    assert server.controller.frame_id == frame_before
+    server.controller.submit("reset_tuning", None)
+    assert server.controller.grasp.delta_deg == server.cfg.grasp.delta_deg
+
+
+def test_bad_values_from_a_browser_are_refused_by_the_server(server):
+    p = panel(server, "integrator")
+    assert server.controller.submit("weights", p.who, angle=-1.0, distance=0.5, count=0.5).code == 422
+    assert server.controller.submit("weights", p.who, angle=0.0, distance=0.0, count=0.0).code == 422
+    assert server.controller.submit("grasp", p.who, psi=0).code == 422
+    p.mode.value = "fast"  # a dropdown accepts a value outside its options: the server does not
+    assert p.last_reply.code == 422 and server.controller.mode == "manual"
+
+
+def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
+    op = panel(server, "operator")
+    c = server.controller
+    snap = c.submit("snapshot", None).data
+    others = [o for o in snap.result.objects if o.best is not None and o.id != snap.target]
+    assert others
+    o = others[0]
+    p = o.candidates.points[o.best].astype(float)
+    origin = p + np.array([0.0, 0.0, 0.6])
+    op.clicked(origin, np.array([0.0, 0.0, -1.0]))
+    assert op.clicked_object == o.id
+    assert f"Object {o.id}" in op.info.content and "w_theta*S_theta" in op.info.content
+    assert c.override == o.id and c.detections_doc["target"] == o.id
+    assert c.plan is not None and c.plan.object_id == o.id
+    assert op.target.value.startswith(f"{o.id}:")
+    op.target.value = "auto"
+    assert c.override is None and c.detections_doc["target"] == c.result.target
