@@ -12,58 +12,39 @@ from pipeline.classify import UNKNOWN, make_classifier
 from pipeline.classify.exemplar import ExemplarClassifier
 from pipeline.config import Category, CellConfig, ClassificationConfig, VocabularyConfig
 from pipeline.errors import UserError
-from pipeline.frame import Frame, Intrinsics
+from pipeline.frame import Frame
+from pipeline.synthetic import Box, Cylinder, Sphere, default_intrinsics, render
 
-H, W = 120, 160
-K = Intrinsics(W, H, 150.0, 150.0, W / 2, H / 2)
-FLOOR = 0.6
+H, W = 144, 160
+K = default_intrinsics(W, H)
 
 
 def scene(objects: list[dict], seed: int = 0) -> tuple[Frame, list[np.ndarray]]:
-    """Ray-cast boxes (flat tops), spheres and lying cylinders over a grey floor, top-down camera.
+    """Boxes (cubes), spheres and lying cylinders on the bin floor, ray-cast by `pipeline.synthetic` with
+    its depth noise and edge holes, each recoloured to a chosen RGB (keeping the renderer's shading).
 
-    Each object: {"kind": "box"|"sphere"|"cylinder", "at": (x, y) camera metres, "size": metres (box: side,
-    sphere/cylinder: radius), "rgb": (r, g, b)}. Returns the frame and one mask per object.
+    Each object: {"kind": "box"|"sphere"|"cylinder", "at": (x, y) world metres, "size": metres (box: side,
+    sphere/cylinder: radius; a cylinder is 4 radii long, along world x), "rgb": (r, g, b)}.
+    Returns the frame and one ground-truth mask per object.
     """
-    rng = np.random.default_rng(seed)
-    u = (np.arange(W) - K.cx) / K.fx
-    v = (np.arange(H) - K.cy) / K.fy
-    uu, vv = np.meshgrid(u, v)
-    depth = np.full((H, W), FLOOR)
-    color = np.empty((H, W, 3))
-    color[:] = (110, 110, 110)
-    ids = np.zeros((H, W), int)
-    for i, o in enumerate(objects, start=1):
+    prims = []
+    for o in objects:
         x, y = o["at"]
         s = o["size"]
         if o["kind"] == "box":
-            t = np.where(
-                (np.abs(uu * (FLOOR - s) - x) < s / 2) & (np.abs(vv * (FLOOR - s) - y) < s / 2),
-                FLOOR - s,
-                np.inf,
-            )
+            prims.append(Box(np.array([x, y, s / 2]), np.eye(3), np.full(3, s / 2)))
         elif o["kind"] == "sphere":
-            c = np.array([x, y, FLOOR - s])
-            dirs = np.stack([uu, vv, np.ones_like(uu)], -1)
-            a = (dirs**2).sum(-1)
-            b = -2 * (dirs @ c)
-            disc = b * b - 4 * a * (c @ c - s * s)
-            t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-        else:  # cylinder lying along camera x, length 4 radii
-            zc = FLOOR - s
-            a = vv**2 + 1
-            b = -2 * (vv * y + zc)
-            disc = b * b - 4 * a * (y * y + zc * zc - s * s)
-            t = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
-            t = np.where(np.abs(uu * np.where(np.isfinite(t), t, 0) - x) < 2 * s, t, np.inf)
-        hit = t < depth
-        depth[hit] = t[hit]
-        ids[hit] = i
-        shade = rng.normal(1.0, 0.03, (H, W, 1))
-        color[hit] = np.asarray(o["rgb"], float) * shade[hit]
-    depth = depth + rng.normal(0, 0.0005, depth.shape)
-    frame = Frame(np.clip(color, 0, 255).astype(np.uint8), depth.astype(np.float32), K)
-    return frame, [ids == i for i in range(1, len(objects) + 1)]
+            prims.append(Sphere(np.array([x, y, s]), s))
+        else:
+            prims.append(Cylinder(np.array([x, y, s]), np.array([1.0, 0.0, 0.0]), s, 2 * s))
+    frame = render(prims, K, seed=seed)
+    masks = [frame.gt_masks == i for i in range(1, len(objects) + 1)]
+    color = frame.color.astype(np.float64)
+    for o, m in zip(objects, masks, strict=True):
+        luma = color[m].mean(axis=1)
+        color[m] = np.asarray(o["rgb"], float) * (luma / luma.mean())[:, None]
+    frame.color = np.clip(color, 0, 255).astype(np.uint8)
+    return frame, masks
 
 
 def classifier(tmp_path: Path, names: list[str], min_confidence: float = 0.5) -> ExemplarClassifier:
@@ -78,7 +59,7 @@ def classifier(tmp_path: Path, names: list[str], min_confidence: float = 0.5) ->
 
 def teach(clf: ExemplarClassifier, obj: dict, category: str, seed: int = 0) -> None:
     frame, (mask,) = scene([obj], seed)
-    clf.teach(frame, mask, frame.points_camera(), category)
+    clf.teach(frame, mask, frame.points_world(), category)
 
 
 RED, BLUE, GREEN, YELLOW = (200, 30, 30), (30, 40, 190), (40, 170, 50), (230, 210, 20)
@@ -95,7 +76,7 @@ def test_colour_distinguishes_taught_objects(tmp_path):
         ],
         seed=5,
     )
-    labels = clf.classify(frame, masks, frame.points_camera())
+    labels = clf.classify(frame, masks, frame.points_world())
     assert [lb.label for lb in labels] == ["blue", "red"]
     assert all(lb.confidence > 0.8 for lb in labels)
     assert labels[0].top_k[0][0] == "blue" and labels[0].top_k[1][0] == "red"
@@ -113,7 +94,7 @@ def test_size_distinguishes_objects_of_one_colour(tmp_path):
         ],
         seed=3,
     )
-    labels = clf.classify(frame, masks, frame.points_camera())
+    labels = clf.classify(frame, masks, frame.points_world())
     assert [lb.label for lb in labels] == ["large", "small"]
     assert all(lb.confidence >= 0.5 for lb in labels)
 
@@ -131,14 +112,14 @@ def test_shape_distinguishes_ball_box_and_cylinder(tmp_path):
         ],
         seed=9,
     )
-    labels = clf.classify(frame, masks, frame.points_camera())
+    labels = clf.classify(frame, masks, frame.points_world())
     assert [lb.label for lb in labels] == ["ball", "box", "can"]
 
 
 def test_unknown_with_nothing_taught_and_below_threshold(tmp_path):
     clf = classifier(tmp_path, ["red"])
     frame, masks = scene([{"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}])
-    (lb,) = clf.classify(frame, masks, frame.points_camera())
+    (lb,) = clf.classify(frame, masks, frame.points_world())
     assert (lb.label, lb.confidence, lb.top_k) == (UNKNOWN, 0.0, [])
 
     teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "red")
@@ -149,7 +130,7 @@ def test_unknown_with_nothing_taught_and_below_threshold(tmp_path):
         ],
         seed=2,
     )
-    novel, known = clf.classify(frame, masks, frame.points_camera())
+    novel, known = clf.classify(frame, masks, frame.points_world())
     assert novel.label == UNKNOWN
     assert 0.0 < novel.confidence < 0.5  # reported honestly, not zeroed
     assert novel.top_k[0][0] == "red"
@@ -157,7 +138,7 @@ def test_unknown_with_nothing_taught_and_below_threshold(tmp_path):
 
     # the same match under a stricter threshold is not a guess either
     strict = classifier(tmp_path, ["red"], min_confidence=0.99)
-    (lb,) = strict.classify(frame, masks[1:], frame.points_camera())
+    (lb,) = strict.classify(frame, masks[1:], frame.points_world())
     assert lb.label == UNKNOWN and lb.confidence == known.confidence
 
 
@@ -173,7 +154,7 @@ def test_store_persists_atomically_and_reloads(tmp_path):
     again = classifier(tmp_path, ["red", "blue"])
     assert again.examples == clf.examples
     frame, masks = scene([{"kind": "box", "at": (0.05, 0), "size": 0.06, "rgb": BLUE}], seed=4)
-    pts = frame.points_camera()
+    pts = frame.points_world()
     assert again.classify(frame, masks, pts) == clf.classify(frame, masks, pts)
     assert again.classify(frame, masks, pts)[0].label == "blue"
 
@@ -193,7 +174,7 @@ def test_vocabulary_rename_and_remove(tmp_path):
         ],
         seed=1,
     )
-    pts = frame.points_camera()
+    pts = frame.points_world()
 
     clf.set_vocabulary([Category("tomato soup"), Category("blue")], renames={"red": "tomato soup"})
     assert [lb.label for lb in clf.classify(frame, masks, pts)] == ["tomato soup", "blue"]
