@@ -1,0 +1,1 @@
+"""Command-line entry points of the perception pipeline: `seg2grasp detect`, `seg2grasp bench-perception`."""

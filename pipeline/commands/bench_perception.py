@@ -1,0 +1,212 @@
+"""`seg2grasp bench-perception`: time every perception stage on a synthetic 640x576 bin of 20 objects.
+
+Examples:
+    seg2grasp bench-perception                      # 20 objects, median of 15 runs
+    seg2grasp bench-perception --objects 8 --repeat 30 --json
+    make bench-perception
+
+Reports the median wall time of each stage (input preparation, geometric segmentation, normals, Alg. 1
+filtering, Alg. 2 grasping, classification, the whole `Pipeline.run`), the sum normals + filtering +
+grasping (target < 40 ms), and the same Alg. 2 work done by the straightforward reference implementation
+in `bench/reference_alg2.py` (a per-candidate loop over a k-d tree) with the speed ratio (target >= 20x).
+Grasping and filtering are timed on the ground-truth masks so they do not depend on segmentation; the
+segmentation quality on the frame (objects within +-20 % of their true area, IoU >= 0.5) is printed too.
+Timings are measured, not asserted: this machine is shared, so run it when it is quiet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.config import load_config
+from pipeline.errors import UserError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--objects", type=int, default=20, help="objects in the synthetic bin (default 20)")
+    parser.add_argument("--repeat", type=int, default=15, help="timed runs per stage (default 15)")
+    parser.add_argument(
+        "--reference-repeat", type=int, default=3, help="timed runs of the reference (default 3)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="scene seed")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--config", metavar="CELL_TOML", help="cell configuration file (default: built-in)")
+
+
+def _median_ms(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
+    out = fn()  # warm-up
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times), out
+
+
+def _reference_module() -> ModuleType:
+    path = Path(__file__).resolve().parents[2] / "bench" / "reference_alg2.py"
+    if not path.is_file():
+        raise UserError(f"the reference implementation {path} is missing (run from a source checkout)")
+    spec = importlib.util.spec_from_file_location("reference_alg2", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def segmentation_rate(pred: npt.NDArray[np.integer], gt: npt.NDArray[np.integer]) -> tuple[int, int]:
+    """(objects segmented, objects): a true object counts when a predicted mask with IoU >= 0.5 has an
+    area within +-20 % of its true visible area (the paper's rule)."""
+    good = 0
+    ids = [int(i) for i in np.unique(gt) if i != 0]
+    for i in ids:
+        g = gt == i
+        cand, overlap = np.unique(pred[g], return_counts=True)
+        for c, inter in zip(cand, overlap, strict=True):
+            if c == 0:
+                continue
+            m = pred == c
+            if inter / np.count_nonzero(g | m) >= 0.5 and abs(int(m.sum()) - int(g.sum())) <= 0.2 * g.sum():
+                good += 1
+                break
+    return good, len(ids)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.filtering import filter_masks
+    from pipeline.fusion import prepare
+    from pipeline.grasping import GraspScene, grasp_objects
+    from pipeline.normals import estimate_normals, rotate_normals
+    from pipeline.run import Pipeline
+    from pipeline.segment.geometric import GeometricSegmenter
+    from pipeline.synthetic import synthetic_scene
+
+    if args.objects < 1 or args.repeat < 1 or args.reference_repeat < 1:
+        raise UserError("--objects, --repeat and --reference-repeat must be at least 1")
+    cfg = load_config(args.config)
+    frame = synthetic_scene(args.objects, args.seed)
+    assert frame.gt_masks is not None and frame.T_world_camera is not None
+    gt = frame.gt_masks
+    k = frame.intrinsics
+    figures: dict[str, float] = {}
+
+    figures["preparation"], prep = _median_ms(lambda: prepare(frame, cfg.workspace), args.repeat)
+    segmenter = GeometricSegmenter(cfg.segmentation, cfg.workspace)
+    figures["segmentation_geometric"], labels = _median_ms(
+        lambda: segmenter.segment(frame, prep.fused, prep.valid, prep.workspace), args.repeat
+    )
+    figures["normals"], (normals_cam, ok) = _median_ms(
+        lambda: estimate_normals(prep.depth, prep.valid, k), args.repeat
+    )
+    figures["filtering"], planes = _median_ms(
+        lambda: filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering), args.repeat
+    )
+    rot = frame.T_world_camera[:3, :3]
+    trans = frame.T_world_camera[:3, 3]
+    centroids = {i: rot @ p.centroid + trans for i, p in planes.items() if p is not None}
+    normals = rotate_normals(normals_cam, rot)
+    t_cr = np.linalg.inv(frame.T_world_camera)
+    up = np.array([0.0, 0.0, 1.0])
+
+    def alg2() -> dict[int, Any]:
+        scene = GraspScene(prep.points, normals, ok, gt, k, t_cr, up, True, prep.points_camera, normals_cam)
+        return grasp_objects(scene, centroids, cfg.grasp, cfg.workspace)
+
+    figures["grasping_alg2"], candidates = _median_ms(alg2, args.repeat)
+
+    def core() -> None:
+        n_c, ok_c = estimate_normals(prep.depth, prep.valid, k)
+        pl = filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering)
+        cents = {i: rot @ p.centroid + trans for i, p in pl.items() if p is not None}
+        scene = GraspScene(
+            prep.points, rotate_normals(n_c, rot), ok_c, gt, k, t_cr, up, True, prep.points_camera, n_c
+        )
+        grasp_objects(scene, cents, cfg.grasp, cfg.workspace)
+
+    figures["normals_filtering_grasping"], _ = _median_ms(core, args.repeat)
+
+    with Pipeline(cfg) as pipeline:
+        runs = [pipeline.run(frame) for _ in range(args.repeat + 1)][1:]
+    for stage in ("segmentation", "filtering", "grasping", "classification", "total"):
+        figures[f"pipeline_{stage}"] = statistics.median(r.timings_ms[stage] for r in runs)
+
+    reference = _reference_module()
+    camera_position = trans
+
+    def reference_all() -> dict[int, Any]:
+        return {
+            i: reference.reference_grasp(
+                prep.points, normals, ok, gt, i, c, camera_position, k.fx, up, cfg.grasp, cfg.workspace
+            )
+            for i, c in centroids.items()
+        }
+
+    figures["reference_alg2"], ref = _median_ms(reference_all, args.reference_repeat)
+    figures["speedup"] = figures["reference_alg2"] / max(figures["grasping_alg2"], 1e-9)
+
+    weights = runs[-1].weights
+    gaps = []
+    agree = 0
+    for i, cand in candidates.items():
+        best = cand.best(weights)
+        r = ref[i]
+        agree += (best is None) == (r.best_point is None)
+        if best is not None and r.best_point is not None:
+            gaps.append(float(np.linalg.norm(cand.points[best] - r.best_point)))
+    good, total = segmentation_rate(labels, gt)
+    n_candidates = sum(len(c) for c in candidates.values())
+    doc = {
+        "frame": {"width": k.width, "height": k.height, "objects": args.objects, "seed": args.seed},
+        "candidates": n_candidates,
+        "median_ms": {key: round(v, 2) for key, v in figures.items() if key != "speedup"},
+        "speedup_vs_reference": round(figures["speedup"], 1),
+        "reference_agreement": {
+            "same_pickability": f"{agree}/{len(candidates)}",
+            "median_best_point_gap_m": round(statistics.median(gaps), 4) if gaps else None,
+        },
+        "segmentation_within_20pct": f"{good}/{total}",
+        "targets": {"normals_filtering_grasping_ms": 40, "segmentation_ms": 150, "speedup": 20},
+    }
+    if args.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    print(
+        f"bench-perception: {k.width}x{k.height}, {args.objects} objects (seed {args.seed}), "
+        f"{n_candidates} suction candidates, median of {args.repeat} runs (ms)"
+    )
+    rows = [
+        ("input preparation (Eq. 1, cloud, workspace)", "preparation"),
+        ("geometric segmentation", "segmentation_geometric"),
+        ("image-space normals", "normals"),
+        ("mask filtering (Alg. 1, RANSAC)", "filtering"),
+        ("suction grasping (Alg. 2 + Eq. 2)", "grasping_alg2"),
+        ("normals + filtering + grasping  [target < 40]", "normals_filtering_grasping"),
+        ("Pipeline.run: segmentation (incl. preparation)", "pipeline_segmentation"),
+        ("Pipeline.run: filtering", "pipeline_filtering"),
+        ("Pipeline.run: grasping (incl. normals)", "pipeline_grasping"),
+        ("Pipeline.run: classification (parallel)", "pipeline_classification"),
+        ("Pipeline.run: total", "pipeline_total"),
+        (f"reference Alg. 2 (k-d tree loop, {args.reference_repeat} runs)", "reference_alg2"),
+    ]
+    for name, key in rows:
+        print(f"  {name:<50} {figures[key]:>9.1f}")
+    print(f"  speed-up of Alg. 2 over the reference: {figures['speedup']:.0f}x  [target >= 20x]")
+    print(
+        f"  reference agreement: same pickability {agree}/{len(candidates)}, median best-point gap "
+        f"{doc['reference_agreement']['median_best_point_gap_m']} m"
+    )
+    print(f"  geometric segmentation: {good}/{total} objects within +-20 % of their true area")
+    return 0
