@@ -37,6 +37,12 @@ class _Handler:
         self.lock = threading.Lock()
         self.watchdog_hz = watchdog_hz
         self.watchdog_armed = False
+        self._control_fields: dict[str, Any] = {
+            "async_running": False,
+            "op_id": 0,
+            "program_running": bool(self.c.isProgramRunning()),
+            "control_connected": bool(self.c.isConnected()),
+        }
 
     def _arm_watchdog(self) -> None:
         if not self.watchdog_armed and self.watchdog_hz > 0:
@@ -57,9 +63,9 @@ class _Handler:
     def stop(self, linear: bool) -> bool:
         with self.lock:
             if linear:
-                self.c.stopL(10.0)
+                self.c.stopL(10.0, True)
             else:
-                self.c.stopJ(4.0)
+                self.c.stopJ(4.0, True)
         return True
 
     def ik(self, pose: list[float], q_near: list[float]) -> list[float] | None:
@@ -86,16 +92,24 @@ class _Handler:
             return bool(self.c.reuploadScript())
 
     def snapshot(self) -> dict[str, Any]:
+        """The state for one heartbeat. Never waits for the control lock: while a command holds it, the
+        control-side fields repeat their last values (and the watchdog kick waits for the next beat)."""
         t = time.monotonic()  # stamped before reading: a move acknowledged later is never reported as seen
-        with self.lock:
-            if self.watchdog_armed:
-                self.c.kickWatchdog()
-            progress = self.c.getAsyncOperationProgressEx()
-            running = bool(progress.isAsyncOperationRunning())
-            op_id = int(progress.operationId())
-            program = bool(self.c.isProgramRunning())
-            c_ok = bool(self.c.isConnected())
+        if self.lock.acquire(blocking=False):
+            try:
+                if self.watchdog_armed:
+                    self.c.kickWatchdog()
+                progress = self.c.getAsyncOperationProgressEx()
+                self._control_fields = {
+                    "async_running": bool(progress.isAsyncOperationRunning()),
+                    "op_id": int(progress.operationId()),
+                    "program_running": bool(self.c.isProgramRunning()),
+                    "control_connected": bool(self.c.isConnected()),
+                }
+            finally:
+                self.lock.release()
         r = self.r
+        c = self._control_fields
         return {
             "q": list(r.getActualQ()),
             "tcp": list(r.getActualTCPPose()),
@@ -104,10 +118,10 @@ class _Handler:
             "protective_stop": bool(r.isProtectiveStopped()),
             "emergency_stop": bool(r.isEmergencyStopped()),
             "timestamp": float(r.getTimestamp()),
-            "connected": bool(r.isConnected()) and c_ok,
-            "program_running": program,
-            "async_running": running,
-            "op_id": op_id,
+            "connected": bool(r.isConnected()) and c["control_connected"],
+            "program_running": c["program_running"],
+            "async_running": c["async_running"],
+            "op_id": c["op_id"],
             "t": t,
         }
 

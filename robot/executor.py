@@ -473,7 +473,7 @@ class Executor:
         except _Abort as a:
             self._abort(plan, a)
         except DeviceError as e:
-            self._abort(plan, _Abort("fault", f"device: {e}"))
+            self._abort(plan, _Abort("fault", self._safety_reason() or f"device: {e}"))
 
     def _abort(self, plan: PickPlan, a: _Abort) -> None:
         if a.state != "failed":
@@ -485,14 +485,33 @@ class Executor:
             state = "stopped" if self._stop_request.is_set() and a.state != "fault" else a.state
             self._set(state, a.reason, plan.id, "executor", {"outcome": "failure", "reason": a.reason})
 
+    def _safety_reason(self) -> str:
+        """After a device error: the safety event behind it, if the arm reports one within 0.1 s."""
+        for _ in range(2):
+            try:
+                self._check_arm()
+            except _Abort as a:
+                return a.reason
+            except DeviceError:
+                return ""
+            time.sleep(0.1)
+        return ""
+
     def _check_arm(self) -> None:
         st = self.arm.state()
+        if st.link != "up":
+            # A protective stop also ends the controller's program; its safety bits may arrive a little
+            # later on the other stream, so look again before calling it a link problem.
+            time.sleep(0.1)
+            st = self.arm.state()
         if st.emergency_stop:
             raise _Abort("fault", "emergency_stop")
         if st.protective_stop or st.safety_mode == 3:
             raise _Abort("fault", "protective_stop")
+        if st.link == "down":
+            raise _Abort("fault", "link_down: lost the arm's controller")
         if st.link != "up":
-            raise _Abort("fault", f"link_{st.link}: lost the arm's controller")
+            raise _Abort("fault", f"link_{st.link}: the controller cannot take commands")
 
     def _move(self, plan: PickPlan, w: Waypoint, watch_part: bool) -> None:
         """Start one waypoint's motion and supervise it until it arrives (executor thread)."""

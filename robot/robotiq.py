@@ -76,25 +76,43 @@ class RobotiqAirPick(VacuumGripper):
             self._sock = None
 
     def _request(self, line: str) -> str:
-        """Send one command line, return its reply (caller holds no lock)."""
+        """Send one command line, return its reply (caller holds no lock).
+
+        A kept-open socket that turns out closed (the controller restarted) is reopened and the request
+        sent once more (every request here is idempotent); a timeout is not retried.
+        """
         with self._lock:
-            if self._sock is None:
+            fresh = self._sock is None
+            if fresh:
                 self._open()
-            assert self._sock is not None
             try:
-                self._sock.sendall((line + "\n").encode())
-                buf = b""
-                while not buf.endswith(b"\n") and buf != b"ack":
-                    chunk = self._sock.recv(256)
-                    if not chunk:
-                        raise OSError("connection closed")
-                    buf += chunk
-            except OSError as e:  # socket.timeout is an OSError
+                return self._exchange(line)
+            except TimeoutError:
+                self._close()
+                raise DeviceError(f"gripper socket {self.host}:{self.port}: {line!r}: timed out") from None
+            except OSError as e:
+                self._close()
+                if fresh:
+                    raise DeviceError(f"gripper socket {self.host}:{self.port}: {line!r}: {e}") from None
+            self._open()
+            try:
+                return self._exchange(line)
+            except OSError as e:
                 self._close()
                 raise DeviceError(
                     f"gripper socket {self.host}:{self.port}: {line!r}: {e or 'timed out'}"
                 ) from None
-            return buf.decode(errors="replace").strip()
+
+    def _exchange(self, line: str) -> str:
+        assert self._sock is not None
+        self._sock.sendall((line + "\n").encode())
+        buf = b""
+        while not buf.endswith(b"\n") and buf != b"ack":
+            chunk = self._sock.recv(256)
+            if not chunk:
+                raise ConnectionResetError("connection closed")
+            buf += chunk
+        return buf.decode(errors="replace").strip()
 
     def _set(self, **values: int) -> None:
         reply = self._request("SET " + " ".join(f"{k} {v}" for k, v in values.items()))

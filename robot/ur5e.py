@@ -90,7 +90,7 @@ class UR5eArm(Arm):
         call_timeout_s: float = 2.0,
         stale_timestamp_s: float = 0.5,
         retry_s: float = 0.5,
-        watchdog_hz: float = 10.0,
+        watchdog_hz: float = 2.0,
         probe_ports: tuple[int, ...] = PROBE_PORTS,
     ) -> None:
         self.host = host
@@ -158,7 +158,14 @@ class UR5eArm(Arm):
 
     @property
     def link(self) -> Link:
-        return self._link
+        """up, down or connecting; "connecting" also while the control script is being re-uploaded (after a
+        person cleared a protective stop), when the controller cannot take commands yet."""
+        link, snap = self._link, self._snap
+        if link == "up" and snap is not None and not snap["program_running"]:
+            healthy = snap["safety_mode"] == 1 and not snap["protective_stop"] and not snap["emergency_stop"]
+            if healthy and snap["robot_mode"] == 7:
+                return "connecting"
+        return link
 
     # ------------------------------------------------------------ supervisor (its own thread)
 
@@ -343,9 +350,7 @@ class UR5eArm(Arm):
     def state(self) -> ArmState:
         snap = self._snap
         if snap is None:
-            return ArmState(
-                q=np.zeros(6), tcp_pose=np.zeros(6), robot_mode=-1, safety_mode=0, link=self._link
-            )
+            return ArmState(q=np.zeros(6), tcp_pose=np.zeros(6), robot_mode=-1, safety_mode=0, link=self.link)
         return ArmState(
             q=np.array(snap["q"], float),
             tcp_pose=np.array(snap["tcp"], float),
@@ -355,7 +360,7 @@ class UR5eArm(Arm):
             emergency_stop=snap["emergency_stop"],
             moving=snap["async_running"],
             timestamp=snap["timestamp"],
-            link=self._link,
+            link=self.link,
         )
 
     def _start_move(self, method: str, target: npt.NDArray[np.float64], speed: float, acc: float) -> None:

@@ -1,0 +1,52 @@
+"""Device factories: the arm and the gripper named by the cell configuration.
+
+`robot.backend` / `gripper.backend`:
+- `ur5e` / `robotiq`: a real UR5e with an AirPick (or the `seg2grasp fake-ur` emulator) at `robot.host` /
+  `gripper.host`, through `robot.ur5e.UR5eArm` and `robot.robotiq.RobotiqAirPick`.
+- `sim`: the simulated cell's UR5e twin and suction cup (`sim.cell`); pass the running cell as `sim_cell`.
+
+Backends are imported lazily, so a cell without MuJoCo (or without ur_rtde) still starts. The devices are
+returned unconnected: call `connect()` (or use them as context managers).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pipeline.config import CellConfig
+from pipeline.errors import ConfigError
+from robot.interfaces import Arm, VacuumGripper
+
+
+def make_arm(cfg: CellConfig, sim_cell: Any = None) -> Arm:
+    """The arm of `robot.backend`; `sim_cell` is the simulated cell (required for "sim")."""
+    backend = cfg.robot.backend
+    if backend == "ur5e":
+        from robot.ur5e import UR5eArm
+
+        return UR5eArm(cfg.robot.host, tcp_offset=[0.0, 0.0, cfg.robot.tool_offset_m, 0.0, 0.0, 0.0])
+    if backend == "sim":
+        from sim.cell import SimArm
+
+        if sim_cell is None:
+            raise ConfigError('robot.backend = "sim" needs the simulated cell (start it with the dashboard)')
+        return SimArm(sim_cell)
+    raise ConfigError(f"robot.backend: unknown backend {backend!r}")
+
+
+def make_gripper(cfg: CellConfig, sim_cell: Any = None) -> VacuumGripper:
+    """The gripper of `gripper.backend`; `sim_cell` is the simulated cell (required for "sim")."""
+    backend = cfg.gripper.backend
+    if backend == "robotiq":
+        from robot.robotiq import RobotiqAirPick
+
+        return RobotiqAirPick(cfg.gripper.host)
+    if backend == "sim":
+        from sim.cell import SimGripper
+
+        if sim_cell is None:
+            raise ConfigError(
+                'gripper.backend = "sim" needs the simulated cell (start it with the dashboard)'
+            )
+        return SimGripper(sim_cell)
+    raise ConfigError(f"gripper.backend: unknown backend {backend!r}")

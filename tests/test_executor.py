@@ -1,0 +1,301 @@
+"""The pick executor on the fake-ur emulator, through the real ur_rtde client and the Robotiq socket.
+
+Each test starts its own emulator subprocess on a distinct 127.0.0.N (`tests/fakeur_fixture.py`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+import pytest
+from fakeur_fixture import start_fake_ur
+from kinematic_arm import InstantGripper, KinematicArm, single_object_result
+
+from pipeline.config import CellConfig
+from robot.devices import make_arm, make_gripper
+from robot.executor import Executor
+from robot.planning import PickPlan, Refusal
+from robot.robotiq import RobotiqAirPick
+from robot.ur5e import UR5eArm
+
+pytestmark = pytest.mark.slow
+
+POINT = (0.05, 0.02, 0.06)
+"""The part's top surface in the world frame; the emulator's object sits there (base frame)."""
+
+
+def _cfg(host: str) -> CellConfig:
+    cfg = CellConfig()
+    cfg.robot = dataclasses.replace(cfg.robot, backend="ur5e", host=host)
+    cfg.gripper = dataclasses.replace(cfg.gripper, backend="robotiq", host=host)
+    return cfg
+
+
+def _object_in_base(cfg: CellConfig, point=POINT) -> tuple[float, float, float, float]:
+    b = np.array(point) - np.array(cfg.robot.base_in_world)
+    return (float(b[0]), float(b[1]), float(b[2]), 0.03)
+
+
+def _wait_for(pred, timeout: float, what: str) -> float:
+    """Poll `pred` until true; return the seconds it took (fails the test on timeout)."""
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > timeout:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.005)
+    return time.monotonic() - t0
+
+
+class _Probe:
+    """Calls the application's read paths from another thread and records the slowest answer."""
+
+    def __init__(self, ex: Executor) -> None:
+        self.ex = ex
+        self.worst = 0.0
+        self.calls = 0
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t0 = time.monotonic()
+            _ = self.ex.state, self.ex.arm.state(), self.ex.events(since=10**9)
+            self.worst = max(self.worst, time.monotonic() - t0)
+            self.calls += 1
+            time.sleep(0.01)
+
+    def __enter__(self) -> _Probe:
+        self._t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._t.join()
+
+
+@pytest.fixture
+def cell():
+    """An emulator at 10x speed holding one part at POINT, and a running executor on it."""
+    cfg0 = CellConfig()
+    with start_fake_ur(speed=10.0, objects=[_object_in_base(cfg0)]) as ur:
+        cfg = _cfg(ur.host)
+        arm, gripper = make_arm(cfg), make_gripper(cfg)
+        assert isinstance(arm, UR5eArm) and isinstance(gripper, RobotiqAirPick)
+        arm.connect()
+        gripper.connect()
+        ex = Executor(arm, gripper, cfg)
+        ex.start()
+        try:
+            yield ur, ex
+        finally:
+            ex.close()
+            gripper.disconnect()
+            arm.disconnect()
+
+
+def _offer(ex: Executor, frame_id: int = 1, point=POINT) -> PickPlan:
+    plan = ex.offer(single_object_result(point, (0, 0, 1)), 1, frame_id)
+    assert isinstance(plan, PickPlan), plan
+    return plan
+
+
+def test_whole_pick_cycle_through_ur_rtde(cell):
+    import rtde_receive
+
+    ur, ex = cell
+    plan = _offer(ex)
+    assert ex.state == "planned" and ex.offered is plan
+    assert ex.approve(plan.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+
+    evs = ex.events()
+    states = [e.state for e in evs]
+    order = ["planned", "approved", "moving", "gripping", "lifting", "transferring", "releasing", "done"]
+    assert [s for s in dict.fromkeys(states)] == order
+    reasons = [e.reason for e in evs]
+    for step in ("approach", "contact", "grip confirmed", "lift", "transfer", "release confirmed", "retreat"):
+        assert step in reasons
+    assert reasons.index("grip confirmed") < reasons.index("lift") < reasons.index("release confirmed")
+    assert evs[-1].data["outcome"] == "success" and evs[-1].plan_id == plan.id
+
+    moves = ur.query("moves")
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ", "moveL"]
+    assert all(m["result"] == "done" and m["asynchronous"] for m in moves)
+    # Speeds the controller saw are the capped ones.
+    assert moves[1]["speed"] == pytest.approx(ex.cfg.robot.approach_speed)
+    assert max(m["speed"] for m in moves if m["type"] == "moveL") <= ex.cfg.robot.max_linear_speed
+    assert max(m["speed"] for m in moves if m["type"] == "moveJ") <= ex.cfg.robot.max_joint_speed
+
+    # The part went to the box's place location with the cup.
+    objects = ur.query("objects")
+    place = np.array(ex.cfg.vocabulary.categories[0].place) - np.array(ex.cfg.robot.base_in_world)
+    assert np.linalg.norm(np.array(objects[0]["position"])[:2] - place[:2]) < 0.005
+
+    r = rtde_receive.RTDEReceiveInterface(ur.host)
+    try:
+        tcp = np.array(r.getActualTCPPose())
+    finally:
+        r.disconnect()
+    assert np.linalg.norm(tcp[:3] - plan.waypoints[-1].pose[:3]) < 0.001
+
+
+def test_emulator_killed_mid_move_faults_within_2s_and_reconnects(cell):
+    ur, ex = cell
+    ur.control("speed 1")
+    plan = _offer(ex)
+    assert ex.approve(plan.id, "alice").accepted
+    _wait_for(lambda: ex.state == "moving", 10, "the approach to start")
+    time.sleep(0.3)
+    with _Probe(ex) as probe:
+        ur.kill()
+        took = _wait_for(lambda: ex.state == "fault", 2.0, "a fault after the controller died")
+        time.sleep(1.0)  # the application keeps answering while the supervisor retries
+    assert took < 2.0
+    assert probe.calls > 20 and probe.worst < 0.1, (probe.calls, probe.worst)
+    assert ex.events()[-1].data["outcome"] == "failure"
+    assert ex.arm.state().link != "up"
+    refused = ex.acknowledge("alice")
+    assert not refused.accepted and "link" in refused.reason
+
+    ur.restart()
+    ur.control("speed 10")
+    ur.control("object {} {} {} {}".format(*_object_in_base(ex.cfg)))
+    _wait_for(lambda: ex.arm.state().link == "up", 15, "the link to come back")
+    assert ex.acknowledge("alice").accepted and ex.state == "idle"
+    plan2 = _offer(ex, frame_id=2)
+    assert ex.approve(plan2.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+
+
+def test_hung_controller_does_not_freeze_the_application(cell):
+    ur, ex = cell
+    with _Probe(ex) as probe:
+        ur.control("hang")
+        _wait_for(lambda: ex.state == "fault", 3.0, "a fault after the controller hung")
+        refusal = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 5)
+        time.sleep(1.0)
+    assert isinstance(refusal, Refusal)
+    assert probe.calls > 50 and probe.worst < 0.1, (probe.calls, probe.worst)
+    # A fresh connection to the hung controller is refused by the probe, with a reason, without freezing.
+    ticks: list[float] = []
+    stop = threading.Event()
+
+    def tick() -> None:
+        while not stop.is_set():
+            ticks.append(time.monotonic())
+            time.sleep(0.01)
+
+    t = threading.Thread(target=tick)
+    t.start()
+    try:
+        fresh = UR5eArm(ur.host, connect_timeout_s=3.0)
+        with pytest.raises(Exception, match="did not answer|handshake|not answered"):
+            fresh.connect()
+    finally:
+        stop.set()
+        t.join()
+    assert max(np.diff(ticks)) < 0.2
+
+
+def test_protective_stop_faults_until_a_person_unlocks(cell):
+    from dashboard_client import DashboardClient
+
+    ur, ex = cell
+    ur.control("speed 1")
+    plan = _offer(ex)
+    assert ex.approve(plan.id, "alice").accepted
+    _wait_for(lambda: ur.query("moves"), 10, "the approach to start")
+    ur.control("protective-stop")
+    stopped_at = time.monotonic()
+    _wait_for(lambda: ex.state == "fault", 2.0, "a fault after the protective stop")
+    assert ex.events()[-1].reason == "protective_stop"
+    assert ex.arm.state().protective_stop
+    time.sleep(1.0)
+    d = ex.acknowledge("alice")
+    assert not d.accepted and "protective stop" in d.reason
+    assert ex.state == "fault"
+    assert not any("unlocked" in e[1] for e in ur.query("events"))  # nobody but the person unlocks
+
+    # The person: inspects, then unlocks through the dashboard server (refused in the first 5 s).
+    dash = DashboardClient(ur.host)
+    dash.connect(2000)
+    try:
+        with pytest.raises(RuntimeError, match="5s after occurrence"):
+            dash.unlockProtectiveStop()
+        time.sleep(max(0.0, stopped_at + 5.2 - time.monotonic()))
+        dash.unlockProtectiveStop()
+    finally:
+        dash.disconnect()
+    _wait_for(lambda: ex.acknowledge("alice").accepted, 10, "the acknowledgement after the unlock")
+    assert ex.state == "idle"
+    ur.control("speed 10")
+    plan2 = _offer(ex, frame_id=2)
+    assert ex.approve(plan2.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+
+
+def test_part_lost_during_transfer_is_a_failed_pick(cell):
+    ur, ex = cell
+    ur.control("speed 2")
+    plan = _offer(ex)
+    assert ex.approve(plan.id, "alice").accepted
+    _wait_for(lambda: ex.state == "transferring", 20, "the transfer")
+    assert ur.control("lose-part") == "ok part lost"
+    assert ex.wait_idle(5.0)
+    assert ex.state == "failed"
+    last = ex.events()[-1]
+    assert last.reason.startswith("part_lost:") and last.data["outcome"] == "failure"
+    moves = ur.query("moves")
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ"]  # no retreat after the loss
+    assert moves[-1]["result"] != "done"
+
+
+def test_grip_not_confirmed_backs_off_and_fails(cell):
+    ur, ex = cell
+    ur.control("clear-objects")
+    plan = _offer(ex)
+    assert ex.approve(plan.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    assert ex.state == "failed"
+    assert ex.events()[-1].reason.startswith("grip_not_confirmed:")
+    moves = ur.query("moves")
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL"]
+    np.testing.assert_allclose(moves[-1]["target"], plan.waypoint("approach").pose, atol=1e-9)
+
+
+def test_deadline_stops_the_arm_and_faults():
+    cfg = CellConfig()
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=0.05)  # 20 times too slow
+    arm.connect()
+    ex = Executor(arm, InstantGripper(), cfg)
+    arm.q = _offer(ex).waypoint("approach").q + [0.1, 0, 0, 0, 0, 0]  # start 0.1 rad from the approach
+    with ex:
+        plan = _offer(ex, frame_id=2)
+        assert plan.waypoints[0].duration_s < 0.6
+        assert ex.approve(plan.id, "bob").accepted
+        assert ex.wait_idle(1.5 * plan.waypoints[0].duration_s + 3)
+    assert ex.state == "fault"
+    assert ex.events()[-1].reason.startswith("deadline: the approach move took over")
+    assert arm.motion_status() == "done" and len(arm.moves) == 1  # stopped where it was
+
+
+def test_stop_interrupts_motion_at_once(cell):
+    ur, ex = cell
+    ur.control("speed 1")
+    plan = _offer(ex)
+    assert ex.approve(plan.id, "alice").accepted
+    _wait_for(lambda: ex.state == "moving", 10, "the approach to start")
+    time.sleep(0.3)
+    ex.stop("alice")
+    took = _wait_for(lambda: ex.state == "stopped", 1.0, "the stop")
+    assert took < 0.5
+    moves = ur.query("moves")
+    assert len(moves) == 1 and moves[0]["result"] == "stopped"
+    assert not ex.approve(plan.id, "alice").accepted
+    assert ex.acknowledge("alice").accepted and ex.state == "idle"
