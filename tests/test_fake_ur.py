@@ -192,6 +192,9 @@ def test_protective_stops_and_the_unlock_rule(clients):
     t_stop = time.monotonic()
     with pytest.raises(Exception, match="5s"):
         dash.unlockProtectiveStop()
+    assert ctrl.reuploadScript()
+    time.sleep(0.2)
+    assert not ctrl.isProgramRunning(), "a program started during a protective stop"
     time.sleep(max(0.0, 5.2 - (time.monotonic() - t_stop)))
     dash.unlockProtectiveStop()
     assert wait_for(lambda: not recv.isProtectiveStopped(), 1.0)

@@ -136,6 +136,7 @@ class ControlScript(threading.Thread):
         self.async_record: MoveRecord | None = None
         self.async_wr_count = 0
         self.async_op_id = 0
+        self.prev_cmd = 0
         missing = script_command_ids(script) ^ set(SCRIPT_COMMANDS)
         if missing:
             ctl.log(
@@ -170,8 +171,10 @@ class ControlScript(threading.Thread):
 
     # ----- the loop -------------------------------------------------------------------------------
     def start(self) -> None:
-        self.generation = self.ctl.start_program("rtde_control")
-        super().start()
+        generation = self.ctl.start_program("rtde_control")
+        if generation is not None:
+            self.generation = generation
+            super().start()
 
     def run(self) -> None:
         ctl = self.ctl
@@ -191,8 +194,10 @@ class ControlScript(threading.Thread):
                 if cmd in REALTIME_COMMANDS:
                     keep_running = self.process(cmd)
                     self.wr_i(0, 1)
+                    self.prev_cmd = cmd
                 elif cmd == 0:
                     executing = False
+                    self.prev_cmd = 0
                     self.wr_i(0, 1)
                 else:
                     if not executing:
@@ -248,7 +253,8 @@ class ControlScript(threading.Thread):
             ctl.log("rtde_control: stop script received")
             return False
         if cmd not in SCRIPT_COMMANDS or cmd not in EMULATED_COMMANDS:
-            ctl.log(f"command {cmd} ({SCRIPT_COMMANDS.get(cmd, 'unknown')}) is not emulated")
+            if cmd != self.prev_cmd:  # real-time ids repeat every cycle while the client streams them
+                ctl.log(f"command {cmd} ({SCRIPT_COMMANDS.get(cmd, 'unknown')}) is not emulated")
         elif not self._run(cmd):
             return False
         if cmd not in REALTIME_COMMANDS:

@@ -225,10 +225,19 @@ class Controller:
         return RUNTIME_PLAYING if self.program_running else RUNTIME_STOPPED
 
     # ----- programs -------------------------------------------------------------------------------
-    def start_program(self, name: str) -> int:
-        """Mark a program running; returns its generation (the interpreter stops when it changes)."""
+    def start_program(self, name: str) -> int | None:
+        """Mark a program running; returns its generation (the interpreter stops when it changes).
+
+        None when the robot cannot run programs now (powered off, brakes held, a protective or emergency
+        stop): a real controller refuses to start a program then.
+        """
         with self.lock:
             self.stop_program("replaced by a new program")
+            if not self.can_move():
+                self.log(
+                    f"program {name} not started: robot mode {self.robot_mode}, safety {self.safety_mode}"
+                )
+                return None
             self.program_running = True
             self.program_generation += 1
             self.program_name = name
@@ -236,7 +245,7 @@ class Controller:
             self.changed.notify_all()
             return self.program_generation
 
-    def stop_program(self, reason: str) -> None:
+    def stop_program(self, reason: str, move_result: str = "program_stopped") -> None:
         """Stop the running program (and its motion), as `stop` on the dashboard does."""
         with self.lock:
             if not self.program_running:
@@ -244,7 +253,7 @@ class Controller:
             self.program_running = False
             self.program_generation += 1
             self.watchdog_period = None
-            self._end_motion("program_stopped", hard=False)
+            self._end_motion(move_result, hard=False)
             self.log(f"program {self.program_name} stopped: {reason}")
             self.changed.notify_all()
 
@@ -532,9 +541,7 @@ class Controller:
             return
         if self.now() - self.watchdog_last_kick > self.watchdog_period:
             self.log(f"RTDE watchdog: {self.watchdog_register} not written for {self.watchdog_period:.3f} s")
-            if self.motion is not None and not self.motion.done:
-                self.motion.record.result = "watchdog"
-            self.stop_program("RTDE watchdog")
+            self.stop_program("RTDE watchdog", move_result="watchdog")
 
     def _tick_motion(self, dt: float) -> None:
         m = self.motion

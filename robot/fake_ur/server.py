@@ -49,7 +49,8 @@ class FakeUR:
         self._listeners: list[socket.socket] = []
         self._conns: set[socket.socket] = set()
         self._conns_lock = threading.Lock()
-        self._input_owner: dict[str, _RTDEConnection] = {}
+        self.input_owners: dict[str, _RTDEConnection] = {}
+        """Which RTDE connection owns each input field (a second owner gets IN_USE)."""
         self._closed = threading.Event()
         self.script: ControlScript | None = None
         self.last_upload: str = ""
@@ -302,8 +303,14 @@ class FakeUR:
                 if cmd == "events":
                     return "ok " + json.dumps(ctl.events)
                 if cmd == "script":
-                    ids = sorted(script_command_ids(self.last_upload))
-                    return "ok " + json.dumps({"length": len(self.last_upload), "command_ids": ids})
+                    ids = script_command_ids(self.last_upload)
+                    info = {
+                        "length": len(self.last_upload),
+                        "command_ids": sorted(ids),
+                        "unknown_to_emulator": sorted(ids - set(SCRIPT_COMMANDS)),
+                        "absent_from_script": sorted(set(SCRIPT_COMMANDS) - ids) if ids else [],
+                    }
+                    return "ok " + json.dumps(info)
                 if cmd == "hang":
                     ctl.hang = True
                     ctl.log("fault: hang (connections accepted, never answered)")
@@ -404,8 +411,8 @@ class _RTDEConnection:
         finally:
             self.open = False
             with self.ur.ctl.lock:
-                for name in [n for n, c in self.ur._input_owner.items() if c is self]:
-                    del self.ur._input_owner[name]
+                for name in [n for n, c in self.ur.input_owners.items() if c is self]:
+                    del self.ur.input_owners[name]
 
     def handle(self, msg_type: int, payload: bytes) -> None:
         ctl = self.ur.ctl
@@ -433,13 +440,13 @@ class _RTDEConnection:
             with ctl.lock:
                 types = []
                 for n in names:
-                    owner = self.ur._input_owner.get(n)
+                    owner = self.ur.input_owners.get(n)
                     t = rtde.input_type(n)
                     types.append("NOT_FOUND" if t is None else "IN_USE" if owner not in (None, self) else t)
                 ok = all(t not in ("NOT_FOUND", "IN_USE") for t in types)
                 if ok:
                     for n in names:
-                        self.ur._input_owner[n] = self
+                        self.ur.input_owners[n] = self
             if not ok:
                 self.send(msg_type, struct.pack(">B", 0) + ",".join(types).encode())
                 ctl.log(f"RTDE: input recipe refused: {dict(zip(names, types, strict=True))}")
@@ -504,6 +511,3 @@ def _field_value(snap: dict[str, Any], name: str, t: str) -> Any:
     if t.startswith("VECTOR"):
         return [0] * (3 if t == "VECTOR3D" else 6)
     return False if t == "BOOL" else 0.0 if t == "DOUBLE" else 0
-
-
-__all__ = ["FakeUR", "SCRIPT_COMMANDS"]
