@@ -203,3 +203,27 @@ def test_store_keeps_examples_outside_a_config_vocabulary_until_removed(tmp_path
     assert narrow.counts() == {"blue": 0}
     teach(narrow, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": BLUE}, "blue")
     assert [e.category for e in classifier(tmp_path, ["red", "blue"]).examples] == ["red", "blue"]
+
+
+def test_classify_in_pool_threads_while_the_controller_teaches(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    clf = classifier(tmp_path, ["red", "blue"])
+    teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "red")
+    frame, masks = scene(
+        [
+            {"kind": "box", "at": (-0.08, 0), "size": 0.06, "rgb": RED},
+            {"kind": "box", "at": (0.08, 0), "size": 0.06, "rgb": BLUE},
+        ],
+        seed=6,
+    )
+    pts = frame.points_world()
+    with ThreadPoolExecutor(2) as pool:
+        futures = [pool.submit(clf.classify, frame, masks, pts) for _ in range(8)]
+        for i in range(4):
+            teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": BLUE}, "blue", seed=i)
+        results = [f.result() for f in futures]
+    assert all(r[0].label == "red" for r in results)  # every snapshot agrees on the taught red box
+    assert clf.counts() == {"red": 1, "blue": 4}
+    assert len(json.loads((tmp_path / "store" / "ex.json").read_text())["examples"]) == 5
+    assert clf.classify(frame, masks, pts)[1].label == "blue"
