@@ -29,7 +29,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="cell file (default: built-in defaults)")
     parser.add_argument("--weights", help="w_theta,w_d,w_g (normalised), e.g. 0.5,0.2,0.3")
     parser.add_argument(
-        "--tolerance-mm", type=float, default=2.0, help="suction points closer than this agree"
+        "--tolerance-mm",
+        type=float,
+        default=5.0,
+        help="suction points closer than this agree (recorded depth is quantised to millimetres)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 

@@ -1,0 +1,104 @@
+"""Recordings survive a SIGKILL: every frame written before the kill replays, the log's complete lines
+read back, and `seg2grasp rerun` runs over the recording."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.recording import RecordingCamera, frame_dirs, list_recordings, read_log
+from pipeline.frame import load_frame
+from pipeline.synthetic import synthetic_scene
+
+W, H = 160, 144
+
+WRITER = textwrap.dedent(
+    f"""
+    import sys
+    from app.recording import Recorder
+    from pipeline.synthetic import synthetic_scene
+    rec = Recorder(sys.argv[1], "killed")
+    i = 0
+    while True:
+        i += 1
+        frame = synthetic_scene(3, seed=i, width={W}, height={H})
+        rec.add_frame(frame, i)
+        rec.log("detections", frame_id=i, target=None, objects=[])
+        print(i, flush=True)
+    """
+)
+
+
+def test_a_recording_killed_mid_way_replays_every_frame_written_before(tmp_path: Path):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(tmp_path)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    try:
+        reported = 0
+        deadline = time.monotonic() + 120
+        while reported < 4 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            reported = int(line)
+        time.sleep(0.05)  # kill somewhere inside a later frame or log line
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=10)
+        proc.stdout.close()
+    assert reported >= 4, "the writer did not get going"
+    rec = tmp_path / "killed"
+    dirs = frame_dirs(rec)
+    log = read_log(rec)
+    logged = [e["frame_id"] for e in log if e["kind"] == "frame"]
+    # Every frame the writer had finished (and logged) is there, complete; no partial frame is listed.
+    assert logged[:reported] == list(range(1, reported + 1))
+    assert [int(d.name) for d in dirs][: len(logged)] == logged
+    assert log[0]["kind"] == "start" and log[-1]["kind"] != "stop"
+    cam = RecordingCamera(rec)
+    cam.connect()
+    for i in range(1, len(dirs) + 1):
+        frame = cam.capture()
+        want = synthetic_scene(3, seed=i, width=W, height=H)
+        assert frame.meta["replay_frame"] == f"{i:06d}"
+        assert np.array_equal(frame.color, want.color)
+        assert np.abs(frame.depth - want.depth).max() <= 0.0006  # millimetre PNG quantisation
+        assert np.allclose(frame.T_world_camera, want.T_world_camera)
+    assert [r["complete"] for r in list_recordings(tmp_path)] == [False]
+
+
+@pytest.mark.slow
+def test_rerun_reports_where_the_choice_differs(tmp_path: Path, capsys):
+    from app.recording import Recorder
+    from pipeline.config import load_config
+    from pipeline.run import Pipeline
+
+    cfg = load_config(None)
+    rec = Recorder(tmp_path, "r")
+    with Pipeline(cfg) as pipeline:
+        for i in (1, 2):
+            saved = rec.add_frame(synthetic_scene(6, seed=i), i)
+            doc = pipeline.run(load_frame(saved)).to_json()  # what the dashboard saw, to the millimetre
+            rec.log("detections", frame_id=i, alg1_target=doc["target"], **doc)
+    rec.close()
+    assert main(["rerun", str(rec.dir), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert '"differ": 0' in out
+    code = main(["rerun", str(rec.dir), "--weights", "0,0,1"])
+    out = capsys.readouterr().out
+    assert "frames differ" in out
+    assert code in (0, 1)
+    assert main(["rerun", str(tmp_path / "nothing")]) == 2
+    assert main(["rerun", str(rec.dir), "--weights", "1,x,2"]) == 2
