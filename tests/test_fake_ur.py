@@ -92,8 +92,11 @@ def test_blocking_moves_reach_their_targets(clients):
     pose = kin.matrix_to_pose(kin.forward([0.1, -1.5, 1.5, -1.6, -1.57, 0.0]))
     assert ctrl.moveJ_IK(list(pose), 1.0, 1.4)
     assert reached(recv, pose)
+    q_fk = [0.0, -1.6, 1.6, -1.6, -1.57, 0.0]
+    assert ctrl.moveL_FK(q_fk, 0.25, 1.2)
+    assert reached(recv, kin.matrix_to_pose(kin.forward(q_fk)))
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveL", "moveJ", "moveJ_IK"]
+    assert [m["type"] for m in moves] == ["moveL", "moveJ", "moveJ_IK", "moveL_FK"]
     assert all(m["result"] == "done" for m in moves)
     assert np.allclose(moves[0]["target"], target) and np.allclose(moves[1]["target"], q_target)
     # A 0.165 m line at 0.25 m/s and 1.2 m/s^2 takes about 0.87 s on the arm; at speed x10, about 0.09 s.
@@ -226,6 +229,17 @@ def test_emergency_stop_and_clear(clients):
     assert ctrl.reuploadScript()
     assert wait_for(ctrl.isProgramRunning, 2.0)
     assert ctrl.moveJ([0.1, *HOME[1:]], 1.0, 1.0)
+
+
+def test_stop_script_and_trigger_protective_stop(clients):
+    ur, ctrl, recv = clients
+    ctrl.stopScript()
+    assert wait_for(lambda: not ctrl.isProgramRunning(), 1.0)
+    assert ctrl.reuploadScript()
+    assert wait_for(ctrl.isProgramRunning, 2.0)
+    ctrl.triggerProtectiveStop()
+    assert wait_for(recv.isProtectiveStopped, 1.0)
+    assert any("triggerProtectiveStop" in text for _, text in ur.query("events"))
 
 
 def test_watchdog_stops_the_program_without_kicks(clients):
