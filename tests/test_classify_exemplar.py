@@ -227,3 +227,12 @@ def test_classify_in_pool_threads_while_the_controller_teaches(tmp_path):
     assert clf.counts() == {"red": 1, "blue": 4}
     assert len(json.loads((tmp_path / "store" / "ex.json").read_text())["examples"]) == 5
     assert clf.classify(frame, masks, pts)[1].label == "blue"
+
+
+def test_unwritable_store_is_one_error_and_keeps_memory(tmp_path):
+    (tmp_path / "store").write_text("a file where the store's folder should be")
+    clf = classifier(tmp_path, ["red"])
+    with pytest.raises(UserError, match="ex.json: cannot write the exemplar store") as e:
+        teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "red")
+    assert "\n" not in str(e.value)
+    assert clf.examples == []

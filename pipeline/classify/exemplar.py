@@ -217,9 +217,11 @@ class ExemplarClassifier:
             raise UserError(f"{p}: not a readable exemplar store ({e})") from None
 
     def _save(self, examples: list[Example]) -> None:
-        """Write the store atomically: a temporary file beside it, fsync, then one rename."""
+        """Write the store atomically: a temporary file beside it, fsync, then one rename.
+
+        Raises UserError (one line) when it cannot be written; the old store is then left as it was.
+        """
         p = self.store_path
-        p.parent.mkdir(parents=True, exist_ok=True)
         data = {
             "version": STORE_VERSION,
             "examples": [
@@ -232,13 +234,20 @@ class ExemplarClassifier:
                 for e in examples
             ],
         }
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        except OSError as e:
+            raise UserError(f"{p}: cannot write the exemplar store: {e.strerror or e}") from None
         try:
             with os.fdopen(fd, "w") as fh:
                 json.dump(data, fh, indent=1)
                 fh.flush()
                 os.fsync(fh.fileno())
             os.replace(tmp, p)
+        except OSError as e:
+            Path(tmp).unlink(missing_ok=True)
+            raise UserError(f"{p}: cannot write the exemplar store: {e.strerror or e}") from None
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
