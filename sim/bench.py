@@ -5,8 +5,11 @@ with the planner, pick it with the cell's direct routine (`SimCell.pick`: the sa
 executor's path), until the bin is empty, 3 x N attempts were made, or 10 attempts in a row failed.
 
 Metrics (per set, and pooled over sets):
-- pr = successful picks / attempts; or = objects removed / objects in the heap.
-- sr, per frame: over every frame captured (one per attempt), N_s / N_o, where N_o counts the objects
+- pr = successful picks / attempts; or = objects removed (picked and placed; an object knocked out of
+  the bin does not count) / objects in the heap. A frame on which the
+  planner finds no suction point is not an attempt (it is counted as `no_target_frame`); three in a row
+  end the episode.
+- sr, per frame: over every frame captured (one per perception), N_s / N_o, where N_o counts the objects
   visible with at least `segmentation.min_area_px` pixels and N_s those whose best-IoU predicted mask has
   IoU >= 0.5 and an area within +-20 % of the true visible area.
 - label_accuracy: over successful picks, the predicted label of the picked mask equals the true category.
@@ -43,6 +46,8 @@ from pipeline.result import PipelineResult
 Planner = Literal["seg2grasp", "highest-point", "mask-centroid"]
 PLANNERS: tuple[Planner, ...] = ("seg2grasp", "highest-point", "mask-centroid")
 MAX_FAILS_IN_ROW = 10
+MAX_EMPTY_FRAMES = 3
+"""An episode also ends after this many frames in a row where the planner finds no suction point."""
 GRIP_S, RELEASE_S = 0.3, 0.3
 """Vacuum build-up and release times of the cycle-time model, seconds."""
 
@@ -76,8 +81,11 @@ def _label_at(result: PipelineResult, pixel: tuple[int, int]) -> str:
     return o.label if o is not None else "unknown"
 
 
-def choose(result: PipelineResult, planner: Planner) -> Choice | None:
-    """The planner's suction point on one perceived frame (world coordinates), or None."""
+def choose(result: PipelineResult, planner: Planner, cfg: CellConfig | None = None) -> Choice | None:
+    """The planner's suction point on one perceived frame (world coordinates), or None.
+
+    The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
+    workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do."""
     if planner == "seg2grasp":
         if result.target is None:
             return None
@@ -88,6 +96,10 @@ def choose(result: PipelineResult, planner: Planner) -> Choice | None:
         return Choice(c.points[o.best].astype(float), c.normals[o.best].astype(float), o.label, px)
     pts, nrm, ok = result.points, result.normals, result.normal_ok
     usable = result.workspace_mask & ok
+    if cfg is not None:
+        inset = cfg.workspace.wall_margin_m + cfg.grasp.cup_radius_m
+        lo, hi = np.asarray(cfg.workspace.min[:2]) + inset, np.asarray(cfg.workspace.max[:2]) - inset
+        usable &= np.all((pts[..., :2] >= lo) & (pts[..., :2] <= hi), axis=-1)
     if planner == "highest-point":
         z = np.where(usable, pts[..., 2], -1.0).astype(np.float32)
         z = cv2.medianBlur(z, 5)
@@ -239,33 +251,39 @@ class Bench:
         default_place = cfg.vocabulary.categories[0].place
         objects = len(cell.remaining_objects())
         limit = 3 * objects if max_attempts is None else min(max_attempts, 3 * objects)
-        attempts = successes = fails_in_row = 0
+        attempts = successes = fails_in_row = empty_frames = 0
         n_s = n_o = 0
         labels_right = 0
         reasons: Counter[str] = Counter()
         perception_ms: list[float] = []
         cycle_s = 0.0
         try:
-            while cell.remaining_objects() and attempts < limit and fails_in_row < MAX_FAILS_IN_ROW:
+            while (
+                cell.remaining_objects()
+                and attempts < limit
+                and fails_in_row < MAX_FAILS_IN_ROW
+                and empty_frames < MAX_EMPTY_FRAMES
+            ):
                 frame = cell.render()
                 tp = time.perf_counter()
                 result = pipe.run(frame, frame.gt_masks if oracle_masks else None)
-                choice = choose(result, planner)
+                choice = choose(result, planner, cfg)
                 p_ms = (time.perf_counter() - tp) * 1e3
                 perception_ms.append(p_ms)
                 assert frame.gt_masks is not None
                 s, o = segmentation_counts(frame.gt_masks, result.masks, cfg.segmentation.min_area_px)
                 n_s, n_o = n_s + s, n_o + o
-                attempts += 1
-                if choice is None:
-                    reasons["no_target"] += 1
-                    fails_in_row += 1
-                    cycle_s += p_ms / 1e3
+                cycle_s += p_ms / 1e3
+                if choice is None:  # nothing to attempt: not an attempt, but it costs the perception time
+                    reasons["no_target_frame"] += 1
+                    empty_frames += 1
                     continue
+                empty_frames = 0
+                attempts += 1
                 normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
                 place = places.get(choice.label, default_place)
                 out = cell.pick(choice.point, normal, place)
-                cycle_s += cycle_time_s(cfg, choice.point, place if out.success else None, p_ms / 1e3)
+                cycle_s += cycle_time_s(cfg, choice.point, place if out.success else None, 0.0)
                 if out.success:
                     successes += 1
                     fails_in_row = 0
@@ -276,7 +294,8 @@ class Bench:
         finally:
             pipe.close()
             cell.close()
-        removed = objects - len(cell.remaining_objects())
+        removed = successes  # picked and placed (the paper's N_g); knocked out of the bin is not removed
+        knocked_out = objects - len(cell.remaining_objects()) - successes
         return {
             "seed": seed,
             "level": level,
@@ -294,6 +313,7 @@ class Bench:
             "visible": n_o,
             "labels_right": labels_right,
             "failures": dict(reasons),
+            "knocked_out": knocked_out,
             "cycle_s": round(cycle_s, 2),
             "perception_ms": [round(x, 1) for x in perception_ms],
             "wall_s": round(time.perf_counter() - t0, 2),

@@ -1,0 +1,79 @@
+"""The bench: metrics helpers, the break rule's limits, and a short episode through the command line."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from pipeline.config import CellConfig
+from sim.bench import clamp_tilt, cycle_time_s, segmentation_counts
+from sim.suction import BreakRule
+
+
+def test_break_rule_limits_match_the_measured_cases() -> None:
+    rule = BreakRule(0.015, 50.0)
+    assert rule.vacuum_force == pytest.approx(35.34, abs=0.01)
+    g = 9.81
+    assert rule.violated(np.array([0, 0, -2.0 * g, 0, 0, 0])) is None  # a centred 2 kg box holds
+    assert rule.violated(np.array([0, 0, -5.0 * g, 0, 0, 0])) == "vacuum"  # a centred 5 kg box pulls off
+    assert rule.violated(np.array([0, 0, -0.5 * g, 0.5 * g * 0.09, 0, 0])) == "bending"  # 9 cm off centre
+    assert rule.violated(np.array([12.0, 0, -2.0, 0, 0, 0])) == "friction"
+    assert rule.violated(np.array([0, 0, -2.0, 0, 0, 0.2])) == "torsion"
+
+
+def test_segmentation_counts_use_iou_and_the_area_tolerance() -> None:
+    gt = np.zeros((20, 20), np.uint16)
+    gt[0:10, 0:10] = 1  # 100 px
+    gt[10:20, 10:20] = 2  # 100 px
+    gt[0:5, 15:20] = 3  # 25 px: under the minimum area, not counted
+    pred = np.zeros_like(gt)
+    pred[0:10, 0:9] = 7  # 90 px inside object 1: IoU 0.9, area -10 % -> segmented
+    pred[10:20, 10:20] = 8
+    pred[10:20, 5:10] = 8  # object 2 merged with background: 150 px, IoU 0.67 but area +50 % -> not
+    assert segmentation_counts(gt, pred, min_area=50) == (1, 2)
+    assert segmentation_counts(gt, gt, min_area=10) == (3, 3)
+
+
+def test_clamp_tilt_and_cycle_time() -> None:
+    n = clamp_tilt(np.array([1.0, 0.0, 0.2]), 35.0)
+    assert math.degrees(math.acos(n[2])) == pytest.approx(35.0)
+    assert np.allclose(clamp_tilt(np.array([0.0, 0.0, -1.0]), 35.0), [0, 0, 1])
+    cfg = CellConfig()
+    ok = cycle_time_s(cfg, [0.0, 0.0, 0.05], [0.45, -0.35, 0.15], 0.2)
+    failed = cycle_time_s(cfg, [0.0, 0.0, 0.05], None, 0.2)
+    assert 4.0 < failed < ok < 20.0
+
+
+@pytest.mark.slow
+def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
+    rc = main(["bench", "--level", "easy", "--sets", "1", "--seed", "0", "--max-attempts", "3", "--json"])
+    assert rc == 0
+    doc = json.loads(capsys.readouterr().out)
+    required = {
+        "level", "sets", "attempts", "successes", "objects", "removed", "pr", "or", "sr",
+        "label_accuracy", "picks_per_hour", "perception_ms_median", "per_set",
+    }  # fmt: skip
+    assert required <= set(doc)
+    assert doc["level"] == "easy" and doc["sets"] == 1 and len(doc["per_set"]) == 1
+    s = doc["per_set"][0]
+    assert 1 <= doc["attempts"] <= 3 and doc["attempts"] == s["attempts"]
+    assert doc["successes"] <= doc["attempts"] and doc["removed"] == doc["successes"]
+    assert 9 <= doc["objects"] <= 10 and doc["objects"] == s["objects"]
+    assert doc["pr"] == pytest.approx(doc["successes"] / doc["attempts"], abs=1e-3)
+    assert doc["or"] == pytest.approx(doc["removed"] / doc["objects"], abs=1e-3)
+    assert 0.0 <= doc["sr"] <= 1.0 and s["visible"] >= doc["attempts"]
+    assert sum(s["failures"].values()) >= doc["attempts"] - doc["successes"]
+    assert doc["perception_ms_median"] > 0 and (doc["picks_per_hour"] > 0) == (doc["successes"] > 0)
+
+
+def test_bench_rejects_bad_flags(capsys) -> None:
+    assert main(["bench", "--sets", "0"]) == 2
+    assert "--sets" in capsys.readouterr().err
