@@ -149,6 +149,8 @@ class Scene:
         self._mesh_v, self._mesh_f = _octahedron(0.003)
         ws = cfg.workspace
         server.scene.set_up_direction("+z")
+        server.initial_camera.position = (0.0, -0.75, 0.85)
+        server.initial_camera.look_at = (0.0, -0.05, 0.05)
         server.scene.add_line_segments(
             "/workspace", _box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
         )

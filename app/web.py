@@ -16,6 +16,7 @@ Threads: handlers run on uvicorn's event loop; `Controller.submit` blocks, so ha
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any
 import viser
 import websockets
 import websockets.asyncio.client
-from fastapi import Depends, FastAPI, Request, WebSocket
+from fastapi import Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
@@ -355,10 +356,8 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
             await upstream.close()
-            try:
+            with contextlib.suppress(RuntimeError, WebSocketDisconnect):
                 await websocket.close()
-            except RuntimeError:
-                pass
 
     return app
 
