@@ -192,6 +192,14 @@ def test_bad_checkpoints_give_one_clear_line(weights, tmp_path):
     with pytest.raises(UserError, match="mismatch.pt does not load as tiny-test-clip") as e:
         make_classifier(config(checkpoint=str(tmp_path / "mismatch.pt")), base_dir=weights)
     assert "\n" not in str(e.value)
+    (tmp_path / "bad.json").write_text("{")
+    (tmp_path / "partial.json").write_text('{"embed_dim": 32}')
+    for bad in ("bad.json", "partial.json"):
+        cfg = config()
+        cfg.classification.clip_model = str(tmp_path / bad)
+        with pytest.raises(UserError, match=f"{bad} is not an open_clip model config"):
+            make_classifier(cfg, base_dir=weights)
+    assert isinstance(make_classifier(config(), base_dir=weights), ClipClassifier)  # registry unharmed
     cfg = config()
     cfg.classification.clip_model = "no-such-model"
     with pytest.raises(UserError, match="'no-such-model' is not an open_clip architecture"):

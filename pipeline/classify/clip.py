@@ -32,6 +32,7 @@ by the controller thread.
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 
@@ -88,6 +89,31 @@ def mask_clip_input(
     return cv2.resize(crop, (size, size), interpolation=interp)
 
 
+def register_model_config(path: Path) -> str:
+    """Register a local open_clip model-config JSON (`{"embed_dim", "vision_cfg", "text_cfg", ...}`) and
+    return its architecture name (the file's stem). Raises UserError (one line).
+
+    The file is checked before open_clip sees it: open_clip rescans every registered file on each
+    registration, so one invalid file would break every later load in the process.
+    """
+    import open_clip
+
+    key = "classification.clip_model"
+    try:
+        cfg = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{key}: model config file not found: {path}") from None
+    except (OSError, ValueError) as e:
+        raise UserError(f"{key}: {path} is not an open_clip model config: {one_line(e)}") from None
+    missing = [
+        k for k in ("embed_dim", "vision_cfg", "text_cfg") if not isinstance(cfg, dict) or k not in cfg
+    ]
+    if missing:
+        raise UserError(f"{key}: {path} is not an open_clip model config (missing {', '.join(missing)})")
+    open_clip.add_model_config(path)
+    return path.stem
+
+
 class ClipClassifier:
     """open_clip over Mask-CLIP input; see the module docstring. Raises UserError (one line) on load."""
 
@@ -107,16 +133,19 @@ class ClipClassifier:
         self.device = torch.device(cfg.device)
         name = cfg.clip_model
         if model_config is not None:
-            if not model_config.is_file():
-                raise UserError(f"classification.clip_model: model config file not found: {model_config}")
-            open_clip.add_model_config(model_config)
-            name = model_config.stem
+            name = register_model_config(model_config)
         if name not in open_clip.list_models():
             raise UserError(f"classification.clip_model: {name!r} is not an open_clip architecture")
         if not checkpoint.is_file():
             raise UserError(f"classification.clip_checkpoint: file not found: {checkpoint}")
         try:
-            model = open_clip.create_model(name, pretrained=str(checkpoint), device=self.device)
+            model = open_clip.create_model(
+                name,
+                pretrained=str(checkpoint),
+                device=self.device,
+                pretrained_text=False,  # no base text-tower weights from a hub: the checkpoint has them
+                require_pretrained=True,
+            )
         except Exception as e:  # any load failure (unpickling, shapes, keys) is one line for a person
             raise UserError(
                 f"classification.clip_checkpoint: {checkpoint} does not load as {name}: {one_line(e)}"
@@ -132,7 +161,8 @@ class ClipClassifier:
         self.tokenizer = open_clip.get_tokenizer(name)
         self._lock = threading.Lock()
         self._categories = list(categories)
-        self._text: tuple[tuple[str, ...], torch.Tensor] | None = None
+        self._text: tuple[tuple[tuple[str, ...], ...], torch.Tensor] | None = None
+        """(the vocabulary's names and prompts, their (K, D) embeddings), or None until needed."""
         self.text_encodings = 0
         """How many times the text embeddings were computed (the cache's misses)."""
 
