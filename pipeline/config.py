@@ -173,6 +173,9 @@ class RobotConfig:
     """Cartesian acceleration of every moveL, m/s^2."""
     max_tilt_deg: float = 35.0
     """Largest allowed tilt of the tool axis from vertical at contact."""
+    max_misalignment_deg: float = 15.0
+    """Largest angle between the tilt-limited tool axis and the surface normal at contact; a steeper
+    surface is refused (the cup's bellows cannot seal further off its axis)."""
     approach_offset_m: float = 0.08
     """The approach pose lies this far from the contact point along the surface normal."""
     lift_m: float = 0.15
