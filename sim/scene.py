@@ -40,11 +40,12 @@ class BinSpec:
 
 
 BINS: dict[str, BinSpec] = {
-    "yellow": BinSpec("yellow", (0.58, 0.38, 0.20), 0.012, (0.93, 0.78, 0.10, 1.0)),
-    "basket": BinSpec("basket", (0.44, 0.30, 0.20), 0.006, (0.80, 0.12, 0.12, 1.0), openings=True),
-    "white": BinSpec("white", (0.34, 0.24, 0.14), 0.005, (0.92, 0.92, 0.90, 1.0)),
+    "yellow": BinSpec("yellow", (0.58, 0.38, 0.12), 0.012, (0.93, 0.78, 0.10, 1.0)),
+    "basket": BinSpec("basket", (0.44, 0.30, 0.13), 0.008, (0.80, 0.12, 0.12, 1.0), openings=True),
+    "white": BinSpec("white", (0.34, 0.24, 0.10), 0.008, (0.92, 0.92, 0.90, 1.0)),
 }
-"""The paper's three bins: a large yellow bin, a shopping basket, a small white box."""
+"""The paper's three bins: a large yellow bin, a shopping basket, a small white box. Walls stay below
+`robot.lift_m` (0.15 m) so a part lifted off the floor clears them before the transfer."""
 
 
 def bin_spec(name: str) -> BinSpec:
@@ -87,14 +88,14 @@ def _bin_xml(b: BinSpec) -> str:
                 f'rgba="{rgba}"/>'
             )
             continue
-        # A basket: a bottom band, then slats with 2.5 cm gaps, and a top rim.
+        # A basket: a bottom band, then slats with 2 cm gaps, and a top rim (0.13 m in all).
         z0, k = 0.0, 0
-        for band in (0.04, 0.02, 0.02, 0.02, 0.025):
+        for band in (0.03, 0.015, 0.015, 0.01):
             out.append(
                 f'<geom name="bin_wall_{name}_{k}" type="box" size="{_f((sx, sy, band / 2))}" '
                 f'pos="{_f((x, y, z0 + band / 2))}" rgba="{rgba}"/>'
             )
-            z0 += band + 0.025
+            z0 += band + 0.02
             k += 1
         for side in (-1, 1):  # corner posts hold the slats
             px, py = (x, side * (ly / 2 + t / 2)) if name[0] == "x" else (side * (lx / 2 - t / 2), y)
