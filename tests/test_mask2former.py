@@ -173,3 +173,16 @@ def test_missing_or_invalid_checkpoint_gives_one_clear_line(tmp_path):
     with pytest.raises(UserError, match="broken does not load as Mask2Former") as e:
         make_segmenter(load_config(write_config(tmp_path, "broken")))
     assert "\n" not in str(e.value)
+
+
+def test_checkpoint_missing_weights_is_refused(tmp_path):
+    """transformers would fill the missing parameters with random values; the segmenter refuses."""
+    from safetensors.torch import load_file, save_file
+
+    d = tmp_path / "partial"
+    tiny_model().save_pretrained(d)
+    weights = load_file(d / "model.safetensors")
+    del weights["class_predictor.weight"], weights["class_predictor.bias"]
+    save_file(weights, d / "model.safetensors", metadata={"format": "pt"})
+    with pytest.raises(UserError, match="partial lacks 2 of the model's weights .e.g. class_predictor.bias"):
+        make_segmenter(load_config(write_config(tmp_path, "partial")))

@@ -59,13 +59,29 @@ class Mask2FormerSegmenter:
             raise UserError(
                 f"segmentation.mask2former_checkpoint: {path} has no config.json (not a save_pretrained dir)"
             )
-        hf_logging.disable_progress_bar()  # no per-load progress bars in the operator's log
+        # quiet while loading: no progress bars, and the load report becomes one UserError line below
+        verbosity, bars = hf_logging.get_verbosity(), hf_logging.is_progress_bar_enabled()
+        hf_logging.set_verbosity_error()
+        hf_logging.disable_progress_bar()
         try:
-            model = Mask2FormerForUniversalSegmentation.from_pretrained(path, local_files_only=True)
+            model, info = Mask2FormerForUniversalSegmentation.from_pretrained(
+                path, local_files_only=True, output_loading_info=True
+            )
         except Exception as e:  # missing weights, wrong model type, corrupt file: one line for a person
             raise UserError(
                 f"segmentation.mask2former_checkpoint: {path} does not load as Mask2Former: {one_line(e)}"
             ) from None
+        finally:
+            hf_logging.set_verbosity(verbosity)
+            if bars:
+                hf_logging.enable_progress_bar()
+        # transformers fills parameters the checkpoint lacks with random values: refuse such a model
+        missing = sorted(info.get("missing_keys", ())) + sorted(info.get("mismatched_keys", ()))
+        if missing:
+            raise UserError(
+                f"segmentation.mask2former_checkpoint: {path} lacks {len(missing)} of the model's weights "
+                f"(e.g. {missing[0]}); it was saved from a different architecture"
+            )
         self.device = torch.device(cfg.device)
         self.model = model.to(self.device).eval()
         if (path / "preprocessor_config.json").is_file():
