@@ -168,18 +168,51 @@ def default_intrinsics(width: int = 640, height: int = 576) -> Intrinsics:
     return Intrinsics(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 
-def _bin_parts() -> list[Box]:
+@dataclass
+class _Rect:
+    """An axis-aligned rectangle (the bin's faces, the table): coordinate `axis` equals `value`, the other
+    two coordinates within `lo`..`hi` (3,), seen from the side its `normal` (3,) points to."""
+
+    axis: int
+    value: float
+    lo: npt.NDArray[np.float64]
+    hi: npt.NDArray[np.float64]
+    normal: npt.NDArray[np.float64]
+
+    def intersect(
+        self, o: npt.NDArray[np.float64], d: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (self.value - o[self.axis]) / d[:, self.axis]
+        hit = (t > 1e-6) & (d @ self.normal < 0)
+        for a in range(3):
+            if a != self.axis:
+                c = o[a] + t * d[:, a]
+                hit &= (c >= self.lo[a]) & (c <= self.hi[a])
+        return np.where(hit, t, np.inf), np.broadcast_to(self.normal, d.shape)
+
+
+def _bin_parts() -> list[_Rect]:
+    """The bin's floor, the inner faces and rims of its 1 cm walls, and the table 5 cm below the floor."""
     hx, hy = BIN_HALF
-    wall = 0.01
-    hz = BIN_WALL_HEIGHT / 2
-    eye = np.eye(3)
+    wt = 0.01
+    top = BIN_WALL_HEIGHT
+    inf = 10.0
+
+    def rect(axis: int, value: float, lo: tuple, hi: tuple, normal: tuple) -> _Rect:
+        return _Rect(axis, value, np.array(lo, float), np.array(hi, float), np.array(normal, float))
+
     return [
-        Box(np.array([0.0, 0.0, -0.01]), eye, np.array([hx, hy, 0.01]), "bin"),
-        Box(np.array([hx + wall / 2, 0.0, hz]), eye, np.array([wall / 2, hy + wall, hz]), "bin"),
-        Box(np.array([-hx - wall / 2, 0.0, hz]), eye, np.array([wall / 2, hy + wall, hz]), "bin"),
-        Box(np.array([0.0, hy + wall / 2, hz]), eye, np.array([hx + wall, wall / 2, hz]), "bin"),
-        Box(np.array([0.0, -hy - wall / 2, hz]), eye, np.array([hx + wall, wall / 2, hz]), "bin"),
-        Box(np.array([0.0, 0.0, -0.05]), eye, np.array([2.0, 2.0, 0.01]), "table"),
+        rect(2, 0.0, (-hx, -hy, 0), (hx, hy, 0), (0, 0, 1)),
+        rect(0, hx, (0, -hy, 0), (0, hy, top), (-1, 0, 0)),
+        rect(0, -hx, (0, -hy, 0), (0, hy, top), (1, 0, 0)),
+        rect(1, hy, (-hx, 0, 0), (hx, 0, top), (0, -1, 0)),
+        rect(1, -hy, (-hx, 0, 0), (hx, 0, top), (0, 1, 0)),
+        rect(2, top, (hx, -hy - wt, 0), (hx + wt, hy + wt, 0), (0, 0, 1)),  # the four rims
+        rect(2, top, (-hx - wt, -hy - wt, 0), (-hx, hy + wt, 0), (0, 0, 1)),
+        rect(2, top, (-hx, hy, 0), (hx, hy + wt, 0), (0, 0, 1)),
+        rect(2, top, (-hx, -hy - wt, 0), (hx, -hy, 0), (0, 0, 1)),
+        rect(2, -0.05, (-inf, -inf, 0), (inf, inf, 0), (0, 0, 1)),
     ]
 
 
@@ -210,15 +243,20 @@ def render(
     depth = np.full(n_pix, np.inf)
     normal = np.zeros((n_pix, 3))
     ident = np.zeros(n_pix, np.int32)  # 0 nothing, -1 bin/table, i object id
-    parts: list[tuple[int, Primitive]] = [(-1, b) for b in (_bin_parts() if with_bin else [])]
+    parts: list[tuple[int, Primitive | _Rect]] = [(-1, b) for b in (_bin_parts() if with_bin else [])]
     parts += [(i + 1, o) for i, o in enumerate(objects)]
     for ident_value, prim in parts:
-        idx = _pixels_near(prim, pose, k) if ident_value > 0 else None
-        dd = d_world if idx is None else d_world[idx]
-        t, n = prim.intersect(origin, dd)
-        sel = np.arange(n_pix) if idx is None else idx
-        closer = t < depth[sel]
-        sel = sel[closer]
+        if isinstance(prim, _Rect):  # the bin: every pixel, a constant normal
+            t, _ = prim.intersect(origin, d_world)
+            closer = t < depth
+            depth[closer] = t[closer]
+            normal[closer] = prim.normal
+            ident[closer] = ident_value
+            continue
+        idx = _pixels_near(prim, pose, k)
+        t, n = prim.intersect(origin, d_world[idx])
+        closer = t < depth[idx]
+        sel = idx[closer]
         depth[sel] = t[closer]
         normal[sel] = n[closer]
         ident[sel] = ident_value

@@ -28,7 +28,6 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from pipeline.config import load_config
 from pipeline.errors import UserError
@@ -67,24 +66,6 @@ def _reference_module() -> ModuleType:
     return module
 
 
-def segmentation_rate(pred: npt.NDArray[np.integer], gt: npt.NDArray[np.integer]) -> tuple[int, int]:
-    """(objects segmented, objects): a true object counts when a predicted mask with IoU >= 0.5 has an
-    area within +-20 % of its true visible area (the paper's rule)."""
-    good = 0
-    ids = [int(i) for i in np.unique(gt) if i != 0]
-    for i in ids:
-        g = gt == i
-        cand, overlap = np.unique(pred[g], return_counts=True)
-        for c, inter in zip(cand, overlap, strict=True):
-            if c == 0:
-                continue
-            m = pred == c
-            if inter / np.count_nonzero(g | m) >= 0.5 and abs(int(m.sum()) - int(g.sum())) <= 0.2 * g.sum():
-                good += 1
-                break
-    return good, len(ids)
-
-
 def run(args: argparse.Namespace) -> int:
     from pipeline.filtering import filter_masks
     from pipeline.fusion import prepare
@@ -93,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.run import Pipeline
     from pipeline.segment.geometric import GeometricSegmenter
     from pipeline.synthetic import synthetic_scene
+    from sim.bench import segmentation_counts
 
     if args.objects < 1 or args.repeat < 1 or args.reference_repeat < 1:
         raise UserError("--objects, --repeat and --reference-repeat must be at least 1")
@@ -166,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         agree += (best is None) == (r.best_point is None)
         if best is not None and r.best_point is not None:
             gaps.append(float(np.linalg.norm(cand.points[best] - r.best_point)))
-    good, total = segmentation_rate(labels, gt)
+    good, total = segmentation_counts(gt, labels, cfg.segmentation.min_area_px)
     n_candidates = sum(len(c) for c in candidates.values())
     doc = {
         "frame": {"width": k.width, "height": k.height, "objects": args.objects, "seed": args.seed},
