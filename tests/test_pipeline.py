@@ -1,0 +1,168 @@
+"""The whole pipeline: target rules, given masks, re-ranking, regrasp, labels from the parallel
+classifier, camera-frame results, stage timings."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from perception_helpers import box, config, lying_cylinder, scene, sphere, standing_cylinder
+
+from pipeline.classify.exemplar import ExemplarClassifier
+from pipeline.config import CellConfig, GraspConfig
+from pipeline.errors import FrameError
+from pipeline.result import Weights
+from pipeline.run import Pipeline
+
+STAGES = {"segmentation", "filtering", "grasping", "classification", "total"}
+
+
+@pytest.fixture(scope="module")
+def bin_frame():
+    # Four objects (ids 1..4: box, standing cylinder, lying can, ball); the standing cylinder, 12 cm, is
+    # the tallest.
+    return scene(
+        box(-0.15, 0.08, 0.08, 0.06, 0.05),
+        standing_cylinder(0.17, -0.09, 0.035, 0.12),
+        lying_cylinder(0.0, -0.05, 0.035, 0.14),
+        sphere(-0.12, -0.08, 0.045),
+        small=False,
+    )
+
+
+def gt_id_of(frame, result, object_id: int) -> int:
+    """The ground-truth object most of a predicted mask covers."""
+    ids, counts = np.unique(frame.gt_masks[result.object(object_id).mask], return_counts=True)
+    return int(ids[np.argmax(counts)])
+
+
+def test_target_is_the_tallest_object_with_segmentation(bin_frame):
+    with Pipeline(config()) as p:
+        result = p.run(bin_frame)
+    assert len(result.objects) == 4
+    assert result.target is not None
+    assert gt_id_of(bin_frame, result, result.target) == 2  # the 12 cm standing cylinder
+    assert result.object(result.target).centroid[2] == pytest.approx(0.12, abs=0.004)
+    assert set(result.timings_ms) == STAGES
+    assert all(v >= 0 for v in result.timings_ms.values())
+    assert result.timings_ms["total"] >= result.timings_ms["segmentation"] + result.timings_ms["filtering"]
+    # Every object with a suction point has a unit normal toward the camera (up, here).
+    for o in result.objects:
+        if o.best is not None:
+            n = o.candidates.normals[o.best]
+            assert abs(np.linalg.norm(n) - 1) < 1e-4 and n[2] > 0.5
+    assert result.masks is not None and result.masks.shape == bin_frame.shape
+    assert result.points is not None and result.normals is not None
+
+
+def test_nearest_rule_picks_the_object_nearest_the_camera():
+    # A tall box at the bin's corner (top 0.10 m, 0.43 m from the camera) and a lower one right under
+    # the camera (top 0.08 m, 0.42 m away): "highest" picks the first, "nearest" the second.
+    frame = scene(box(0.22, 0.13, 0.06, 0.06, 0.10), box(0.0, 0.0, 0.06, 0.06, 0.08))
+    cfg = config()
+    with Pipeline(cfg) as p:
+        assert p.run(frame, frame.gt_masks).target == 1
+    cfg.filtering.target_rule = "nearest"
+    with Pipeline(cfg) as p:
+        result = p.run(frame, frame.gt_masks)
+    assert result.target == 2 and result.target_rule == "nearest"
+
+
+def test_given_masks_keep_their_ids_and_are_checked():
+    frame = scene(box(-0.1, 0.0, 0.06, 0.06, 0.04), box(0.1, 0.0, 0.06, 0.06, 0.07))
+    masks = np.zeros(frame.shape, np.uint16)
+    masks[frame.gt_masks == 1] = 42
+    masks[frame.gt_masks == 2] = 5
+    with Pipeline(config()) as p:
+        result = p.run(frame, masks)
+        assert sorted(o.id for o in result.objects) == [5, 42]
+        assert result.target == 5
+        np.testing.assert_array_equal(result.masks, masks)
+        with pytest.raises(FrameError, match="masks are 3x2 but the frame is 320x288"):
+            p.run(frame, np.zeros((2, 3), np.uint16))
+
+
+def test_mask_without_depth_is_rejected_readably():
+    frame = scene(box(0.0, 0.0, 0.06, 0.06, 0.04))
+    masks = frame.gt_masks.copy()
+    frame.depth[:40, :40] = 0.0
+    masks[:40, :40] = 9
+    with Pipeline(config()) as p:
+        result = p.run(frame, masks)
+    assert result.object(9).rejected == "fewer than 3 depth readings on the mask"
+    assert result.object(9).best is None and result.target == 1
+
+
+def test_rerank_moves_the_best_candidate_and_keeps_candidates(bin_frame):
+    with Pipeline(config()) as p:
+        result = p.run(bin_frame, bin_frame.gt_masks)
+    can = result.object(3)
+    before = can.best
+    terms = can.candidates.terms.copy()
+    result.rerank(Weights.normalised(0, 0, 1))
+    assert can.candidates.terms[can.best, 2] == pytest.approx(terms[can.candidates.reason == 0, 2].max())
+    result.rerank(Weights.normalised(0, 1, 0))
+    assert can.candidates.terms[can.best, 1] == pytest.approx(terms[can.candidates.reason == 0, 1].max())
+    np.testing.assert_array_equal(can.candidates.terms, terms)  # nothing recomputed
+    result.rerank(Weights.normalised(0.5, 0.2, 0.3))
+    assert can.best == before
+
+
+def test_regrasp_recomputes_only_grasping(bin_frame):
+    with Pipeline(config()) as p:
+        result = p.run(bin_frame, bin_frame.gt_masks)
+        strict = GraspConfig(psi=37, phi_deg=10.0)
+        again = p.regrasp(bin_frame, result, strict)
+    valid_before = sum(int((o.candidates.reason == 0).sum()) for o in result.objects)
+    valid_after = sum(int((o.candidates.reason == 0).sum()) for o in again.objects)
+    assert valid_after < valid_before
+    assert again.object(4).best is None  # the ball cannot hold a cup with every sample within 10 deg
+    assert again.points is result.points and again.normals is result.normals  # cached, not recomputed
+    for a, b in zip(result.objects, again.objects, strict=True):
+        np.testing.assert_array_equal(a.centroid, b.centroid)
+        assert a.plane_area_m2 == b.plane_area_m2
+    assert again.timings_ms["grasping"] > 0
+    assert again.timings_ms["segmentation"] == result.timings_ms["segmentation"]
+
+
+class RecordingExemplar(ExemplarClassifier):
+    """The real exemplar classifier, noting which threads classify."""
+
+    threads: set[str]
+
+    def classify(self, frame, masks, points):
+        self.threads.add(threading.current_thread().name)
+        return super().classify(frame, masks, points)
+
+
+def test_labels_come_from_the_classifier_pool(bin_frame, tmp_path):
+    cfg = CellConfig()
+    clf = RecordingExemplar(cfg.classification, cfg.vocabulary.categories, tmp_path / "exemplars.json")
+    clf.threads = set()
+    with Pipeline(cfg, classifier=clf) as p:
+        first = p.run(bin_frame, bin_frame.gt_masks)
+        assert all(o.label == "unknown" for o in first.objects)  # nothing taught yet
+        pts = first.points
+        clf.teach(bin_frame, first.object(1).mask, pts, "box")
+        clf.teach(bin_frame, first.object(4).mask, pts, "ball")
+        result = p.run(bin_frame, bin_frame.gt_masks)
+    assert result.object(1).label == "box" and result.object(4).label == "ball"
+    assert result.object(1).label_confidence > 0.5
+    assert result.object(1).top_k[0][0] == "box"
+    assert clf.threads and all(name.startswith("classify") for name in clf.threads)
+    assert threading.current_thread().name not in clf.threads
+
+
+def test_without_a_pose_results_are_in_the_camera_frame():
+    frame = scene(box(-0.1, 0.0, 0.06, 0.06, 0.04), box(0.1, 0.05, 0.06, 0.06, 0.09))
+    frame.T_world_camera = None
+    with Pipeline(config()) as p:
+        result = p.run(frame, frame.gt_masks)
+    assert result.coordinates == "camera"
+    np.testing.assert_array_equal(result.up, [0.0, 0.0, -1.0])
+    assert result.target == 2  # "highest" = nearest along the camera's -z
+    tall = result.object(2)
+    assert tall.centroid[2] == pytest.approx(0.5 - 0.09, abs=0.004)  # depth of its top face
+    assert tall.candidates.normals[tall.best][2] < -0.99  # toward the camera
+    assert result.to_json()["coordinates"] == "camera"
