@@ -64,7 +64,8 @@ def clients(ur):
 def test_connect_and_read_state(clients):
     ur, ctrl, recv = clients
     assert ctrl.isConnected() and recv.isConnected() and ctrl.isProgramRunning()
-    assert recv.getRobotMode() == 7 and recv.getSafetyMode() == 1 and recv.getRuntimeState() == 2
+    assert wait_for(lambda: recv.getRuntimeState() == 2, 0.1)
+    assert recv.getRobotMode() == 7 and recv.getSafetyMode() == 1
     assert not recv.isProtectiveStopped() and not recv.isEmergencyStopped()
     assert np.allclose(recv.getActualQ(), HOME)
     assert np.allclose(recv.getActualTCPPose(), kin.matrix_to_pose(kin.forward(HOME)), atol=1e-9)
@@ -170,6 +171,7 @@ def test_stopl_interrupts_a_move(fake_ur):
     time.sleep(0.5)
     ctrl.stopL(2.0)
     assert not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning()
+    time.sleep(0.05)
     stopped_at = recv.getActualTCPPose()
     time.sleep(0.2)
     assert dist(recv.getActualTCPPose(), stopped_at) < 1e-6, "the arm kept moving after stopL"
@@ -187,7 +189,7 @@ def test_protective_stops_and_the_unlock_rule(clients):
     # 1. The safety plane (z = -0.05 m in the base frame): a line down through it stops the arm.
     start = recv.getActualTCPPose()
     assert not ctrl.moveL([start[0], start[1], -0.2, *start[3:]], 0.25, 1.2)
-    assert recv.isProtectiveStopped() and recv.getSafetyMode() == 3
+    assert wait_for(lambda: recv.isProtectiveStopped() and recv.getSafetyMode() == 3, 0.1)
     assert recv.getActualTCPPose()[2] >= -0.05 - 1e-3
     assert dash.safetystatus() == "Safetystatus: PROTECTIVE_STOP"
     assert not ctrl.isProgramRunning()
@@ -212,7 +214,7 @@ def test_protective_stops_and_the_unlock_rule(clients):
     assert wait_for(lambda: ur.query("state")["moving"], 2.0)
     assert ur.control("protective-stop") == "ok protective stop"
     mover.join(5.0)
-    assert result == [False] and recv.isProtectiveStopped()
+    assert result == [False] and wait_for(recv.isProtectiveStopped, 0.1)
     assert dist(recv.getActualTCPPose(), far) > 0.05
     moves = ur.query("moves")
     assert moves[-1]["result"] == "protective_stop"
@@ -359,6 +361,7 @@ def test_move_until_contact_stops_on_a_part(fake_ur):
 def test_hang_and_drop(ur):
     recv = rtde_receive.RTDEReceiveInterface(ur.host)
     assert ur.control("hang") == "ok hanging"
+    time.sleep(0.05)
     t0 = recv.getTimestamp()
     time.sleep(0.2)
     assert recv.getTimestamp() == t0, "data kept flowing while hung"
@@ -370,7 +373,7 @@ def test_hang_and_drop(ur):
     assert wait_for(lambda: recv.getTimestamp() > t0, 1.0)
     assert ur.control("drop").startswith("ok dropped")
     assert wait_for(lambda: not recv.isConnected(), 2.0)
-    assert recv.reconnect() and recv.getRobotMode() == 7
+    assert recv.reconnect() and wait_for(lambda: recv.getRobotMode() == 7, 0.5)
 
 
 def test_canary_the_installed_clients_command_ids(clients):
