@@ -225,3 +225,35 @@ def test_sim_devices_follow_the_interface_contracts(cfg: CellConfig) -> None:
         cell.close()
     with pytest.raises(NotConnectedError):
         arm.state()
+
+
+def test_capture_from_another_thread_while_the_arm_moves(cfg: CellConfig) -> None:
+    import threading
+
+    cell = SimCell(cfg, "easy", seed=1, time_scale=2.0)
+    try:
+        cell.arm.connect(), cell.camera.connect()
+        q = np.asarray(cfg.robot.home_q, dtype=float)
+        q[0] += 0.6
+        frames: list[int] = []
+        errors: list[BaseException] = []
+
+        def grab() -> None:
+            try:
+                for _ in range(3):
+                    frames.append(len(cell.camera.capture().gt_objects or {}))
+            except BaseException as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+
+        cell.arm.move_j(q, 1.0, 1.0)
+        t = threading.Thread(target=grab)
+        t.start()
+        seen_moving = cell.arm.motion_status() == "moving"
+        t.join()
+        while cell.arm.motion_status() == "moving":
+            time.sleep(0.005)
+        assert not errors and frames == [len(cell.remaining_objects())] * 3
+        assert seen_moving and cell.arm.motion_status() == "done"
+        assert np.allclose(cell.joint_states(), q, atol=1e-6)
+    finally:
+        cell.close()
