@@ -5,9 +5,10 @@ segmentation (`pipeline.segment`), mask filtering (`pipeline.filtering`, Alg. 1)
 (`pipeline.normals` + `pipeline.grasping`, Alg. 2 and Eq. 2) and classification (`pipeline.classify`),
 which runs in a thread pool in parallel with filtering and grasping, as the paper says.
 
-Timings (milliseconds, wall clock): "segmentation" includes input preparation; "grasping" includes the
-image-space normals; "classification" is the classifier's own time in its worker threads (it overlaps
-filtering and grasping); "total" is the whole call.
+Timings (milliseconds, wall clock): "segmentation" includes input preparation and the image-space
+normals (computed once, shared by the geometric segmenter and Alg. 2); "grasping" is Alg. 2 and Eq. 2;
+"classification" is the classifier's own time in its worker threads (it overlaps filtering and
+grasping); "total" is the whole call.
 
 Threads: `Pipeline.run` and `Pipeline.regrasp` may be called from any one thread at a time (the
 application's controller or a worker); calls must not overlap on one instance. The classification
@@ -34,6 +35,7 @@ from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals
 from pipeline.result import ObjectResult, PipelineResult, Weights, choose_target
 from pipeline.segment import Segmenter, make_segmenter
+from pipeline.segment.geometric import GeometricSegmenter
 
 
 class Pipeline:
@@ -82,10 +84,16 @@ class Pipeline:
         cfg = self.cfg
         t0 = time.perf_counter()
         prep = prepare(frame, cfg.workspace)
+        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics)
         if masks is None:
-            labels = np.asarray(
-                self.segmenter.segment(frame, prep.fused, prep.valid, prep.workspace), np.uint16
-            )
+            seg = self.segmenter
+            if isinstance(seg, GeometricSegmenter):
+                ids_image = seg.segment_with_normals(
+                    frame, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
+                )
+            else:
+                ids_image = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
+            labels = np.asarray(ids_image, np.uint16)
         else:
             if masks.shape != frame.shape:
                 raise FrameError(
@@ -103,7 +111,6 @@ class Pipeline:
         t_filter = time.perf_counter()
 
         rot, trans = _result_transform(frame)
-        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics)
         scene = GraspScene(
             points=prep.points,
             normals=rotate_normals(normals_cam, rot if frame.T_world_camera is not None else None),

@@ -59,13 +59,26 @@ class GeometricSegmenter:
         workspace: npt.NDArray[np.bool_],
     ) -> npt.NDArray[np.uint16]:
         """Instance ids, (H, W) uint16, 0 = background, restricted to `workspace`."""
-        cfg = self.cfg
-        h, w = valid.shape
-        k = frame.intrinsics
         depth = np.where(valid, frame.depth, 0).astype(np.float32)
-        normals, ok = estimate_normals(depth, valid, k, spacing_px=2, smooth_px=5)
+        normals, ok = estimate_normals(depth, valid, frame.intrinsics)
+        return self.segment_with_normals(frame, valid, workspace, frame.points_camera(), normals, ok)
+
+    def segment_with_normals(
+        self,
+        frame: Frame,
+        valid: npt.NDArray[np.bool_],
+        workspace: npt.NDArray[np.bool_],
+        points_camera: npt.NDArray[np.float32],
+        normals: npt.NDArray[np.float32],
+        ok: npt.NDArray[np.bool_],
+    ) -> npt.NDArray[np.uint16]:
+        """`segment` reusing the caller's camera-frame cloud and normals ((H, W, 3) each) and normal
+        validity (H, W), as `pipeline.normals.estimate_normals` gives them (the pipeline computes them
+        once for segmentation and grasping)."""
+        cfg = self.cfg
+        depth = np.where(valid, frame.depth, 0).astype(np.float32)
         pose = frame.T_world_camera
-        points = frame.points_camera()
+        points = points_camera
         up_cam = (
             np.asarray(pose, np.float64)[:3, :3].T @ np.array([0.0, 0.0, 1.0]) if pose is not None else None
         )
