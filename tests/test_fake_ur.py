@@ -235,6 +235,8 @@ def test_emergency_stop_and_clear(clients):
 
 def test_stop_script_and_trigger_protective_stop(clients):
     ur, ctrl, recv = clients
+    assert ctrl.reuploadScript()  # while running: stop script, dashboard `stop`, upload
+    assert wait_for(ctrl.isProgramRunning, 2.0) and ctrl.moveJ([0.1, *HOME[1:]], 1.0, 1.0)
     ctrl.stopScript()
     assert wait_for(lambda: not ctrl.isProgramRunning(), 1.0)
     assert ctrl.reuploadScript()
@@ -246,12 +248,12 @@ def test_stop_script_and_trigger_protective_stop(clients):
 
 def test_watchdog_stops_the_program_without_kicks(clients):
     ur, ctrl, recv = clients
-    assert ctrl.setWatchdog(20.0)
-    for _ in range(10):
+    assert ctrl.setWatchdog(5.0)
+    for _ in range(25):  # 0.5 s of kicks every 20 ms: more than twice the 0.2 s period
         ctrl.kickWatchdog()
         time.sleep(0.02)
     assert ctrl.isProgramRunning()
-    assert wait_for(lambda: not ctrl.isProgramRunning(), 1.0)
+    assert wait_for(lambda: not ctrl.isProgramRunning(), 1.5)
     assert any("watchdog" in text for _, text in ur.query("events"))
 
 

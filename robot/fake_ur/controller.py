@@ -1,7 +1,7 @@
 """The emulated controller's state: joints, motion, safety, IO, registers and the vacuum gripper.
 
 One `Controller` per emulator. Its tick thread (`run_ticks`, 250 Hz) advances the current motion, checks
-the safety plane, the RTDE watchdog and the gripper, and stamps a state snapshot. Every other thread (RTDE
+the safety plane, the RTDE watchdog and the gripper. Every other thread (RTDE
 connections, the control-script interpreter, the dashboard, the Robotiq socket, the control channel) reads
 and writes through the methods here, which take `self.lock` (one re-entrant lock guards everything).
 
@@ -253,7 +253,7 @@ class Controller:
             self.program_running = False
             self.program_generation += 1
             self.watchdog_period = None
-            self._end_motion(move_result, hard=False)
+            self._end_motion(move_result)
             self.log(f"program {self.program_name} stopped: {reason}")
             self.changed.notify_all()
 
@@ -268,14 +268,14 @@ class Controller:
                 return
             self.safety_mode = SAFETY_PROTECTIVE_STOP
             self.protective_stop_time = self.now()
-            self._end_motion("protective_stop", hard=True)
+            self._end_motion("protective_stop")
             self.log(f"protective stop: {reason}")
             self.stop_program("protective stop")
 
     def emergency_stop(self, reason: str) -> None:
         with self.lock:
             self.safety_mode = SAFETY_ROBOT_EMERGENCY_STOP
-            self._end_motion("emergency_stop", hard=True)
+            self._end_motion("emergency_stop")
             self.robot_mode = ROBOT_MODE_POWER_OFF
             self.log(f"emergency stop: {reason}")
             self.stop_program("emergency stop")
@@ -312,7 +312,7 @@ class Controller:
 
     def power_off(self) -> None:
         with self.lock:
-            self._end_motion("stopped", hard=True)
+            self._end_motion("stopped")
             self.stop_program("power off")
             self.robot_mode = ROBOT_MODE_POWER_OFF
 
@@ -461,7 +461,7 @@ class Controller:
 
     def _set_motion(self, motion: _Motion | _SpeedMotion) -> None:
         if self.motion is not None and not self.motion.done:
-            self._end_motion("stopped", hard=True)
+            self._end_motion("stopped")
         self.motion = motion
         self._motion_clock = time.monotonic()
 
@@ -471,14 +471,11 @@ class Controller:
             if self.motion is not None and not self.motion.done:
                 self.motion.stop_decel = max(decel, 1e-3)
 
-    def motion_active(self, record: MoveRecord | None = None) -> bool:
+    def motion_active(self) -> bool:
         with self.lock:
-            m = self.motion
-            if record is not None:
-                return record.result == "running"
-            return m is not None and not m.done
+            return self.motion is not None and not self.motion.done
 
-    def _end_motion(self, result: str, hard: bool) -> None:
+    def _end_motion(self, result: str) -> None:
         m = self.motion
         if m is not None and not m.done:
             m.done = True
@@ -562,7 +559,7 @@ class Controller:
                 m.u = min(m.length, m.u + m.v * dt)
                 if m.v == 0.0:
                     self.q = m.path(m.u)
-                    self._end_motion("stopped", hard=False)
+                    self._end_motion("stopped")
                     return
             else:
                 remaining = m.length - m.u
@@ -580,7 +577,7 @@ class Controller:
                 return
             self.q = q_new
             if m.u >= m.length:
-                self._end_motion("done", hard=False)
+                self._end_motion("done")
         if dt > 0 and self.motion is m and not m.done:
             self.qd = (self.q - q_before) / dt
 
@@ -590,7 +587,7 @@ class Controller:
         if m.stop_decel is not None:
             m.scale = max(0.0, m.scale - ds)
             if m.scale == 0.0:
-                self._end_motion("stopped", hard=False)
+                self._end_motion("stopped")
                 return
         else:
             m.scale = min(1.0, m.scale + ds)
@@ -606,7 +603,7 @@ class Controller:
         self.q = q
         if self.object_under_tcp(0.0) is not None:
             m.contact = True
-            self._end_motion("contact", hard=True)
+            self._end_motion("contact")
 
 
 ObjStatus = Literal[0, 1, 2, 3]
@@ -664,13 +661,12 @@ class _VacuumGripper:
             self.obj = 0
 
     def get(self, var: str) -> int:
+        """The value `GET VAR` reports, or -1 for a variable the socket does not know."""
         if var == "POS":
             return int(round(self.pressure))
-        if var == "PRE":
-            return self.pr
-        return {"ACT": self.act, "MOD": self.mod, "GTO": self.gto, "STA": self.sta, "OBJ": self.obj}.get(
-            var, self.flt if var == "FLT" else -1
-        )
+        values = {"PRE": self.pr, "ACT": self.act, "MOD": self.mod, "GTO": self.gto, "STA": self.sta}
+        values.update(OBJ=self.obj, FLT=self.flt)
+        return values.get(var, -1)
 
     def lose_part(self) -> bool:
         if self.held is None:

@@ -197,8 +197,8 @@ class FakeUR:
                 ctl.log(f"dashboard log: {cmd[8:].strip()}")
                 return "Added log message"
             if low == "stop":
-                if not ctl.program_running:
-                    return "Failed to execute: stop"
+                # "Stopped" with or without a running program: ur_rtde's reuploadScript() stops the script
+                # first and then sends `stop`, and raises on any other reply.
                 ctl.stop_program("dashboard stop")
                 return "Stopped"
             if low == "pause":
