@@ -376,6 +376,13 @@ def test_hang_and_drop(ur):
     assert ur.control("drop").startswith("ok dropped")
     assert wait_for(lambda: not recv.isConnected(), 2.0)
     assert recv.reconnect() and wait_for(lambda: recv.getRobotMode() == 7, 0.5)
+    # Offline: nothing listens (the client's constructor fails at once), then the controller returns.
+    assert ur.control("offline") == "ok offline"
+    assert wait_for(lambda: not recv.isConnected(), 2.0)
+    with pytest.raises(RuntimeError, match="Could not connect"):
+        rtde_receive.RTDEReceiveInterface(ur.host)
+    assert ur.control("online") == "ok online"
+    assert recv.reconnect() and wait_for(lambda: recv.getRobotMode() == 7, 0.5)
 
 
 def test_canary_the_installed_clients_command_ids(clients):

@@ -46,7 +46,8 @@ class FakeUR:
     def __init__(self, config: FakeURConfig) -> None:
         self.config = config
         self.ctl = Controller(config)
-        self._listeners: list[socket.socket] = []
+        self._listeners: dict[int, socket.socket] = {}
+        self._services: list[tuple[int, Callable[[socket.socket], None]]] = []
         self._conns: set[socket.socket] = set()
         self._conns_lock = threading.Lock()
         self.input_owners: dict[str, _RTDEConnection] = {}
@@ -57,34 +58,59 @@ class FakeUR:
 
     # ----- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
-        services: list[tuple[int, Callable[[socket.socket], None]]] = [
+        self._services = [
             (DASHBOARD_PORT, self._dashboard),
             *[(p, self._script_port) for p in SCRIPT_PORTS],
             (RTDE_PORT, lambda s: _RTDEConnection(self, s).serve()),
             (ROBOTIQ_PORT, self._robotiq),
             (self.config.control_port, self._control),
         ]
-        for port, handler in services:
-            srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                srv.bind((self.config.host, port))
-            except OSError as e:
-                srv.close()
-                self.close()
-                raise OSError(f"cannot listen on {self.config.host}:{port}: {e.strerror}") from e
-            srv.listen(16)
-            self._listeners.append(srv)
-            threading.Thread(
-                target=self._accept_loop, args=(srv, handler, port), daemon=True, name=f"accept-{port}"
-            ).start()
+        for port, handler in self._services:
+            self._listen(port, handler)
         threading.Thread(target=self.ctl.run_ticks, daemon=True, name="controller-tick").start()
+
+    def _listen(self, port: int, handler: Callable[[socket.socket], None]) -> None:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            srv.bind((self.config.host, port))
+        except OSError as e:
+            srv.close()
+            self.close()
+            raise OSError(f"cannot listen on {self.config.host}:{port}: {e.strerror}") from e
+        srv.listen(16)
+        self._listeners[port] = srv
+        threading.Thread(
+            target=self._accept_loop, args=(srv, handler, port), daemon=True, name=f"accept-{port}"
+        ).start()
+
+    def _unlisten(self, port: int) -> None:
+        srv = self._listeners.pop(port)
+        try:
+            srv.shutdown(socket.SHUT_RDWR)  # wakes the accept thread
+        except OSError:
+            pass
+        srv.close()
+
+    def set_offline(self, offline: bool) -> None:
+        """Offline: every port but the control channel stops listening and every connection closes, so a
+        client sees `connection refused`, as with a controller that is switched off; online listens again
+        (the arm's state is kept)."""
+        for port, handler in self._services:
+            if port == self.config.control_port:
+                continue
+            if offline and port in self._listeners:
+                self._unlisten(port)
+            elif not offline and port not in self._listeners:
+                self._listen(port, handler)
+        if offline:
+            self.drop_connections()
 
     def close(self) -> None:
         self._closed.set()
         self.ctl.shutdown()
-        for srv in self._listeners:
-            srv.close()
+        for port in list(self._listeners):
+            self._unlisten(port)
         self.drop_connections()
 
     def drop_connections(self) -> int:
@@ -348,6 +374,10 @@ class FakeUR:
                     return f"ok speed {k:g}"
             if cmd == "drop":
                 return f"ok dropped {self.drop_connections()}"
+            if cmd in ("offline", "online"):
+                self.set_offline(cmd == "offline")
+                ctl.log(f"fault injection: {cmd}")
+                return f"ok {cmd}"
         except (ValueError, IndexError):
             return f"error bad arguments for {cmd}: {' '.join(args)!r}"
         return f"error unknown command {cmd!r} (see docs/fake-ur.md)"
