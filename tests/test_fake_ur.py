@@ -385,6 +385,26 @@ def test_hang_and_drop(ur):
     assert recv.reconnect() and wait_for(lambda: recv.getRobotMode() == 7, 0.5)
 
 
+def test_bad_requests_get_one_line_answers(ur):
+    assert ur.control("object 1 2").startswith("error bad arguments for object")
+    assert ur.control("object 1 2 3 -0.01").startswith("error bad arguments")
+    assert ur.control("speed -1").startswith("error bad arguments for speed")
+    assert ur.control("teleport").startswith("error unknown command 'teleport'")
+    assert ur.control("lose-part") == "error no part is held"
+    assert ur.control("ping") == "ok pong"
+    with socket.create_connection((ur.host, 29999), timeout=2.0) as s:
+        f = s.makefile("rwb")
+        assert f.readline() == b"Connected: Universal Robots Dashboard Server\n"
+        f.write(b"fly away\n")
+        f.flush()
+        assert f.readline() == b"could not understand: 'fly away'\n"
+    grip = Robotiq(ur.host)
+    grip.sock.sendall(b"SET NOPE 1\n")
+    assert grip.sock.recv(16) == b"?"
+    grip.sock.sendall(b"GET NOPE\n")
+    assert grip.sock.recv(16) == b"?"
+
+
 def test_canary_the_installed_clients_command_ids(clients):
     """Fails when an upgraded ur_rtde dispatches on command ids the emulator does not know."""
     ur, ctrl, recv = clients
