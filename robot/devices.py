@@ -3,10 +3,12 @@
 `robot.backend` / `gripper.backend`:
 - `ur5e` / `robotiq`: a real UR5e with an AirPick (or the `seg2grasp fake-ur` emulator) at `robot.host` /
   `gripper.host`, through `robot.ur5e.UR5eArm` and `robot.robotiq.RobotiqAirPick`.
-- `sim`: the simulated cell's UR5e twin and suction cup (`sim.cell`); pass the running cell as `sim_cell`.
+- `sim`: the simulated cell's UR5e twin and suction cup (`sim_cell.arm`, `sim_cell.gripper` of a
+  `sim.cell.SimCell`, passed as `sim_cell`).
 
-Backends are imported lazily, so a cell without MuJoCo (or without ur_rtde) still starts. The devices are
-returned unconnected: call `connect()` (or use them as context managers).
+Backends are imported lazily, so a cell without ur_rtde still starts. The devices are returned
+unconnected: call `connect()` (or use them as context managers). `UR5eArm.connect()` raises `DeviceError`
+with one line saying which port or handshake failed.
 """
 
 from __future__ import annotations
@@ -26,11 +28,9 @@ def make_arm(cfg: CellConfig, sim_cell: Any = None) -> Arm:
 
         return UR5eArm(cfg.robot.host, tcp_offset=[0.0, 0.0, cfg.robot.tool_offset_m, 0.0, 0.0, 0.0])
     if backend == "sim":
-        from sim.cell import SimArm
-
         if sim_cell is None:
-            raise ConfigError('robot.backend = "sim" needs the simulated cell (start it with the dashboard)')
-        return SimArm(sim_cell)
+            raise ConfigError('robot.backend = "sim" needs the simulated cell (sim.cell.SimCell)')
+        return sim_cell.arm
     raise ConfigError(f"robot.backend: unknown backend {backend!r}")
 
 
@@ -42,11 +42,7 @@ def make_gripper(cfg: CellConfig, sim_cell: Any = None) -> VacuumGripper:
 
         return RobotiqAirPick(cfg.gripper.host)
     if backend == "sim":
-        from sim.cell import SimGripper
-
         if sim_cell is None:
-            raise ConfigError(
-                'gripper.backend = "sim" needs the simulated cell (start it with the dashboard)'
-            )
-        return SimGripper(sim_cell)
+            raise ConfigError('gripper.backend = "sim" needs the simulated cell (sim.cell.SimCell)')
+        return sim_cell.gripper
     raise ConfigError(f"gripper.backend: unknown backend {backend!r}")

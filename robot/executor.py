@@ -73,6 +73,7 @@ PHASE: dict[str, State] = {
     "contact": "moving",
     "lift": "lifting",
     "transfer": "transferring",
+    "place": "transferring",
     "retreat": "releasing",
 }
 """The state the executor is in during each waypoint's motion."""
@@ -463,7 +464,7 @@ class Executor:
                     self._set("gripping", "grip", plan.id, "executor")
                     self._grip(plan)
                     holding = True
-                elif w.name == "transfer":
+                elif w.name == "place":
                     holding = False
                     self._set("releasing", "release", plan.id, "executor")
                     self._release(plan)

@@ -3,7 +3,9 @@
 `plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: an approach pose
 `approach_offset_m` out along the surface normal NV_opt, a contact pose with the tool axis against the normal
 (its tilt from vertical limited to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`,
-a lift, a transfer to the `place` location of the object's category, a release and a retreat. Every
+a lift (at least `robot.lift_m`, and high enough that the part hanging below the cup clears the top of the
+workspace box, i.e. the bin walls), a joint-space transfer at that height to above the `place` location of
+the object's category, a linear descent to it, the release and a retreat. Every
 waypoint carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along
 the linear segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the
 live arm (before the plan is offered and again just before motion) and returns readable refusal reasons.
@@ -31,7 +33,7 @@ from pipeline.result import PipelineResult
 from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose
 
-WaypointName = Literal["approach", "contact", "lift", "transfer", "retreat"]
+WaypointName = Literal["approach", "contact", "lift", "transfer", "place", "retreat"]
 Motion = Literal["move_j", "move_l"]
 
 IK_MATCH_TOL_RAD = 0.02
@@ -40,6 +42,10 @@ LINEAR_STEP_RAD = 0.25
 """A linear segment whose joint solution jumps more than this between 1 cm samples crosses a singularity."""
 TILT_TOL_DEG = 0.05
 """Numerical slack of the tilt check."""
+CLEARANCE_M = 0.02
+"""The carried part's lowest point stays this far above the workspace box's top during the transfer."""
+TRANSFER_DIP_M = 0.015
+"""The joint-space transfer may sag at most this far below the carry height (else the plan is refused)."""
 
 # The tool pointing straight down: tool z = -world z, tool x = world x.
 _R_DOWN = Rotation.from_rotvec([math.pi, 0.0, 0.0])
@@ -181,6 +187,11 @@ def tool_rotation(normal: npt.ArrayLike, max_tilt_deg: float) -> tuple[Rotation,
     return turn * _R_DOWN, used
 
 
+def _lowest_tcp_z(qa: Joints, qb: Joints, tool: kinematics.Mat4) -> float:
+    """Lowest base-frame TCP height along the joint-space line qa -> qb (what moveJ follows)."""
+    return min(float(kinematics.forward(qa + t * (qb - qa), tool)[2, 3]) for t in np.linspace(0.0, 1.0, 21))
+
+
 def _pose(position: npt.ArrayLike, rot: Rotation) -> Pose:
     return np.concatenate([np.asarray(position, float), rot.as_rotvec()])
 
@@ -259,10 +270,10 @@ def plan_pick(
     if np.any(point < lo) or np.any(point > hi):
         reasons.append(f"outside_workspace: suction point {np.round(point, 3).tolist()} is outside the box")
     surface_tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(normal[2])))))
-    if surface_tilt - rc.max_tilt_deg > cfg.grasp.phi_deg:
+    if surface_tilt - rc.max_tilt_deg > rc.max_misalignment_deg:
         reasons.append(
             f"tilt_limit: the surface is {surface_tilt:.1f} deg from horizontal; the tool tilts at most "
-            f"{rc.max_tilt_deg:.0f} deg and the cup seals within {cfg.grasp.phi_deg:.0f} deg more"
+            f"{rc.max_tilt_deg:.0f} deg and the cup seals within {rc.max_misalignment_deg:.0f} deg more"
         )
     category = next((c for c in cfg.vocabulary.categories if c.name == obj.label), None)
     if category is None:
@@ -276,9 +287,14 @@ def plan_pick(
     rot, used_tilt = tool_rotation(normal, rc.max_tilt_deg)
     contact = _pose(point - base, rot)
     approach = _pose(point + rc.approach_offset_m * normal - base, rot)
-    lift = _pose(contact[:3] + [0.0, 0.0, rc.lift_m], rot)
+    # The part hangs below the cup by at most its top's height above the bin floor; the transfer runs with
+    # it above the workspace box's top (which clears the bin walls).
+    hang = float(point[2] - cfg.workspace.min[2])
+    carry_z = max(float(point[2]) + rc.lift_m, float(cfg.workspace.max[2]) + hang + CLEARANCE_M) - base[2]
+    lift = _pose([contact[0], contact[1], carry_z], rot)
     place = np.array(category.place, float) - base
-    transfer = _pose(place, _R_DOWN)
+    transfer = _pose([place[0], place[1], max(carry_z, place[2])], _R_DOWN)
+    release = _pose(place, _R_DOWN)
     retreat = _pose(place + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
 
     vj, aj = rc.max_joint_speed, rc.joint_acceleration
@@ -290,7 +306,11 @@ def plan_pick(
         q_con = _linear_ik(approach, contact, q_app, tool, "contact")
         q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
         q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
-        q_ret = _linear_ik(transfer, retreat, q_tr, tool, "retreat")
+        q_rel = _linear_ik(transfer, release, q_tr, tool, "place")
+        q_ret = _linear_ik(release, retreat, q_rel, tool, "retreat")
+        low = _lowest_tcp_z(q_lift, q_tr, tool)
+        if low < carry_z - TRANSFER_DIP_M:
+            raise _PlanError(f"transfer_low: the joint-space transfer dips to z = {low + base[2]:.3f} m")
     except _PlanError as e:
         return refuse(str(e))
 
@@ -305,7 +325,8 @@ def plan_pick(
         Waypoint("contact", "move_l", contact, q_con, va, al, ldur(approach, contact, va)),
         Waypoint("lift", "move_l", lift, q_lift, vl, al, ldur(contact, lift, vl)),
         Waypoint("transfer", "move_j", transfer, q_tr, vj, aj, jdur(q_lift, q_tr)),
-        Waypoint("retreat", "move_l", retreat, q_ret, vl, al, ldur(transfer, retreat, vl)),
+        Waypoint("place", "move_l", release, q_rel, vl, al, ldur(transfer, release, vl)),
+        Waypoint("retreat", "move_l", retreat, q_ret, vl, al, ldur(release, retreat, vl)),
     ]
     now = clock()
     return PickPlan(

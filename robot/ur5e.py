@@ -45,6 +45,8 @@ PROBE_PORTS = (30004, 29999, 63352)
 ARRIVED_POS_M = 0.001
 ARRIVED_ROT_RAD = 0.005
 ARRIVED_Q_RAD = 0.002
+STEADY_S = 0.25
+"""A move that is not running, not at its target and whose joints rested this long has failed."""
 
 
 def probe(host: str, ports: tuple[int, ...] = PROBE_PORTS, timeout_s: float = 1.0) -> str:
@@ -73,8 +75,9 @@ class _Move:
     linear: bool
     target: npt.NDArray[np.float64]
     sent_at: float
-    seen_running: bool = False
     result: MotionStatus | None = None
+    last_q: npt.NDArray[np.float64] | None = None
+    steady_since: float = 0.0
 
 
 class UR5eArm(Arm):
@@ -408,16 +411,20 @@ class UR5eArm(Arm):
         snap = self._snap
         if snap is None or snap["t"] <= m.sent_at:
             return "moving"
+        q = np.asarray(snap["q"], float)
+        if m.last_q is None or np.abs(q - m.last_q).max() > 1e-6:
+            m.last_q, m.steady_since = q, snap["t"]
         if snap["async_running"]:
-            m.seen_running = True
             return "moving"
         if self._arrived(m, snap):
             m.result = "done"
-        elif m.seen_running or time.monotonic() - m.sent_at > 0.5:
+            return "done"
+        # Not running and not there: failed once the arm has rested STEADY_S (the progress register of
+        # the controller can lag the start of a new move by a tick, so "not running" alone is not enough).
+        if snap["t"] - m.steady_since > STEADY_S and snap["t"] - m.sent_at > STEADY_S:
             m.result = "failed"
-        else:
-            return "moving"
-        return m.result
+            return "failed"
+        return "moving"
 
     def stop(self) -> None:
         """stopL / stopJ now. With the link down there is nothing to send: the robot-side watchdog stops it.

@@ -49,6 +49,11 @@ def _wait_for(pred, timeout: float, what: str) -> float:
     return time.monotonic() - t0
 
 
+def _history(ex: Executor, ur) -> tuple:
+    """What to print when a pick did not end as expected: the last events and what the emulator saw."""
+    return [(e.state, e.reason) for e in ex.events()][-4:], ur.query("moves")[-2:], ur.query("events")[-6:]
+
+
 class _Probe:
     """Calls the application's read paths from another thread and records the slowest answer."""
 
@@ -110,7 +115,7 @@ def test_whole_pick_cycle_through_ur_rtde(cell):
     assert ex.state == "planned" and ex.offered is plan
     assert ex.approve(plan.id, "alice").accepted
     assert ex.wait_idle(30.0)
-    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+    assert ex.state == "done", _history(ex, ur)
 
     evs = ex.events()
     states = [e.state for e in evs]
@@ -123,7 +128,7 @@ def test_whole_pick_cycle_through_ur_rtde(cell):
     assert evs[-1].data["outcome"] == "success" and evs[-1].plan_id == plan.id
 
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ", "moveL"]
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ", "moveL", "moveL"]
     assert all(m["result"] == "done" and m["asynchronous"] for m in moves)
     # Speeds the controller saw are the capped ones.
     assert moves[1]["speed"] == pytest.approx(ex.cfg.robot.approach_speed)
@@ -169,7 +174,7 @@ def test_emulator_killed_mid_move_faults_within_2s_and_reconnects(cell):
     plan2 = _offer(ex, frame_id=2)
     assert ex.approve(plan2.id, "alice").accepted
     assert ex.wait_idle(30.0)
-    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+    assert ex.state == "done", _history(ex, ur)
 
 
 def test_hung_controller_does_not_freeze_the_application(cell):
@@ -237,7 +242,7 @@ def test_protective_stop_faults_until_a_person_unlocks(cell):
     plan2 = _offer(ex, frame_id=2)
     assert ex.approve(plan2.id, "alice").accepted
     assert ex.wait_idle(30.0)
-    assert ex.state == "done", [(e.state, e.reason) for e in ex.events()][-4:]
+    assert ex.state == "done", _history(ex, ur)
 
 
 def test_part_lost_during_transfer_is_a_failed_pick(cell):
@@ -252,7 +257,7 @@ def test_part_lost_during_transfer_is_a_failed_pick(cell):
     last = ex.events()[-1]
     assert last.reason.startswith("part_lost:") and last.data["outcome"] == "failure"
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ"]  # no retreat after the loss
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ"]  # no descent, no retreat
     assert moves[-1]["result"] != "done"
 
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.config import CellConfig
 from robot import kinematics
-from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
+from robot.planning import CLEARANCE_M, PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
 
 
 @pytest.fixture
@@ -36,17 +36,23 @@ def test_vertical_pick_waypoints(cfg):
     assert isinstance(plan, PickPlan), plan
     base = np.array(cfg.robot.base_in_world)
     names = [w.name for w in plan.waypoints]
-    assert names == ["approach", "contact", "lift", "transfer", "retreat"]
+    assert names == ["approach", "contact", "lift", "transfer", "place", "retreat"]
     contact = plan.waypoint("contact")
     np.testing.assert_allclose(contact.pose[:3], point - base, atol=1e-9)
     np.testing.assert_allclose(_tool_axis(contact.pose), [0, 0, -1], atol=1e-9)
     np.testing.assert_allclose(plan.waypoint("approach").pose[:3], point - base + [0, 0, 0.08], atol=1e-9)
-    np.testing.assert_allclose(
-        plan.waypoint("lift").pose[:3], point - base + [0, 0, cfg.robot.lift_m], atol=1e-9
-    )
+    # The lift carries the part (hanging below the cup by up to its top's height) over the bin walls.
+    carry = cfg.workspace.max[2] + (point[2] - cfg.workspace.min[2]) + CLEARANCE_M
+    assert carry > point[2] + cfg.robot.lift_m
+    lift = plan.waypoint("lift").pose[:3]
+    np.testing.assert_allclose(lift, [*(point - base)[:2], carry - base[2]], atol=1e-9)
     place = np.array(cfg.vocabulary.categories[0].place) - base
-    np.testing.assert_allclose(plan.waypoint("transfer").pose[:3], place, atol=1e-9)
+    transfer = plan.waypoint("transfer").pose[:3]
+    np.testing.assert_allclose(transfer, [*place[:2], carry - base[2]], atol=1e-9)
+    np.testing.assert_allclose(plan.waypoint("place").pose[:3], place, atol=1e-9)
     np.testing.assert_allclose(plan.waypoint("retreat").pose[:3], place + [0, 0, 0.08], atol=1e-9)
+    for name in ("lift", "transfer", "place", "retreat"):
+        np.testing.assert_allclose(_tool_axis(plan.waypoint(name).pose), [0, 0, -1], atol=1e-9)
     tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
     for w in plan.waypoints:  # every joint solution reaches its pose
         np.testing.assert_allclose(
@@ -63,7 +69,14 @@ def test_speeds_are_capped_by_the_config(cfg):
     plan = _plan(cfg, (0.0, 0.0, 0.05), (0, 0, 1))
     assert isinstance(plan, PickPlan)
     speeds = {w.name: w.speed for w in plan.waypoints}
-    assert speeds == {"approach": 0.5, "contact": 0.02, "lift": 0.1, "transfer": 0.5, "retreat": 0.1}
+    assert speeds == {
+        "approach": 0.5,
+        "contact": 0.02,
+        "lift": 0.1,
+        "transfer": 0.5,
+        "place": 0.1,
+        "retreat": 0.1,
+    }
     # The slow final approach takes as long as its distance at the capped speed (plus ramps).
     assert plan.waypoint("contact").duration_s == pytest.approx(trapezoid_duration(0.08, 0.02, 0.5))
 
@@ -94,7 +107,7 @@ def test_tilt_is_limited_to_max_tilt(cfg):
     [
         (
             (0.1, 0.0, 0.05),
-            (math.sin(math.radians(60)), 0.0, math.cos(math.radians(60))),
+            (math.sin(math.radians(55)), 0.0, math.cos(math.radians(55))),
             "box",
             "tilt_limit",
         ),
