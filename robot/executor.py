@@ -79,8 +79,8 @@ PHASE: dict[str, State] = {
 """The state the executor is in during each waypoint's motion."""
 POLL_S = 0.01
 """Polling period of the arm and gripper during motion."""
-POSITION_TOL_M = 0.001
-"""A move counts as arrived when the TCP is within this of the waypoint."""
+MAX_EVENTS = 10_000
+"""The executor keeps this many recent events in memory (subscribers such as recordings keep them all)."""
 
 
 @dataclass(frozen=True)
@@ -378,6 +378,8 @@ class Executor:
         with self._lock:
             ev = Event(next(self._seq), self.clock(), state, reason, plan_id, who, data or {})
             self._events.append(ev)
+            if len(self._events) > MAX_EVENTS:
+                del self._events[: len(self._events) - MAX_EVENTS]
             self._outbox.put(ev)
         if self._thread is None:
             self._deliver()

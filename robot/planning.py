@@ -38,8 +38,10 @@ Motion = Literal["move_j", "move_l"]
 
 IK_MATCH_TOL_RAD = 0.02
 """check_plan: the arm's own IK solution must agree with the planned joints within this, per joint."""
+LINEAR_SAMPLE_M = 0.02
+"""Linear segments are followed through the inverse kinematics in steps of this length."""
 LINEAR_STEP_RAD = 0.25
-"""A linear segment whose joint solution jumps more than this between 1 cm samples crosses a singularity."""
+"""A linear segment whose joints jump more than this between two samples crosses a singularity."""
 TILT_TOL_DEG = 0.05
 """Numerical slack of the tilt check."""
 CLEARANCE_M = 0.02
@@ -223,9 +225,9 @@ def _ik_elbow_up(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) 
 
 
 def _linear_ik(start: Pose, end: Pose, q_start: Joints, tool: kinematics.Mat4, label: str) -> Joints:
-    """Joint solution at the end of a straight TCP line, followed in 1 cm steps to stay on one branch."""
+    """Joints at the end of a straight TCP line, followed in LINEAR_SAMPLE_M steps to stay on one branch."""
     length = float(np.linalg.norm(end[:3] - start[:3]))
-    steps = max(2, int(math.ceil(length / 0.01)))
+    steps = max(2, int(math.ceil(length / LINEAR_SAMPLE_M)))
     slerp = Slerp([0.0, 1.0], Rotation.from_rotvec([start[3:6], end[3:6]]))
     q = q_start
     for i in range(1, steps + 1):
