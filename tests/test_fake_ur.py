@@ -385,7 +385,16 @@ def test_hang_and_drop(ur):
     assert recv.reconnect() and wait_for(lambda: recv.getRobotMode() == 7, 0.5)
 
 
-def test_bad_requests_get_one_line_answers(ur):
+def test_bad_requests_get_one_line_answers(ur, capsys):
+    from app.cli import main
+
+    assert main(["fake-ur", "--host", ur.host, "--send", "ping"]) == 0
+    assert capsys.readouterr().out == "ok pong\n"
+    assert main(["fake-ur", "--host", ur.host, "--send", "bogus"]) == 2
+    assert (
+        capsys.readouterr().err
+        == "error: fake-ur answered: error unknown command 'bogus' (see docs/fake-ur.md)\n"
+    )
     assert ur.control("object 1 2").startswith("error bad arguments for object")
     assert ur.control("object 1 2 3 -0.01").startswith("error bad arguments")
     assert ur.control("speed -1").startswith("error bad arguments for speed")

@@ -3,10 +3,13 @@
 Examples:
 
     seg2grasp fake-ur --host 127.0.0.2
-    seg2grasp fake-ur --host 127.0.0.3 --speed 5 --object 0.45,-0.10,0.05,0.02 --object -0.40,0.20,0.03
-    printf 'state\\n' | nc -q1 127.0.0.2 29998      # query it through the control channel
+    seg2grasp fake-ur --host 127.0.0.3 --speed 5 --object=0.45,-0.10,0.05,0.02 --object=-0.40,0.20,0.03
+    seg2grasp fake-ur --host 127.0.0.2 --send moves            # ask a running emulator (control channel)
+    seg2grasp fake-ur --host 127.0.0.2 --send protective-stop
 
-It prints one line when every port listens (`fake-ur ready on HOST ...`) and runs until interrupted.
+Serving, it prints one line when every port listens (`fake-ur ready on HOST ...`) and runs until
+interrupted. With `--send LINE` it serves nothing: it sends one control-channel command to the emulator on
+`--host` and prints the reply (exit status 2 on an `error` reply or when nothing answers).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 import ipaddress
 import math
 import signal
+import socket
 import sys
 import threading
 
@@ -36,6 +40,8 @@ def _object(text: str) -> tuple[float, float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = "Examples:\n\n" + __doc__.split("Examples:\n\n", 1)[1] + "\nSee docs/fake-ur.md."
     parser.add_argument(
         "--host", default="127.0.0.2", help="loopback address to serve on (default 127.0.0.2)"
     )
@@ -56,8 +62,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="base-frame z below which the tool protective-stops",
     )
     parser.add_argument(
+        "--send", metavar="LINE", help="send one control-channel command to a running emulator"
+    )
+    parser.add_argument(
         "--grip-tolerance", type=float, default=0.005, help="cup-to-surface distance for a grip (m)"
     )
+
+
+def _send(host: str, port: int, line: str) -> int:
+    try:
+        with socket.create_connection((host, port), timeout=5.0) as s:
+            s.sendall(line.strip().encode() + b"\n")
+            reply = s.makefile("rb").readline().decode().strip()
+    except OSError as e:
+        raise UserError(f"no fake-ur control channel at {host}:{port}: {e.strerror or e}") from e
+    if not reply.startswith("ok"):
+        raise UserError(f"fake-ur answered: {reply or '(nothing)'}")
+    print(reply)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,8 +92,14 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--host is not an IP address: {args.host}") from e
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise UserError(f"--speed must be positive, got {args.speed}")
+    if not (math.isfinite(args.grip_tolerance) and args.grip_tolerance > 0):
+        raise UserError(f"--grip-tolerance must be positive, got {args.grip_tolerance}")
+    if not math.isfinite(args.safety_plane_z):
+        raise UserError(f"--safety-plane-z must be a finite height, got {args.safety_plane_z}")
     if not 1 <= args.control_port <= 65535:
         raise UserError(f"--control-port must be a TCP port, got {args.control_port}")
+    if args.send is not None:
+        return _send(args.host, args.control_port, args.send)
     config = FakeURConfig(
         host=args.host,
         speed=args.speed,
