@@ -3,8 +3,9 @@ inliers; the target T is then chosen by `pipeline.result.choose_target` (highest
 rule, or nearest to the camera, the authors' released code's rule).
 
 RANSAC is vectorised: all iterations' planes are drawn at once (`ransac_iterations` triples of points),
-scored together against a subsample of the mask's points (one (points x planes) distance matrix), and the
-best plane is refined once by a least-squares fit to its inliers over every point of the mask.
+scored together against a subsample of the mask's points (one (points x planes) distance matrix); the
+best plane is refined by a least-squares fit to its inliers, and its inliers among every point of the
+mask give C_i and the area.
 
 A_T, the plane's area in square metres, is the sum of the inlier pixels' surface footprints: a pixel at
 depth z seeing a plane with normal n covers z^3 / (fx fy |n . p|) square metres (p the point in the camera
@@ -50,48 +51,50 @@ def largest_plane(
 ) -> MaskPlane | None:
     """RANSAC's largest plane among `points`, (n, 3) camera-frame metres; None with fewer than 3 points.
 
-    Without `intrinsics` the plane's area is not computed (0).
+    Hypotheses are drawn from and scored on a random subsample of at most 1024 points; the best one is
+    refined by a least-squares fit to its subsample inliers, and the final inliers, centroid and area use
+    every point. Without `intrinsics` the plane's area is not computed (0).
     """
     n = len(points)
     if n < 3:
         return None
-    p = np.asarray(points, np.float64)
+    p = np.asarray(points, np.float32)
     tol = float(cfg.ransac_tolerance_m)
     k = max(1, int(cfg.ransac_iterations))
-    tri = rng.integers(0, n, size=(k, 3))
-    a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    sample = p if n <= _SCORE_POINTS else p[rng.integers(0, n, _SCORE_POINTS)]
+    sample = sample.astype(np.float64)
+    tri = rng.integers(0, len(sample), size=(k, 3))
+    a, b, c = sample[tri[:, 0]], sample[tri[:, 1]], sample[tri[:, 2]]
     normals = np.cross(b - a, c - a)
     length = np.linalg.norm(normals, axis=1)
     good = length > 1e-12
     if np.any(good):
         normals = normals[good] / length[good, None]
         offsets = np.einsum("ij,ij->i", normals, a[good])
-        score_set = p if n <= _SCORE_POINTS else p[rng.choice(n, _SCORE_POINTS, replace=False)]
-        counts = (np.abs(score_set @ normals.T - offsets) <= tol).sum(axis=0)
+        counts = (np.abs(sample @ normals.T - offsets) <= tol).sum(axis=0)
         best = int(np.argmax(counts))
-        inliers = np.abs(p @ normals[best] - offsets[best]) <= tol
+        fit = sample[np.abs(sample @ normals[best] - offsets[best]) <= tol]
     else:
-        inliers = np.ones(n, bool)
-    # One least-squares refinement (the smallest principal axis of the inliers), then its inliers.
-    q = p[inliers]
-    mean = q.mean(axis=0)
-    if len(q) >= 3:
-        _, vecs = np.linalg.eigh((q - mean).T @ (q - mean))
+        fit = sample
+    # Least-squares refinement: the smallest principal axis of the best hypothesis's inliers.
+    mean = fit.mean(axis=0)
+    if len(fit) >= 3:
+        _, vecs = np.linalg.eigh((fit - mean).T @ (fit - mean))
         normal = vecs[:, 0]
-        again = np.abs((p - mean) @ normal) <= tol
-        if again.sum() >= len(q):
-            q = p[again]
-            mean = q.mean(axis=0)
     else:
         normal = -mean / max(float(np.linalg.norm(mean)), 1e-12)
-    if normal @ mean > 0:
+    inliers = np.abs((p - mean.astype(np.float32)) @ normal.astype(np.float32)) <= tol
+    q = p[inliers] if np.any(inliers) else p
+    centroid = q.mean(axis=0, dtype=np.float64)
+    if normal @ centroid > 0:
         normal = -normal
-    # Footprint of each inlier pixel on the plane: z^3 / (fx fy |n . p|), obliquity clipped at 84 degrees.
     area = 0.0
     if intrinsics is not None:
-        facing = np.maximum(np.abs(q @ normal), 0.1 * np.linalg.norm(q, axis=1))
-        area = float(np.sum(q[:, 2] ** 3 / (intrinsics.fx * intrinsics.fy * np.maximum(facing, 1e-12))))
-    return MaskPlane(mean, normal, area, int(len(q)))
+        # Footprint of each inlier pixel on the plane: z^3 / (fx fy |n . p|), obliquity clipped at 84 deg.
+        q64 = q.astype(np.float64)
+        facing = np.maximum(np.abs(q64 @ normal), 0.1 * np.linalg.norm(q64, axis=1))
+        area = float(np.sum(q64[:, 2] ** 3 / (intrinsics.fx * intrinsics.fy * np.maximum(facing, 1e-12))))
+    return MaskPlane(centroid, normal, area, int(len(q)))
 
 
 def filter_masks(

@@ -33,17 +33,18 @@ def valid_depth(depth: npt.NDArray[np.floating]) -> npt.NDArray[np.bool_]:
 def inverted_depth(depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:
     """S'_D of Eq. 1, (H, W) float32 in [0, 1]: 1 at the nearest valid pixel, 0 at the farthest and at
     every invalid pixel. A frame whose valid depths are all equal gives 1 on every valid pixel."""
-    d = np.where(valid, depth, 0.0).astype(np.float64)
+    d = np.asarray(depth, np.float32)
     if not np.any(valid):
         return np.zeros(d.shape, np.float32)
-    d_min = float(d[valid].min())
-    d_max = float(d[valid].max())
+    vals = d[valid]
+    d_min = float(vals.min())
+    d_max = float(vals.max())
     span = d_max - d_min
     if span > 0:
-        inv = 1.0 - (d - d_min) / span
+        inv = np.float32(1.0) - (d - np.float32(d_min)) * np.float32(1.0 / span)
     else:
         inv = np.ones_like(d)
-    return np.where(valid, inv, 0.0).astype(np.float32)
+    return np.where(valid, inv, np.float32(0.0)).astype(np.float32, copy=False)
 
 
 def fused_input(
@@ -75,26 +76,42 @@ def workspace_mask(
 
 
 def prepare(frame: Frame, workspace: WorkspaceConfig) -> PreparedInput:
-    """Everything the stages after input preparation need from a frame (computed once per frame)."""
+    """Everything the stages after input preparation need from a frame (computed once per frame).
+
+    The cloud is built one coordinate plane at a time ((H, W) arrays), which is several times faster than
+    (H, W, 3) matrix products.
+    """
     valid = valid_depth(frame.depth)
-    depth = np.where(valid, frame.depth, 0.0).astype(np.float32)
-    points_camera = frame.points_camera()
-    points_camera[~valid] = 0.0
-    if frame.T_world_camera is not None:
-        r = frame.T_world_camera[:3, :3].astype(np.float32)
-        t = frame.T_world_camera[:3, 3].astype(np.float32)
-        points = points_camera @ r.T + t
-        points[~valid] = 0.0
+    depth = np.where(valid, frame.depth, 0).astype(np.float32)
+    k = frame.intrinsics
+    h, w = depth.shape
+    u = ((np.arange(w, dtype=np.float32) - np.float32(k.cx)) / np.float32(k.fx))[None, :]
+    v = ((np.arange(h, dtype=np.float32) - np.float32(k.cy)) / np.float32(k.fy))[:, None]
+    cam = (depth * u, depth * v, depth)  # zero where invalid, since depth is
+    points_camera = np.stack(cam, axis=-1)
+    has_pose = frame.T_world_camera is not None
+    if has_pose:
+        pose = np.asarray(frame.T_world_camera, np.float32)
+        vf = valid.astype(np.float32)
+        world = tuple(
+            (pose[i, 0] * cam[0] + pose[i, 1] * cam[1] + pose[i, 2] * cam[2] + pose[i, 3]) * vf
+            for i in range(3)
+        )
+        points = np.stack(world, axis=-1)
+        lo, hi = workspace.min, workspace.max
+        inside = valid.copy()
+        for i in range(3):
+            inside &= (world[i] >= np.float32(lo[i])) & (world[i] <= np.float32(hi[i]))
     else:
         points = points_camera
-    has_pose = frame.T_world_camera is not None
+        inside = valid.copy()
     return PreparedInput(
         valid=valid,
         depth=depth,
         fused=fused_input(frame.color, depth, valid),
         points_camera=points_camera,
         points=points,
-        workspace=workspace_mask(points, valid, workspace, has_pose),
+        workspace=inside,
         workspace_applies=has_pose,
     )
 

@@ -67,13 +67,15 @@ _CODE = {name: i for i, name in enumerate(REASONS)}
 class GraspScene:
     """What Alg. 2 reads from one frame; built once per frame and reused by `regrasp`.
 
-    Read-only once built (the packed camera-frame copy is made on first use); use one per thread.
+    Read-only once built (its flat per-channel copies are made on first use); use one per thread.
     """
 
     points: npt.NDArray[np.float32]
     """Organised cloud in result coordinates, (H, W, 3), metres."""
-    normals: npt.NDArray[np.float32]
-    """Unit normals in result coordinates toward the camera, (H, W, 3); 0 where invalid."""
+    points_camera: npt.NDArray[np.float32]
+    """The same cloud in the camera frame, (H, W, 3)."""
+    normals_camera: npt.NDArray[np.float32]
+    """Unit normals in the camera frame toward the camera, (H, W, 3); 0 where invalid."""
     normal_ok: npt.NDArray[np.bool_]
     """Pixels with a valid normal, (H, W)."""
     labels: npt.NDArray[np.integer]
@@ -85,30 +87,18 @@ class GraspScene:
     """Unit "up" in result coordinates, (3,)."""
     workspace_applies: bool
     """Whether the workspace box's tests apply (the frame has a world pose)."""
-    points_camera: npt.NDArray[np.float32] | None = None
-    """The cloud in the camera frame, (H, W, 3), when the caller has it (else derived)."""
-    normals_camera: npt.NDArray[np.float32] | None = None
-    """The normals in the camera frame, (H, W, 3), when the caller has it (else derived)."""
-    _camera: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32]] | None = field(
-        default=None, repr=False
-    )
+    _flat: tuple[npt.NDArray[np.float32], ...] | None = field(default=None, repr=False)
+    _own: npt.NDArray[np.int32] | None = field(default=None, repr=False)
 
-    def camera_arrays(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.int32]]:
-        """Flat camera-frame points (H*W, 3), normals (H*W, 3), and the instance id of every pixel with a
-        valid normal (0 elsewhere), (H*W,): what each cup sample gathers."""
-        if self._camera is None:
-            rot = self.T_camera_result[:3, :3].astype(np.float32)
-            pc = self.points_camera
-            if pc is None:
-                pc = self.points @ rot.T + self.T_camera_result[:3, 3].astype(np.float32)
-            nc = self.normals_camera if self.normals_camera is not None else self.normals @ rot.T
-            own = np.where(self.normal_ok, self.labels, 0).astype(np.int32).reshape(-1)
-            self._camera = (
-                np.ascontiguousarray(pc, np.float32).reshape(-1, 3),
-                np.ascontiguousarray(nc, np.float32).reshape(-1, 3),
-                own,
-            )
-        return self._camera
+    def flat_channels(self) -> tuple[tuple[npt.NDArray[np.float32], ...], npt.NDArray[np.int32]]:
+        """Camera-frame x, y, z of the points and of the normals as six flat (H*W,) arrays, and the
+        instance id of every pixel with a valid normal (0 elsewhere), (H*W,): what cup samples gather."""
+        if self._flat is None or self._own is None:
+            pc = self.points_camera.reshape(-1, 3)
+            nc = self.normals_camera.reshape(-1, 3)
+            self._flat = tuple(np.ascontiguousarray(a[:, i], np.float32) for a in (pc, nc) for i in range(3))
+            self._own = np.where(self.normal_ok, self.labels, 0).astype(np.int32).reshape(-1)
+        return self._flat, self._own
 
 
 def grasp_objects(
@@ -120,11 +110,11 @@ def grasp_objects(
     """Alg. 2's candidates of every object, by id. `objects` maps id -> Alg. 1's centroid C_T, (3,)."""
     ids = np.array(sorted(objects), dtype=np.int64)
     stride = max(1, int(cfg.candidate_stride_px))
-    grid = np.zeros(scene.labels.shape, bool)
-    grid[::stride, ::stride] = True
-    sel = grid & scene.normal_ok & np.isin(scene.labels, ids)
+    grid_labels = scene.labels[::stride, ::stride]
+    sel = scene.normal_ok[::stride, ::stride] & np.isin(grid_labels, ids)
     rows, cols = np.nonzero(sel)
-    cand_ids = scene.labels[rows, cols].astype(np.int64)
+    cand_ids = grid_labels[rows, cols].astype(np.int64)
+    rows, cols = rows * stride, cols * stride
     result = evaluate(scene, rows, cols, cand_ids, objects, cfg, workspace)
     order = np.argsort(cand_ids, kind="stable")
     bounds = (
@@ -159,7 +149,8 @@ def evaluate(
         return Candidates.empty()
     r = float(cfg.cup_radius_m)
     p = scene.points[rows, cols].astype(np.float32)  # (N, 3)
-    n_p = scene.normals[rows, cols].astype(np.float32)  # (N, 3)
+    rot = scene.T_camera_result[:3, :3].astype(np.float32)
+    n_p = scene.normals_camera[rows, cols] @ rot  # (N, 3), camera -> result: R^T n
     up = scene.up.astype(np.float32)
     sin_delta = math.sin(math.radians(cfg.delta_deg))
     # Alg. 2 evaluates the cup only where the point's own normal rises above delta (the rest: too_steep).
@@ -227,52 +218,59 @@ def _cup_support(
     cfg: GraspConfig,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """Steps 1-3 of Alg. 2 for K candidates at pixels (rows, cols): |G| (K,) and N_plane (K, 3) in result
-    coordinates. Works in the camera frame (distances and angles do not depend on the frame)."""
+    coordinates. Works in the camera frame (distances and angles do not depend on the frame), on one
+    (K, 37) array per coordinate."""
     h, w = scene.labels.shape
-    points, normals, own_ids = scene.camera_arrays()
+    (px_, py_, pz_, nx_, ny_, nz_), own_ids = scene.flat_channels()
     r = np.float32(cfg.cup_radius_m)
-    p = np.take(points, rows * w + cols, axis=0)
-    n_p = np.take(normals, rows * w + cols, axis=0)
-    # 1. The cup disc in each candidate's tangent plane (offsets o, (K, M, 3)), projected into the image.
+    centre = rows * w + cols
+    p = np.stack([px_[centre], py_[centre], pz_[centre]], axis=1)  # (K, 3)
+    n_p = np.stack([nx_[centre], ny_[centre], nz_[centre]], axis=1)
+    # 1. The cup disc in each candidate's tangent plane, projected into the image.
     helper = np.where(np.abs(n_p[:, :1]) < 0.9, np.float32([[1, 0, 0]]), np.float32([[0, 1, 0]]))
     u = np.cross(n_p, helper)
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     v = np.cross(n_p, u)
-    a = (r * DISC[:, 0]).astype(np.float32)
-    b = (r * DISC[:, 1]).astype(np.float32)
-    offsets = a[None, :, None] * u[:, None, :] + b[None, :, None] * v[:, None, :]
-    disc = offsets + p[:, None, :]
+    a = (r * DISC[:, 0]).astype(np.float32)[None, :]
+    b = (r * DISC[:, 1]).astype(np.float32)[None, :]
+    off = [a * u[:, i : i + 1] + b * v[:, i : i + 1] for i in range(3)]  # disc offsets, 3 x (K, M)
+    z = p[:, 2:3] + off[2]
     k = scene.intrinsics
-    z = disc[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        px = np.rint(np.float32(k.fx) * disc[..., 0] / z + np.float32(k.cx))
-        py = np.rint(np.float32(k.fy) * disc[..., 1] / z + np.float32(k.cy))
-    inside = (z > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h)
-    flat = np.where(inside, py * w + px, 0).astype(np.intp)
+        inv_z = np.float32(1.0) / z
+        col = np.rint(np.float32(k.fx) * (p[:, 0:1] + off[0]) * inv_z + np.float32(k.cx))
+        row = np.rint(np.float32(k.fy) * (p[:, 1:2] + off[1]) * inv_z + np.float32(k.cy))
+    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = np.where(inside, row * w + col, 0).astype(np.intp)
 
     # 2. Graspable points G: same object with a valid normal, within phi of n_p, no step.
-    own = np.take(own_ids, flat) == cand_ids[:, None]
-    d = np.take(points, flat, axis=0) - p[:, None, :]  # (K, M, 3), relative to the candidate
-    n_q = np.take(normals, flat, axis=0)
-    aligned = (n_q @ n_p[:, :, None])[..., 0] >= np.float32(math.cos(math.radians(cfg.phi_deg)))
-    step = d - offsets
-    near = np.einsum("kmi,kmi->km", step, step) <= (0.5 * r) ** 2
-    g = inside & own & aligned & near  # (K, M)
+    g = inside & (np.take(own_ids, flat) == cand_ids[:, None])
+    cos_phi = np.float32(math.cos(math.radians(cfg.phi_deg)))
+    g &= (
+        np.take(nx_, flat) * n_p[:, 0:1] + np.take(ny_, flat) * n_p[:, 1:2] + np.take(nz_, flat) * n_p[:, 2:3]
+    ) >= cos_phi
+    d = [np.take(ch, flat) - p[:, i : i + 1] for i, ch in enumerate((px_, py_, pz_))]  # q - p, 3 x (K, M)
+    step = (d[0] - off[0]) ** 2 + (d[1] - off[1]) ** 2 + (d[2] - off[2]) ** 2
+    g &= step <= (0.5 * r) ** 2
     count = g.sum(axis=1)
 
-    # 3. A plane per candidate: weighted covariance C of G and its smallest eigenvector, found by a
-    # shifted power iteration on tr(C) I - C started at n_p (batched; the disc's two large eigenvalues
-    # make it converge in a few steps, about 0.5^k).
+    # 3. A plane per candidate: weighted covariance C of G (its six entries), and its smallest
+    # eigenvector by a shifted power iteration on tr(C) I - C started at n_p (batched over candidates;
+    # the disc's two large eigenvalues make it converge in a few steps, about 0.5^k).
     gw = g.astype(np.float32)
     cnt = np.maximum(count, 1).astype(np.float32)
-    mean = (gw[:, None, :] @ d)[:, 0, :] / cnt[:, None]
-    cov = np.swapaxes(d * gw[..., None], 1, 2) @ d / cnt[:, None, None] - mean[:, :, None] * mean[:, None, :]
-    shifted = np.trace(cov, axis1=1, axis2=2)[:, None, None] * np.eye(3, dtype=np.float32) - cov
-    n_plane = n_p.copy()
+    dw = [x * gw for x in d]
+    mean = [x.sum(axis=1) / cnt for x in dw]
+    c = {(i, j): (dw[i] * d[j]).sum(axis=1) / cnt - mean[i] * mean[j] for i in range(3) for j in range(i, 3)}
+    trace = c[0, 0] + c[1, 1] + c[2, 2]
+    s00, s11, s22 = trace - c[0, 0], trace - c[1, 1], trace - c[2, 2]
+    s01, s02, s12 = -c[0, 1], -c[0, 2], -c[1, 2]
+    x, y, zz = n_p[:, 0].copy(), n_p[:, 1].copy(), n_p[:, 2].copy()
     for _ in range(_POWER_STEPS):
-        n_plane = (shifted @ n_plane[:, :, None])[:, :, 0]
-        n_plane /= np.maximum(np.linalg.norm(n_plane, axis=1, keepdims=True), np.float32(1e-20))
-    n_plane = n_plane.astype(np.float64)
+        x, y, zz = s00 * x + s01 * y + s02 * zz, s01 * x + s11 * y + s12 * zz, s02 * x + s12 * y + s22 * zz
+        norm = np.maximum(np.sqrt(x * x + y * y + zz * zz), np.float32(1e-20))
+        x, y, zz = x / norm, y / norm, zz / norm
+    n_plane = np.stack([x, y, zz], axis=1).astype(np.float64)
     # Toward the camera (the camera frame's origin): n . p < 0.
     n_plane *= np.where(np.einsum("nk,nk->n", n_plane, p) > 0, -1.0, 1.0)[:, None]
     n_plane = np.where((count >= 3)[:, None], n_plane, n_p.astype(np.float64))

@@ -87,7 +87,13 @@ def estimate_normals(
 def rotate_normals(
     normals: npt.NDArray[np.float32], rotation: npt.NDArray[np.floating] | None
 ) -> npt.NDArray[np.float32]:
-    """Normals (H, W, 3) expressed in another frame by a 3x3 rotation (None: unchanged)."""
+    """Normals (H, W, 3) expressed in another frame by a 3x3 rotation (None: unchanged); zero normals
+    stay zero. One coordinate plane at a time (faster than an (H, W, 3) matrix product)."""
     if rotation is None:
         return normals
-    return (normals @ np.asarray(rotation, np.float32).T).astype(np.float32, copy=False)
+    r = np.asarray(rotation, np.float32)
+    x, y, z = normals[..., 0], normals[..., 1], normals[..., 2]
+    out = np.empty_like(normals, dtype=np.float32)
+    for i in range(3):
+        out[..., i] = r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+    return out

@@ -160,6 +160,8 @@ class PipelineResult:
     """Pixels with a valid normal, (H, W)."""
     workspace_mask: npt.NDArray[np.bool_] | None = None
     """Valid pixels inside the workspace box, (H, W) (every valid pixel without a world pose)."""
+    grasp_scene: Any = None
+    """The cached inputs of Alg. 2 (`pipeline.grasping.GraspScene`), which `Pipeline.regrasp` reuses."""
 
     def object(self, object_id: int) -> ObjectResult | None:
         return next((o for o in self.objects if o.id == object_id), None)

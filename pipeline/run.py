@@ -113,15 +113,14 @@ class Pipeline:
         rot, trans = _result_transform(frame)
         scene = GraspScene(
             points=prep.points,
-            normals=rotate_normals(normals_cam, rot if frame.T_world_camera is not None else None),
+            points_camera=prep.points_camera,
+            normals_camera=normals_cam,
             normal_ok=normal_ok,
             labels=labels,
             intrinsics=frame.intrinsics,
             T_camera_result=_camera_from_result(frame),
             up=_up(frame),
             workspace_applies=prep.workspace_applies,
-            points_camera=prep.points_camera,
-            normals_camera=normals_cam,
         )
         objects: list[ObjectResult] = []
         for i in ids:
@@ -174,9 +173,10 @@ class Pipeline:
             up=scene.up,
             masks=labels,
             points=prep.points,
-            normals=scene.normals,
+            normals=rotate_normals(normals_cam, rot if frame.T_world_camera is not None else None),
             normal_ok=normal_ok,
             workspace_mask=prep.workspace,
+            grasp_scene=scene,
         )
         result.target = choose_target(objects, result.target_rule, result.camera_position, result.up)
         return result
@@ -184,7 +184,10 @@ class Pipeline:
     def regrasp(self, frame: Frame, result: PipelineResult, grasp_cfg: GraspConfig) -> PipelineResult:
         """Alg. 2 again on the frozen frame with new grasp parameters (cup radius, phi, psi, delta, weights,
         stride), reusing the result's cloud, normals, masks, Alg. 1 planes and labels. Returns a new result
-        (the given one is not changed); its "grasping" and "total" timings are the regrasp's own."""
+        (the given one is not changed); its "grasping" and "total" timings are the regrasp's own.
+
+        `frame` must be the frame `result` came from (its intrinsics and pose project the cup disc).
+        """
         if (
             result.points is None
             or result.normals is None
@@ -193,16 +196,22 @@ class Pipeline:
         ):
             raise ValueError("regrasp needs a result produced by Pipeline.run (cloud, normals and masks)")
         t0 = time.perf_counter()
-        scene = GraspScene(
-            points=result.points,
-            normals=result.normals,
-            normal_ok=result.normal_ok,
-            labels=result.masks,
-            intrinsics=frame.intrinsics,
-            T_camera_result=_camera_from_result(frame),
-            up=result.up,
-            workspace_applies=result.coordinates == "world",
-        )
+        scene = result.grasp_scene
+        if not isinstance(scene, GraspScene):
+            t_cr = _camera_from_result(frame)
+            rot = t_cr[:3, :3].astype(np.float32)
+            scene = GraspScene(
+                points=result.points,
+                points_camera=(result.points @ rot.T + t_cr[:3, 3].astype(np.float32))
+                * result.normal_ok[..., None],
+                normals_camera=rotate_normals(result.normals, rot),
+                normal_ok=result.normal_ok,
+                labels=result.masks,
+                intrinsics=frame.intrinsics,
+                T_camera_result=t_cr,
+                up=result.up,
+                workspace_applies=result.coordinates == "world",
+            )
         objects = [dataclasses.replace(o) for o in result.objects]
         weights = _weights(grasp_cfg)
         _grasp(scene, objects, grasp_cfg, self.cfg, weights)

@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     up = np.array([0.0, 0.0, 1.0])
 
     def alg2() -> dict[int, Any]:
-        scene = GraspScene(prep.points, normals, ok, gt, k, t_cr, up, True, prep.points_camera, normals_cam)
+        scene = GraspScene(prep.points, prep.points_camera, normals_cam, ok, gt, k, t_cr, up, True)
         return grasp_objects(scene, centroids, cfg.grasp, cfg.workspace)
 
     figures["grasping_alg2"], candidates = _median_ms(alg2, args.repeat)
@@ -113,9 +113,7 @@ def run(args: argparse.Namespace) -> int:
         n_c, ok_c = estimate_normals(prep.depth, prep.valid, k)
         pl = filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering)
         cents = {i: rot @ p.centroid + trans for i, p in pl.items() if p is not None}
-        scene = GraspScene(
-            prep.points, rotate_normals(n_c, rot), ok_c, gt, k, t_cr, up, True, prep.points_camera, n_c
-        )
+        scene = GraspScene(prep.points, prep.points_camera, n_c, ok_c, gt, k, t_cr, up, True)
         grasp_objects(scene, cents, cfg.grasp, cfg.workspace)
 
     figures["normals_filtering_grasping"], _ = _median_ms(core, args.repeat)
