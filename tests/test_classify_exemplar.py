@@ -236,3 +236,35 @@ def test_unwritable_store_is_one_error_and_keeps_memory(tmp_path):
         teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "red")
     assert "\n" not in str(e.value)
     assert clf.examples == []
+
+
+def test_learned_weights_ignore_colour_that_does_not_follow_the_category(tmp_path):
+    clf = classifier(tmp_path, ["box", "ball"])
+    colours = [RED, BLUE, GREEN, YELLOW]
+    for i, rgb in enumerate(colours):  # every colour is taught as a box and, differently sized, a ball
+        teach(clf, {"kind": "box", "at": (0, 0), "size": 0.05 + 0.01 * i, "rgb": rgb}, "box", seed=i)
+        ball_rgb = colours[(i + 1) % 4]
+        teach(
+            clf, {"kind": "sphere", "at": (0, 0), "size": 0.025 + 0.004 * i, "rgb": ball_rgb}, "ball", seed=i
+        )
+    assert clf.weights["colour"] < 0.1 < clf.weights["shape"]
+    cal = clf.calibration
+    assert cal.tau != 0.1 and 0.15 <= cal.novelty <= 0.5  # the scale was fitted, not the defaults
+
+    frame, masks = scene(
+        [
+            {"kind": "sphere", "at": (-0.08, 0), "size": 0.03, "rgb": RED},
+            {"kind": "box", "at": (0.08, 0), "size": 0.06, "rgb": (200, 30, 160)},
+            {"kind": "cylinder", "at": (0.0, 0.1), "size": 0.03, "rgb": RED},
+        ],
+        seed=11,
+    )
+    ball, box, can = clf.classify(frame, masks, frame.points_world())
+    assert (ball.label, box.label) == ("ball", "box")
+    assert ball.confidence > 0.5 and box.confidence > 0.5
+    assert can.label == UNKNOWN  # a lying cylinder is neither: the calibrated scale still rejects it
+
+    prior = classifier(tmp_path / "one", ["box", "ball"])  # one example each: the priors, colour counts
+    teach(prior, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "box")
+    teach(prior, {"kind": "sphere", "at": (0, 0), "size": 0.03, "rgb": BLUE}, "ball")
+    assert prior.weights == {"colour": 0.5, "size": 0.3, "shape": 0.2}
