@@ -180,6 +180,10 @@ class RobotConfig:
     """The approach pose lies this far from the contact point along the surface normal."""
     lift_m: float = 0.15
     """Lift height after the grip, metres."""
+    carry_height_m: float = 0.35
+    """World z of the cup's lip during the transfer (the lift goes at least lift_m above the contact and
+    at least this high): a part hanging up to carry_height_m minus the bin's wall height below the cup clears
+    the walls."""
     home_q: tuple[float, float, float, float, float, float] = (1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
     """Joint configuration the arm returns to between picks, radians."""
 

@@ -3,9 +3,10 @@
 `plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: an approach pose
 `approach_offset_m` out along the surface normal NV_opt, a contact pose with the tool axis against the normal
 (its tilt from vertical limited to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`,
-a lift (at least `robot.lift_m`, and high enough that the part hanging below the cup clears the top of the
-workspace box, i.e. the bin walls), a joint-space transfer at that height to above the `place` location of
-the object's category, a linear descent to it, the release and a retreat. Every
+a lift (at least `robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup
+clears the bin walls), a joint-space transfer at that height to above the `place` location of the object's
+category (refused when the joint-space path sags below it), a linear descent to it, the release and a
+retreat. Every
 waypoint carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along
 the linear segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the
 live arm (before the plan is offered and again just before motion) and returns readable refusal reasons.
@@ -38,14 +39,14 @@ Motion = Literal["move_j", "move_l"]
 
 IK_MATCH_TOL_RAD = 0.02
 """check_plan: the arm's own IK solution must agree with the planned joints within this, per joint."""
+ELBOW_LIMIT = math.pi
+"""The UR5e's elbow joint turns +-180 degrees (the other joints +-360)."""
 LINEAR_SAMPLE_M = 0.02
 """Linear segments are followed through the inverse kinematics in steps of this length."""
 LINEAR_STEP_RAD = 0.25
 """A linear segment whose joints jump more than this between two samples crosses a singularity."""
 TILT_TOL_DEG = 0.05
 """Numerical slack of the tilt check."""
-CLEARANCE_M = 0.02
-"""The carried part's lowest point stays this far above the workspace box's top during the transfer."""
 TRANSFER_DIP_M = 0.015
 """The joint-space transfer may sag at most this far below the carry height (else the plan is refused)."""
 
@@ -211,14 +212,24 @@ def _ik(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) -> Joints
     return q
 
 
+def elbow_up(q: Joints) -> bool:
+    """True when the elbow lies above the line from the shoulder to the wrist (the usual top-down picking
+    posture, far from the elbow-down branch that reaches over the robot's back)."""
+    frames = kinematics.link_frames(q)
+    shoulder, elbow, wrist = frames[0][:3, 3], frames[1][:3, 3], frames[2][:3, 3]
+    d = wrist - shoulder
+    t = float(np.clip(np.dot(elbow - shoulder, d) / max(float(np.dot(d, d)), 1e-12), 0.0, 1.0))
+    return bool(elbow[2] > shoulder[2] + t * d[2] and elbow[2] > 0.0)
+
+
 def _ik_elbow_up(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) -> Joints:
-    """For a joint-space move: the solution nearest `q_near` among those whose elbow stays above the
-    base plane (the table the robot stands on)."""
+    """For a joint-space move: the elbow-up solution nearest `q_near` (each joint on its nearest turn)."""
     flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(tool)
     sols = kinematics.inverse_all(flange)
     qn = np.asarray(q_near, float)
     sols = sols + np.round((qn - sols) / (2 * math.pi)) * 2 * math.pi
-    ok = [s for s in sols if kinematics.link_frames(s)[1][2, 3] > 0.0 and np.all(np.abs(s) <= 2 * math.pi)]
+    sols[:, 2] = (sols[:, 2] + math.pi) % (2 * math.pi) - math.pi  # the elbow turns +-180 deg only
+    ok = [s for s in sols if elbow_up(s) and np.all(np.abs(s) <= kinematics.JOINT_LIMIT)]
     if not ok:
         raise _PlanError(f"no_ik: {label} pose unreachable")
     return min(ok, key=lambda s: float(np.abs(s - qn).max()))
@@ -236,6 +247,8 @@ def _linear_ik(start: Pose, end: Pose, q_start: Joints, tool: kinematics.Mat4, l
         q_next = _ik(p, q, tool, label)
         if np.abs(q_next - q).max() > LINEAR_STEP_RAD:
             raise _PlanError(f"singular: the {label} line passes a singularity (joint jump)")
+        if abs(q_next[2]) > ELBOW_LIMIT:
+            raise _PlanError(f"elbow_limit: the {label} line needs the elbow beyond +-180 deg")
         q = q_next
     return q
 
@@ -289,10 +302,8 @@ def plan_pick(
     rot, used_tilt = tool_rotation(normal, rc.max_tilt_deg)
     contact = _pose(point - base, rot)
     approach = _pose(point + rc.approach_offset_m * normal - base, rot)
-    # The part hangs below the cup by at most its top's height above the bin floor; the transfer runs with
-    # it above the workspace box's top (which clears the bin walls).
-    hang = float(point[2] - cfg.workspace.min[2])
-    carry_z = max(float(point[2]) + rc.lift_m, float(cfg.workspace.max[2]) + hang + CLEARANCE_M) - base[2]
+    # The transfer runs at the carry height, so that the part hanging below the cup clears the bin walls.
+    carry_z = max(float(point[2]) + rc.lift_m, rc.carry_height_m) - base[2]
     lift = _pose([contact[0], contact[1], carry_z], rot)
     place = np.array(category.place, float) - base
     transfer = _pose([place[0], place[1], max(carry_z, place[2])], _R_DOWN)

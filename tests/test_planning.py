@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.config import CellConfig
 from robot import kinematics
-from robot.planning import CLEARANCE_M, PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
+from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
 
 
 @pytest.fixture
@@ -41,8 +41,8 @@ def test_vertical_pick_waypoints(cfg):
     np.testing.assert_allclose(contact.pose[:3], point - base, atol=1e-9)
     np.testing.assert_allclose(_tool_axis(contact.pose), [0, 0, -1], atol=1e-9)
     np.testing.assert_allclose(plan.waypoint("approach").pose[:3], point - base + [0, 0, 0.08], atol=1e-9)
-    # The lift carries the part (hanging below the cup by up to its top's height) over the bin walls.
-    carry = cfg.workspace.max[2] + (point[2] - cfg.workspace.min[2]) + CLEARANCE_M
+    # The lift goes up to the carry height, where the part hanging below the cup clears the bin walls.
+    carry = cfg.robot.carry_height_m
     assert carry > point[2] + cfg.robot.lift_m
     lift = plan.waypoint("lift").pose[:3]
     np.testing.assert_allclose(lift, [*(point - base)[:2], carry - base[2]], atol=1e-9)
