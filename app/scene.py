@@ -364,10 +364,12 @@ class Scene:
                     self._draw_cloud(self.snapshot)
 
     def pick_object(
-        self, ray_origin: npt.ArrayLike, ray_direction: npt.ArrayLike, radius: float = 0.008
+        self, ray_origin: npt.ArrayLike, ray_direction: npt.ArrayLike, radius: float | None = None
     ) -> tuple[int, npt.NDArray[np.float64]] | None:
-        """The mask id and world point of the first cloud point within `radius` of a click ray, or None
-        (id 0 = background). Any thread."""
+        """The mask id and world point of the first cloud point within `radius` of a click ray (default:
+        1.5 voxels, at least 8 mm), or None (id 0 = background). Any thread."""
+        if radius is None:
+            radius = max(0.008, 1.5 * self.cfg.app.cloud_voxel_m)
         with self._lock:
             cloud, labels = self.cloud, self.cloud_labels
         if cloud is None or labels is None or not len(cloud.points):

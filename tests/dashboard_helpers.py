@@ -23,6 +23,7 @@ TOKEN = "test-token-0123456789"
 def test_config(tmp_path: Path) -> CellConfig:
     cfg = load_config(None)
     cfg.app.recordings_dir = str(tmp_path / "recordings")
+    cfg.app.cloud_voxel_m = 0.007  # < 20k points: software WebGL in the browser tests
     cfg.classification.exemplar_file = str(tmp_path / "exemplars.json")
     cfg.app.users = [User(n, ROLES[n], hash_password(p, iterations=1000)) for n, p in PASSWORDS.items()]  # type: ignore[arg-type]
     return cfg
@@ -60,7 +61,9 @@ def teach_ground_truth(server: DashboardServer) -> int:
     for o in snap.result.objects:
         cat = (snap.frame.gt_objects or {}).get(str(o.id), {}).get("category")
         if cat in names:
-            assert c.submit("teach", None, object_id=o.id, category=cat).ok
+            r = c.submit("teach", None, object_id=o.id, category=cat)
+            assert r.ok, r
             taught += 1
-    assert c.submit("reclassify", None).ok
+    r = c.submit("reclassify", None)
+    assert r.ok, r
     return taught
