@@ -1,0 +1,70 @@
+"""Label accuracy and time of the exemplar classifier on synthetic 640x576 bins of 20 objects.
+
+    .venv/bin/python bench/bench_exemplar.py
+    .venv/bin/python bench/bench_exemplar.py --teach-scenes 1 --test-scenes 10
+
+Teaches every ground-truth object of `--teach-scenes` synthetic scenes (seeds 1000...), then classifies
+all objects of `--test-scenes` other scenes (seeds 1...) and prints the share right, wrong and "unknown",
+the calibration learned, and the median time of one `classify` call for 20 objects. Colours in
+`pipeline.synthetic` do not follow the category, so shape and size must decide.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from pipeline.classify import UNKNOWN, make_classifier
+from pipeline.classify.exemplar import ExemplarClassifier
+from pipeline.config import CellConfig
+from pipeline.synthetic import synthetic_scene
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--teach-scenes", type=int, default=3)
+    ap.add_argument("--test-scenes", type=int, default=6)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        clf = make_classifier(CellConfig(), base_dir=Path(d))
+        assert isinstance(clf, ExemplarClassifier)
+        for seed in range(1000, 1000 + args.teach_scenes):
+            frame = synthetic_scene(20, seed)
+            pts = frame.points_world()
+            for key, obj in (frame.gt_objects or {}).items():
+                clf.teach(frame, frame.gt_masks == int(key), pts, obj["category"])
+        cal = clf.calibration
+        print(
+            f"taught {len(clf.examples)} objects; weights "
+            + ", ".join(f"{k} {v:.2f}" for k, v in clf.weights.items())
+            + f"; tau {cal.tau:.3f}, novelty {cal.novelty:.3f}"
+        )
+        right = wrong = unknown = 0
+        times = []
+        for seed in range(1, 1 + args.test_scenes):
+            frame = synthetic_scene(20, seed)
+            pts = frame.points_world()
+            keys = sorted(frame.gt_objects or {}, key=int)
+            masks = [frame.gt_masks == int(k) for k in keys]
+            t0 = time.perf_counter()
+            labels = clf.classify(frame, masks, pts)
+            times.append(1000 * (time.perf_counter() - t0))
+            for k, lb in zip(keys, labels, strict=True):
+                if lb.label == UNKNOWN:
+                    unknown += 1
+                elif lb.label == frame.gt_objects[k]["category"]:
+                    right += 1
+                else:
+                    wrong += 1
+        n = right + wrong + unknown
+        print(
+            f"{n} test objects: {right / n:.0%} right, {wrong / n:.0%} wrong, {unknown / n:.0%} unknown; "
+            f"classify 20 objects: median {statistics.median(times):.0f} ms"
+        )
+
+
+if __name__ == "__main__":
+    main()
