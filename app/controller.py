@@ -212,6 +212,9 @@ class Controller:
         """Frame id each offered plan was made for (to say "stale" when the scene changed since)."""
         self.profiles_path = Path(cfg.app.recordings_dir) / "profiles.json"
         self.profiles: dict[str, dict[str, Any]] = self._read_profiles()
+        self.recording_names: list[str] = []
+        """Names of the recordings on disk, refreshed by `recordings()` and when a recording stops."""
+        self.recordings()
         # Published by the controller thread; read by any thread (a dict swap is atomic).
         self.status_doc: dict[str, Any] = {}
         self.detections_doc: dict[str, Any] = {}
@@ -730,10 +733,18 @@ class Controller:
         self.capture_requested = True
         return Reply(200, "acknowledged")
 
-    def _cmd_vocabulary(self, who: str, categories: Any) -> Reply:
+    def _cmd_vocabulary(self, who: str, categories: Any, renames: Any = None) -> Reply:
         cats = _categories(categories)
+        if renames is not None and (
+            not isinstance(renames, dict)
+            or not all(isinstance(k, str) and isinstance(v, str) for k, v in renames.items())
+        ):
+            raise Invalid("renames must map old category names to new ones")
         if self.classifier is not None:
-            self.classifier.set_vocabulary(cats)
+            if renames:
+                self.classifier.set_vocabulary(cats, renames=renames)
+            else:
+                self.classifier.set_vocabulary(cats)
         self.cfg.vocabulary.categories[:] = cats
         self.bus.publish("vocabulary", names=[c.name for c in cats])
         return Reply(200, f"{len(cats)} categories", self.vocabulary_json())
@@ -790,13 +801,16 @@ class Controller:
         name, frames = self.recorder.name, self.recorder.frames
         self.recorder.close()
         self.recorder = None
+        self.recordings()
         self.bus.publish("recording", state="stopped", name=name, frames=frames)
         self._publish_status()
         return Reply(200, f"recording {name} stopped ({frames} frames)", {"name": name, "frames": frames})
 
     def recordings(self) -> list[dict[str, Any]]:
         """Recordings on disk (any thread: reads the directory only)."""
-        return list_recordings(self.cfg.app.recordings_dir)
+        recs = list_recordings(self.cfg.app.recordings_dir)
+        self.recording_names = [r["name"] for r in recs]
+        return recs
 
     def _cmd_replay(self, who: str, name: Any) -> Reply:
         if not isinstance(name, str) or not _NAME_RE.match(name):

@@ -397,11 +397,14 @@ class Panel:
         }
         sel = self.category.value
         idx = next((i for i, c in enumerate(cats) if c["name"] == sel), None)
+        renames = None
         if idx is None:
             cats.append(entry)
         else:
-            cats[idx] = entry  # edit or rename in place
-        self.act("vocabulary", categories=cats)
+            cats[idx] = entry  # edit in place; a new name renames (its taught examples follow)
+            if entry["name"] != sel:
+                renames = {sel: entry["name"]}
+        self.act("vocabulary", categories=cats, renames=renames)
 
     def _category_remove(self) -> None:
         cats = [c for c in self._vocab() if c["name"] != self.category.value]
@@ -486,7 +489,7 @@ class Panel:
         profiles = ("-",) + tuple(sorted(self.controller.profiles))
         if tuple(self.profile.options) != profiles:
             self.profile.options = profiles
-        recs = ("-",) + tuple(r["name"] for r in self.controller.recordings())
+        recs = ("-",) + tuple(self.controller.recording_names)
         if tuple(self.recording.options) != recs:
             self.recording.options = recs
 

@@ -80,6 +80,8 @@ class CategoryBody(_Strict):
 
 class VocabularyBody(_Strict):
     categories: list[CategoryBody] = Field(min_length=1)
+    renames: dict[str, str] | None = None
+    """Old name -> new name: taught examples follow a renamed category."""
 
 
 class ModeBody(_Strict):
@@ -241,7 +243,7 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
     async def put_vocabulary(body: VocabularyBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Replace the vocabulary: names, prompts and place locations."""
         cats = [c.model_dump() for c in body.categories]
-        return await submit("vocabulary", who, categories=cats)
+        return await submit("vocabulary", who, categories=cats, renames=body.renames)
 
     # picking (operator)
 

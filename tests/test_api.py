@@ -218,3 +218,19 @@ def test_vocabulary_round_trip_and_recordings(server):
     assert r.status_code == 200 and r.json()["data"]["frames"] == 2
     recs = c.get("/api/recordings").json()["recordings"]
     assert recs[-1]["frames"] == 2 and recs[-1]["complete"]
+    voc = c.get("/api/vocabulary").json()
+    voc["categories"][-1]["name"] = "cup"
+    assert c.put("/api/vocabulary", json={**voc, "renames": {"mug": "cup"}}).status_code == 200
+    assert [x["name"] for x in c.get("/api/vocabulary").json()["categories"]][-1] == "cup"
+
+    # The recording as the camera: step through its frames, then back to the cell's camera.
+    name = recs[-1]["name"]
+    assert c.post("/api/replay", json={"name": name}).status_code == 200
+    r = c.post("/api/replay/step", json={"n": 1})
+    assert r.status_code == 200 and r.json()["data"]["index"] == 1, r.text
+    st = c.get("/api/status").json()
+    assert st["camera"]["source"] == "replay"
+    assert c.post("/api/replay/step", json={"n": -5}).json()["data"]["index"] == 0
+    assert c.post("/api/replay/stop").status_code == 200
+    assert c.post("/api/capture").status_code == 200
+    assert c.get("/api/status").json()["camera"]["source"] == "cell"
