@@ -67,6 +67,9 @@ EDGE_JUMP_M = 0.012
 EDGE_DROP_P, DARK_DROP_P, DARK_LUMA = 0.6, 0.7, 30
 
 
+PRELOAD_N, PRELOAD_S = 15.0, 0.04
+"""A cup that touches a part without sealing presses it with this force for this long (the approach's
+pre-load on a bellows cup)."""
 PICK_SPEED, PICK_ACCELERATION = 0.5, 2.0
 """Peak speed (m/s) and acceleration (m/s^2) of the direct pick routine's minimum-jerk segments."""
 
@@ -520,6 +523,8 @@ class SimCell:
             seal = seal_test(self.m, self.d, point, n, self.cfg.grasp.cup_radius_m)
             oid = int(self.body_to_obj[seal.body]) if seal.body >= 0 else 0
             if not seal.sealed:
+                if oid:
+                    self._nudge(seal.body, seal.contact, -n)
                 return PickOutcome(False, seal.reason, oid, seal.score)
             rot = approach_rotation(-n)
             self._set_cup(seal.contact, rot)
@@ -551,6 +556,19 @@ class SimCell:
             self._park(oid - 1)
             self._set_cup(np.array([0.0, 0.0, 0.6]), approach_rotation(np.array([0.0, 0.0, -1.0])))
             return PickOutcome(True, "ok", oid, seal.score, lift)
+
+    def _nudge(self, body: int, contact: npt.NDArray[np.float64], push: npt.NDArray[np.float64]) -> None:
+        """The cup's pre-load on a part it touched without sealing: PRELOAD_N along `push` at the contact
+        for PRELOAD_S, then the heap settles (a failed attempt disturbs the heap as a real one does)."""
+        force = PRELOAD_N * push / np.linalg.norm(push)
+        self.d.xfrc_applied[body, :3] = force
+        self.d.xfrc_applied[body, 3:] = np.cross(contact - self.d.xipos[body], force)
+        self._step(int(round(PRELOAD_S / scene.TIMESTEP)))
+        self.d.xfrc_applied[body] = 0.0
+        self._settle(max_s=0.6, min_s=0.2)
+        for i in range(len(self.specs)):
+            if self.active[i] and not self._in_bin(i):
+                self._park(i)
 
     def _move_cup(self, path: Any, rot: npt.NDArray[np.float64], duration: float) -> bool:
         """Drive the cup along path(s), s in [0, 1], over `duration` s; False when the grasp broke."""
