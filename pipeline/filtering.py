@@ -2,10 +2,10 @@
 inliers; the target T is then chosen by `pipeline.result.choose_target` (highest C_i along "up", the paper's
 rule, or nearest to the camera, the authors' released code's rule).
 
-RANSAC is vectorised: all iterations' planes are drawn at once (`ransac_iterations` triples of points),
-scored together against a subsample of the mask's points (one (points x planes) distance matrix); the
-best plane is refined by a least-squares fit to its inliers, and its inliers among every point of the
-mask give C_i and the area.
+RANSAC is vectorised over iterations and masks: every mask's `ransac_iterations` planes are drawn at once
+(triples of points) and scored together against a subsample of each mask's points (one batched
+(masks x points x planes) product); each best plane is refined by a least-squares fit to its inliers, and
+its inliers among every point of the mask give C_i and the area (one pass over all masks' pixels).
 
 A_T, the plane's area in square metres, is the sum of the inlier pixels' surface footprints: a pixel at
 depth z seeing a plane with normal n covers z^3 / (fx fy |n . p|) square metres (p the point in the camera
@@ -20,12 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
 
 from pipeline.config import FilteringConfig
 from pipeline.frame import Intrinsics
 
-_SCORE_POINTS = 1024
+_SCORE_POINTS = 512
 """Points of a mask that score the RANSAC hypotheses (all of them when the mask is smaller)."""
 
 
@@ -43,6 +42,95 @@ class MaskPlane:
     """Number of inlier pixels."""
 
 
+def ransac_planes(
+    points: npt.NDArray[np.floating],
+    groups: npt.NDArray[np.integer],
+    n_groups: int,
+    intrinsics: Intrinsics | None,
+    cfg: FilteringConfig,
+    rng: np.random.Generator,
+) -> list[MaskPlane | None]:
+    """RANSAC's largest plane of every group of points at once.
+
+    `points` (n, 3) camera-frame metres, `groups` (n,) the group of each point in 0..n_groups-1. Returns
+    one plane per group (None for a group with fewer than 3 points). Per group, `ransac_iterations`
+    hypotheses are drawn from a random subsample of `_SCORE_POINTS` of its points and scored on it in one
+    batched (groups x samples x hypotheses) product; the best is refined by a least-squares fit to its
+    inliers; the final inliers, centroids and areas use every point (one pass over all groups, then
+    per-group sums). Without `intrinsics` the areas are 0.
+    """
+    p = np.asarray(points, np.float32)
+    g = np.asarray(groups, np.int64)
+    counts = np.bincount(g, minlength=n_groups)[:n_groups]
+    live = np.nonzero(counts >= 3)[0]
+    out: list[MaskPlane | None] = [None] * n_groups
+    if len(live) == 0:
+        return out
+    order = np.argsort(g, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)])[:-1]
+    tol = np.float32(cfg.ransac_tolerance_m)
+    k = max(1, int(cfg.ransac_iterations))
+
+    # Hypotheses and their scores, all groups at once: samples (G, S, 3), planes (G, K, 3).
+    c = counts[live][:, None]
+    pick = starts[live][:, None] + np.minimum(
+        (rng.random((len(live), _SCORE_POINTS)) * c).astype(np.int64), c - 1
+    )
+    sample = p[order[pick]]  # (G, S, 3)
+    tri = rng.integers(0, _SCORE_POINTS, size=(len(live), k, 3))
+    gi = np.arange(len(live))[:, None]
+    a, b, cc = sample[gi, tri[..., 0]], sample[gi, tri[..., 1]], sample[gi, tri[..., 2]]
+    normals = np.cross(b - a, cc - a)
+    length = np.linalg.norm(normals, axis=2, keepdims=True)
+    normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 1e-12)
+    offsets = (normals * a).sum(axis=2)
+    score = (np.abs(sample @ np.swapaxes(normals, 1, 2) - offsets[:, None, :]) <= tol).sum(axis=1)  # (G, K)
+    score[length[..., 0] <= 1e-12] = -1  # a degenerate triple (repeated or collinear points) is no plane
+    best = np.argmax(score, axis=1)
+    bn = normals[np.arange(len(live)), best]  # (G, 3)
+    bo = offsets[np.arange(len(live)), best]
+    fit = (np.abs((sample @ bn[:, :, None])[..., 0] - bo[:, None]) <= tol).astype(np.float64)  # (G, S)
+
+    # Least-squares refinement: the smallest principal axis of each best hypothesis's sample inliers.
+    w = np.maximum(fit.sum(axis=1), 1.0)
+    s64 = sample.astype(np.float64)
+    mean = (fit[:, None, :] @ s64)[:, 0, :] / w[:, None]
+    dev = (s64 - mean[:, None, :]) * fit[..., None]
+    _, vecs = np.linalg.eigh(np.swapaxes(dev, 1, 2) @ dev)
+    normal = vecs[:, :, 0]
+
+    # Final inliers over every point: one pass, then per-group sums (bincount).
+    slot = np.full(n_groups, -1)
+    slot[live] = np.arange(len(live))
+    sg = slot[g]
+    has = sg >= 0
+    sg = np.where(has, sg, 0)
+    n32 = normal.astype(np.float32)
+    o32 = (normal * mean).sum(axis=1).astype(np.float32)  # plane offsets n . mean
+    px, py, pz = p[:, 0], p[:, 1], p[:, 2]
+    along = n32[sg, 0] * px + n32[sg, 1] * py + n32[sg, 2] * pz  # n . p
+    inl = (has & (np.abs(along - o32[sg]) <= tol)).astype(np.float32)
+    n_in = np.bincount(g, weights=inl, minlength=n_groups)[:n_groups].round().astype(np.int64)
+    centroid = np.stack(
+        [np.bincount(g, weights=c * inl, minlength=n_groups)[:n_groups] for c in (px, py, pz)], 1
+    )
+    centroid /= np.maximum(n_in, 1)[:, None]
+    area = np.zeros(n_groups)
+    if intrinsics is not None:
+        # Footprint of each inlier pixel on its plane: z^3 / (fx fy |n . p|), obliquity clipped at 84 deg
+        # (|n . p| >= 0.1 z).
+        facing = np.maximum(np.abs(along), np.float32(0.1) * pz)
+        foot = pz**3 / (np.float32(intrinsics.fx * intrinsics.fy) * np.maximum(facing, np.float32(1e-12)))
+        area = np.bincount(g, weights=foot * inl, minlength=n_groups)[:n_groups]
+    for j, group in enumerate(live):
+        nrm = normal[j]
+        cen = centroid[group] if n_in[group] > 0 else mean[j]
+        if nrm @ cen > 0:
+            nrm = -nrm
+        out[int(group)] = MaskPlane(cen, nrm, float(area[group]), int(n_in[group]))
+    return out
+
+
 def largest_plane(
     points: npt.NDArray[np.floating],
     intrinsics: Intrinsics | None,
@@ -50,51 +138,8 @@ def largest_plane(
     rng: np.random.Generator,
 ) -> MaskPlane | None:
     """RANSAC's largest plane among `points`, (n, 3) camera-frame metres; None with fewer than 3 points.
-
-    Hypotheses are drawn from and scored on a random subsample of at most 1024 points; the best one is
-    refined by a least-squares fit to its subsample inliers, and the final inliers, centroid and area use
-    every point. Without `intrinsics` the plane's area is not computed (0).
-    """
-    n = len(points)
-    if n < 3:
-        return None
-    p = np.asarray(points, np.float32)
-    tol = float(cfg.ransac_tolerance_m)
-    k = max(1, int(cfg.ransac_iterations))
-    sample = p if n <= _SCORE_POINTS else p[rng.integers(0, n, _SCORE_POINTS)]
-    sample = sample.astype(np.float64)
-    tri = rng.integers(0, len(sample), size=(k, 3))
-    a, b, c = sample[tri[:, 0]], sample[tri[:, 1]], sample[tri[:, 2]]
-    normals = np.cross(b - a, c - a)
-    length = np.linalg.norm(normals, axis=1)
-    good = length > 1e-12
-    if np.any(good):
-        normals = normals[good] / length[good, None]
-        offsets = np.einsum("ij,ij->i", normals, a[good])
-        counts = (np.abs(sample @ normals.T - offsets) <= tol).sum(axis=0)
-        best = int(np.argmax(counts))
-        fit = sample[np.abs(sample @ normals[best] - offsets[best]) <= tol]
-    else:
-        fit = sample
-    # Least-squares refinement: the smallest principal axis of the best hypothesis's inliers.
-    mean = fit.mean(axis=0)
-    if len(fit) >= 3:
-        _, vecs = np.linalg.eigh((fit - mean).T @ (fit - mean))
-        normal = vecs[:, 0]
-    else:
-        normal = -mean / max(float(np.linalg.norm(mean)), 1e-12)
-    inliers = np.abs((p - mean.astype(np.float32)) @ normal.astype(np.float32)) <= tol
-    q = p[inliers] if np.any(inliers) else p
-    centroid = q.mean(axis=0, dtype=np.float64)
-    if normal @ centroid > 0:
-        normal = -normal
-    area = 0.0
-    if intrinsics is not None:
-        # Footprint of each inlier pixel on the plane: z^3 / (fx fy |n . p|), obliquity clipped at 84 deg.
-        q64 = q.astype(np.float64)
-        facing = np.maximum(np.abs(q64 @ normal), 0.1 * np.linalg.norm(q64, axis=1))
-        area = float(np.sum(q64[:, 2] ** 3 / (intrinsics.fx * intrinsics.fy * np.maximum(facing, 1e-12))))
-    return MaskPlane(centroid, normal, area, int(len(q)))
+    Without `intrinsics` the plane's area is not computed (0). (`ransac_planes` for one group.)"""
+    return ransac_planes(points, np.zeros(len(points), np.int64), 1, intrinsics, cfg, rng)[0]
 
 
 def filter_masks(
@@ -104,15 +149,21 @@ def filter_masks(
     intrinsics: Intrinsics,
     cfg: FilteringConfig,
 ) -> dict[int, MaskPlane | None]:
-    """Alg. 1's largest plane of every instance in `labels` (H, W) by id; None for an instance with fewer
-    than 3 depth readings. Deterministic: each mask's RANSAC draws from a generator seeded by its id."""
-    out: dict[int, MaskPlane | None] = {}
-    for index, box in enumerate(ndimage.find_objects(labels)):
-        if box is None:
-            continue
-        object_id = index + 1
-        sel = (labels[box] == object_id) & valid[box]
-        out[object_id] = largest_plane(
-            points_camera[box][sel], intrinsics, cfg, np.random.default_rng(1000 + object_id)
-        )
-    return out
+    """Alg. 1's largest plane of every instance in `labels` (H, W) by id, all masks in one batch; None for
+    an instance with fewer than 3 depth readings. Deterministic (a fixed random seed)."""
+    flat = labels.reshape(-1)
+    idx = np.flatnonzero((flat > 0) & valid.reshape(-1))
+    ids = np.flatnonzero(np.bincount(flat[idx]))
+    if len(ids) == 0:
+        return {}
+    lut = np.zeros(int(ids.max()) + 1, np.int64)
+    lut[ids] = np.arange(len(ids))
+    planes = ransac_planes(
+        points_camera.reshape(-1, 3)[idx],
+        lut[flat[idx]],
+        len(ids),
+        intrinsics,
+        cfg,
+        np.random.default_rng(1000),
+    )
+    return {int(i): plane for i, plane in zip(ids, planes, strict=True)}

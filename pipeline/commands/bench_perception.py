@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import statistics
 import sys
 import time
@@ -44,13 +45,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="CELL_TOML", help="cell configuration file (default: built-in)")
 
 
-def _median_ms(fn: Callable[[], Any], repeat: int) -> tuple[float, Any]:
+_CPU: dict[str, float] = {}
+"""Median process CPU time of each timed stage, ms (filled by `_median_ms`)."""
+
+
+def _median_ms(fn: Callable[[], Any], repeat: int, name: str = "") -> tuple[float, Any]:
+    """Median wall time in ms over `repeat` runs after one warm-up, and the last output; the median CPU
+    time of the process goes to _CPU[name] (on a shared machine it shows the work without the waiting)."""
     out = fn()  # warm-up
     times = []
+    cpu = []
     for _ in range(repeat):
         t = time.perf_counter()
+        c = time.process_time()
         out = fn()
+        cpu.append((time.process_time() - c) * 1e3)
         times.append((time.perf_counter() - t) * 1e3)
+    if name:
+        _CPU[name] = statistics.median(cpu)
     return statistics.median(times), out
 
 
@@ -85,16 +97,20 @@ def run(args: argparse.Namespace) -> int:
     k = frame.intrinsics
     figures: dict[str, float] = {}
 
-    figures["preparation"], prep = _median_ms(lambda: prepare(frame, cfg.workspace), args.repeat)
+    figures["preparation"], prep = _median_ms(
+        lambda: prepare(frame, cfg.workspace), args.repeat, "preparation"
+    )
     segmenter = GeometricSegmenter(cfg.segmentation, cfg.workspace)
     figures["segmentation_geometric"], labels = _median_ms(
-        lambda: segmenter.segment(frame, prep.fused, prep.valid, prep.workspace), args.repeat
+        lambda: segmenter.segment(frame, prep.fused, prep.valid, prep.workspace),
+        args.repeat,
+        "segmentation_geometric",
     )
     figures["normals"], (normals_cam, ok) = _median_ms(
-        lambda: estimate_normals(prep.depth, prep.valid, k), args.repeat
+        lambda: estimate_normals(prep.depth, prep.valid, k), args.repeat, "normals"
     )
     figures["filtering"], planes = _median_ms(
-        lambda: filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering), args.repeat
+        lambda: filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering), args.repeat, "filtering"
     )
     rot = frame.T_world_camera[:3, :3]
     trans = frame.T_world_camera[:3, 3]
@@ -107,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
         scene = GraspScene(prep.points, prep.points_camera, normals_cam, ok, gt, k, t_cr, up, True)
         return grasp_objects(scene, centroids, cfg.grasp, cfg.workspace)
 
-    figures["grasping_alg2"], candidates = _median_ms(alg2, args.repeat)
+    figures["grasping_alg2"], candidates = _median_ms(alg2, args.repeat, "grasping_alg2")
 
     def core() -> None:
         n_c, ok_c = estimate_normals(prep.depth, prep.valid, k)
@@ -116,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         scene = GraspScene(prep.points, prep.points_camera, n_c, ok_c, gt, k, t_cr, up, True)
         grasp_objects(scene, cents, cfg.grasp, cfg.workspace)
 
-    figures["normals_filtering_grasping"], _ = _median_ms(core, args.repeat)
+    figures["normals_filtering_grasping"], _ = _median_ms(core, args.repeat, "normals_filtering_grasping")
 
     with Pipeline(cfg) as pipeline:
         runs = [pipeline.run(frame) for _ in range(args.repeat + 1)][1:]
@@ -134,8 +150,9 @@ def run(args: argparse.Namespace) -> int:
             for i, c in centroids.items()
         }
 
-    figures["reference_alg2"], ref = _median_ms(reference_all, args.reference_repeat)
+    figures["reference_alg2"], ref = _median_ms(reference_all, args.reference_repeat, "reference_alg2")
     figures["speedup"] = figures["reference_alg2"] / max(figures["grasping_alg2"], 1e-9)
+    cpu_speedup = _CPU["reference_alg2"] / max(_CPU["grasping_alg2"], 1e-9)
 
     weights = runs[-1].weights
     gaps = []
@@ -152,7 +169,9 @@ def run(args: argparse.Namespace) -> int:
         "frame": {"width": k.width, "height": k.height, "objects": args.objects, "seed": args.seed},
         "candidates": n_candidates,
         "median_ms": {key: round(v, 2) for key, v in figures.items() if key != "speedup"},
+        "median_cpu_ms": {key: round(v, 2) for key, v in _CPU.items()},
         "speedup_vs_reference": round(figures["speedup"], 1),
+        "speedup_vs_reference_cpu": round(cpu_speedup, 1),
         "reference_agreement": {
             "same_pickability": f"{agree}/{len(candidates)}",
             "median_best_point_gap_m": round(statistics.median(gaps), 4) if gaps else None,
@@ -165,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(
         f"bench-perception: {k.width}x{k.height}, {args.objects} objects (seed {args.seed}), "
-        f"{n_candidates} suction candidates, median of {args.repeat} runs (ms)"
+        f"{n_candidates} suction candidates, median of {args.repeat} runs (ms: wall, process CPU)"
     )
     rows = [
         ("input preparation (Eq. 1, cloud, workspace)", "preparation"),
@@ -182,8 +201,17 @@ def run(args: argparse.Namespace) -> int:
         (f"reference Alg. 2 (k-d tree loop, {args.reference_repeat} runs)", "reference_alg2"),
     ]
     for name, key in rows:
-        print(f"  {name:<50} {figures[key]:>9.1f}")
-    print(f"  speed-up of Alg. 2 over the reference: {figures['speedup']:.0f}x  [target >= 20x]")
+        cpu = f"{_CPU[key]:>9.1f}" if key in _CPU else f"{'':>9}"
+        print(f"  {name:<56} {figures[key]:>9.1f} {cpu}")
+    print(
+        f"  speed-up of Alg. 2 over the reference: {figures['speedup']:.0f}x wall, {cpu_speedup:.0f}x CPU"
+        "  [target >= 20x]"
+    )
+    if os.getloadavg()[0] > (os.cpu_count() or 1):
+        print(
+            f"  note: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: "
+            "the wall times include waiting for a core"
+        )
     print(
         f"  reference agreement: same pickability {agree}/{len(candidates)}, median best-point gap "
         f"{doc['reference_agreement']['median_best_point_gap_m']} m"
