@@ -55,9 +55,8 @@ class Pipeline:
         self._segmenter = segmenter
         base_dir = Path(cfg.source).parent if cfg.source else None
         self.classifier = classifier if classifier is not None else make_classifier(cfg, base_dir)
-        self._pool = ThreadPoolExecutor(
-            max_workers=max(1, int(cfg.classification.threads)), thread_name_prefix="classify"
-        )
+        self._threads = max(1, int(cfg.classification.threads))
+        self._pool = ThreadPoolExecutor(max_workers=self._threads, thread_name_prefix="classify")
 
     @property
     def segmenter(self) -> Segmenter:
@@ -231,7 +230,7 @@ class Pipeline:
         """Split the masks over the pool's threads; each future gives (labels, seconds)."""
         if not masks:
             return []
-        chunks = np.array_split(np.arange(len(masks)), min(len(masks), self._pool._max_workers))
+        chunks = np.array_split(np.arange(len(masks)), min(len(masks), self._threads))
 
         def work(idx: npt.NDArray[np.intp]) -> tuple[list[Label], float]:
             t = time.perf_counter()

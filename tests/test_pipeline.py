@@ -166,3 +166,18 @@ def test_without_a_pose_results_are_in_the_camera_frame():
     assert tall.centroid[2] == pytest.approx(0.5 - 0.09, abs=0.004)  # depth of its top face
     assert tall.candidates.normals[tall.best][2] < -0.99  # toward the camera
     assert result.to_json()["coordinates"] == "camera"
+
+
+def test_regrasp_from_the_result_arrays_alone_matches(bin_frame):
+    # A result without its cached GraspScene (e.g. rebuilt from a recording) regrasps from its
+    # world-frame cloud and normals: the same candidates.
+    with Pipeline(config()) as p:
+        result = p.run(bin_frame, bin_frame.gt_masks)
+        cfg = GraspConfig(cup_radius_m=0.02)
+        cached = p.regrasp(bin_frame, result, cfg)
+        result.grasp_scene = None
+        rebuilt = p.regrasp(bin_frame, result, cfg)
+    for a, b in zip(cached.objects, rebuilt.objects, strict=True):
+        np.testing.assert_array_equal(a.candidates.reason, b.candidates.reason)
+        np.testing.assert_allclose(a.candidates.terms, b.candidates.terms, atol=1e-4)
+    assert cached.target == rebuilt.target
