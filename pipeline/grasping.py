@@ -26,8 +26,9 @@ image-space normal NV_T(p) (`pipeline.normals`). For each candidate p with norma
 No per-point Python loop: one gather of (candidates x 37) samples, batched algebra, a loop over objects
 only to slice results.
 
-Arrays (result coordinates: world with a pose, else camera): points and normals (H, W, 3) float32,
-normal_ok (H, W) bool, labels (H, W) integer instance ids.
+Arrays (`GraspScene`): the cloud (H, W, 3) float32 in result coordinates (world with a pose, else camera)
+and in the camera frame, normals (H, W, 3) in the camera frame, normal_ok (H, W) bool, labels (H, W)
+integer instance ids. Candidates come out in result coordinates.
 """
 
 from __future__ import annotations
