@@ -304,3 +304,31 @@ def test_stop_interrupts_motion_at_once(cell):
     assert len(moves) == 1 and moves[0]["result"] == "stopped"
     assert not ex.approve(plan.id, "alice").accepted
     assert ex.acknowledge("alice").accepted and ex.state == "idle"
+
+
+def test_emergency_stop_is_a_fault_until_released(cell):
+    ur, ex = cell
+    ur.control("estop")
+    _wait_for(lambda: ex.state == "fault", 2.0, "a fault after the emergency stop")
+    assert ex.events()[-1].reason == "emergency_stop" and ex.events()[-1].who == "arm"
+    d = ex.acknowledge("alice")
+    assert not d.accepted and "emergency stop" in d.reason
+    assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 2), Refusal)
+
+    ur.control("clear")  # a person released the button (the emulator powers the arm back on)
+    _wait_for(lambda: ex.acknowledge("alice").accepted, 5, "the acknowledgement after the release")
+    plan = _wait_for_plan(ex, frame_id=4)
+    assert ex.approve(plan.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    assert ex.state == "done", _history(ex, ur)
+
+
+def _wait_for_plan(ex: Executor, frame_id: int) -> PickPlan:
+    """Offer until the controller accepts commands again (its script is re-uploaded after power-on)."""
+    end = time.monotonic() + 10
+    while True:
+        r = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame_id)
+        if isinstance(r, PickPlan) or time.monotonic() > end:
+            assert isinstance(r, PickPlan), r
+            return r
+        time.sleep(0.1)
