@@ -78,16 +78,24 @@ def voxel_downsample(
 ) -> Cloud:
     """One point per occupied voxel of an organised cloud (H, W, 3), keeping its pixel; stride subsamples
     the pixel grid first (cheaper than voxelising every pixel)."""
-    h, w = valid.shape
     rows, cols = np.nonzero(valid[::stride, ::stride])
-    rows = rows * stride
-    cols = cols * stride
+    rows *= stride
+    cols *= stride
     p = points[rows, cols]
-    keys = np.floor(p / voxel).astype(np.int64)
+    if not len(p):
+        return Cloud(np.zeros((0, 3), np.float32), np.zeros((0, 2), np.int32))
+    keys = np.floor(p * (1.0 / voxel)).astype(np.int64)
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    _, first = np.unique(flat, return_index=True)
+    # The first point of every occupied voxel (a quicksort and a neighbour comparison: cheaper than
+    # np.unique(return_index=True), which sorts stably).
+    order = np.argsort(flat, kind="quicksort")
+    s = flat[order]
+    keep = np.empty(len(s), bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    first = order[keep]
     return Cloud(p[first].astype(np.float32), np.stack([rows[first], cols[first]], -1).astype(np.int32))
 
 
@@ -183,9 +191,15 @@ class Scene:
         pts = result.points if result.points is not None else frame.points_world()
         self.cloud = voxel_downsample(pts, frame.valid, self.cfg.app.cloud_voxel_m)
         r, c = self.cloud.pixels[:, 0], self.cloud.pixels[:, 1]
-        ids = np.zeros(frame.shape, np.int32)
-        for o in result.objects:
-            ids[o.mask] = o.id
+        if result.masks is not None:
+            ids = result.masks.astype(np.int32)
+            known = np.zeros(int(ids.max()) + 1, bool)
+            known[[o.id for o in result.objects if o.id <= ids.max()]] = True
+            ids[~known[ids]] = 0  # masks dropped by the pipeline are background here
+        else:
+            ids = np.zeros(frame.shape, np.int32)
+            for o in result.objects:
+                ids[o.mask] = o.id
         self.cloud_labels = ids[r, c]
         colors = self._colors(frame, result, ids, r, c)
         p16 = self.cloud.points.astype(np.float16)
@@ -430,14 +444,20 @@ def describe(result: PipelineResult, weights: Any, object_id: int, point: npt.Ar
 
 def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:
     """The colour image with every mask tinted (target outlined), downscaled to `width`, (h, w, 3) uint8."""
-    img = frame.color.astype(np.float32)
-    pal = instance_colors(max([o.id for o in result.objects], default=0) + 1).astype(np.float32)
+    h, w = frame.color.shape[:2]
+    size = (width, int(h * width / w))
+    img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA).astype(np.float32)
+    ids = np.zeros((h, w), np.uint16)
     for o in result.objects:
-        img[o.mask] = 0.55 * img[o.mask] + 0.45 * pal[o.id]
+        ids[o.mask] = o.id
+    small = cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST)
+    pal = instance_colors(int(small.max()) + 1).astype(np.float32)
+    m = small > 0
+    img[m] = 0.55 * img[m] + 0.45 * pal[small[m]]
     out = img.astype(np.uint8)
-    t = result.object(target) if target is not None else None
-    if t is not None:
-        cnts, _ = cv2.findContours(t.mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        cv2.drawContours(out, cnts, -1, (255, 0, 0), 3)
-    h, w = out.shape[:2]
-    return cv2.resize(out, (width, int(h * width / w)), interpolation=cv2.INTER_AREA)
+    if target is not None:
+        cnts, _ = cv2.findContours(
+            (small == target).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
+        )
+        cv2.drawContours(out, cnts, -1, (255, 0, 0), 2)
+    return out
