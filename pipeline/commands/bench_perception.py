@@ -3,6 +3,7 @@
 Examples:
     seg2grasp bench-perception                      # 20 objects, median of 15 runs
     seg2grasp bench-perception --objects 8 --repeat 30 --json
+    seg2grasp bench-perception --quality 5          # segmentation rate on 5 bins of 8, 20 and 30 objects
     make bench-perception
 
 Reports the median wall time of each stage (input preparation, geometric segmentation, normals, Alg. 1
@@ -43,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="scene seed")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--config", metavar="CELL_TOML", help="cell configuration file (default: built-in)")
+    parser.add_argument(
+        "--quality",
+        type=int,
+        metavar="SEEDS",
+        help="instead: the geometric segmenter's +-20 %% rate on SEEDS bins each of 8, 20 and 30 objects",
+    )
 
 
 _CPU: dict[str, float] = {}
@@ -78,6 +85,33 @@ def _reference_module() -> ModuleType:
     return module
 
 
+def _quality(cfg: Any, seeds: int, first_seed: int, as_json: bool) -> int:
+    """The segmentation rate by the paper's rule over `seeds` synthetic bins per object count."""
+    from pipeline.fusion import prepare
+    from pipeline.segment.geometric import GeometricSegmenter
+    from pipeline.synthetic import synthetic_scene
+    from sim.bench import segmentation_counts
+
+    if seeds < 1:
+        raise UserError("--quality needs at least 1 seed")
+    segmenter = GeometricSegmenter(cfg.segmentation, cfg.workspace)
+    doc = {}
+    for n in (8, 20, 30):
+        good = total = 0
+        for seed in range(first_seed, first_seed + seeds):
+            frame = synthetic_scene(n, seed)
+            prep = prepare(frame, cfg.workspace)
+            labels = segmenter.segment(frame, prep.fused, prep.valid, prep.workspace)
+            g, t = segmentation_counts(frame.gt_masks, labels, cfg.segmentation.min_area_px)
+            good, total = good + g, total + t
+        doc[str(n)] = {"segmented": good, "objects": total, "rate": round(good / max(total, 1), 3)}
+        if not as_json:
+            print(f"{n:>3} objects x {seeds} bins: {good}/{total} within +-20 % ({good / max(total, 1):.2f})")
+    if as_json:
+        print(json.dumps(doc))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from pipeline.filtering import filter_masks
     from pipeline.fusion import prepare
@@ -91,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
     if args.objects < 1 or args.repeat < 1 or args.reference_repeat < 1:
         raise UserError("--objects, --repeat and --reference-repeat must be at least 1")
     cfg = load_config(args.config)
+    if args.quality is not None:
+        return _quality(cfg, args.quality, args.seed, args.json)
     frame = synthetic_scene(args.objects, args.seed)
     assert frame.gt_masks is not None and frame.T_world_camera is not None
     gt = frame.gt_masks
