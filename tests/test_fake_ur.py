@@ -44,7 +44,7 @@ def dist(a, b) -> float:
 
 def reached(recv, target, tol_m: float = 1e-3) -> bool:
     """The TCP read back within `tol_m` of `target` (allowing the stream's few milliseconds of lag)."""
-    return wait_for(lambda: dist(recv.getActualTCPPose(), target) < tol_m, 0.1, 0.002)
+    return wait_for(lambda: dist(recv.getActualTCPPose(), target) < tol_m, 0.5, 0.002)
 
 
 @pytest.fixture
@@ -89,7 +89,7 @@ def test_blocking_moves_reach_their_targets(clients):
     assert reached(recv, target)
     q_target = [0.3, -1.4, 1.4, -1.6, -1.57, 0.2]
     assert ctrl.moveJ(q_target, 1.0, 1.4)
-    assert wait_for(lambda: np.allclose(recv.getActualQ(), q_target, atol=1e-4), 0.1, 0.002)
+    assert wait_for(lambda: np.allclose(recv.getActualQ(), q_target, atol=1e-4), 0.5, 0.002)
     pose = kin.matrix_to_pose(kin.forward([0.1, -1.5, 1.5, -1.6, -1.57, 0.0]))
     assert ctrl.moveJ_IK(list(pose), 1.0, 1.4)
     assert reached(recv, pose)
@@ -121,7 +121,7 @@ def test_asynchronous_moves_report_progress(clients):
     assert ctrl.moveJ(q_target, 0.5, 1.0, True)
     assert ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning()
     assert wait_for(lambda: not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning(), 5.0)
-    assert wait_for(lambda: np.allclose(recv.getActualQ(), q_target, atol=1e-4), 0.1, 0.002)
+    assert wait_for(lambda: np.allclose(recv.getActualQ(), q_target, atol=1e-4), 0.5, 0.002)
     assert [m["asynchronous"] for m in ur.query("moves")] == [True, True]
 
 

@@ -165,7 +165,7 @@ class Controller:
         self._stop = threading.Event()
         self._snapshot: dict[str, Any] | None = None
         self._snapshot_at = 0.0
-        self._motion_clock = 0.0
+        self._motion_clock: float | None = None
 
     # ----- time, events ---------------------------------------------------------------------------
     def now(self) -> float:
@@ -519,10 +519,11 @@ class Controller:
         last = time.monotonic()
         while not self._stop.is_set():
             time.sleep(TICK_S)
-            now = time.monotonic()
-            dt = now - last
-            last = now
             with self.lock:
+                # Measured under the lock: time spent waiting for it (a move being planned) counts here.
+                now = time.monotonic()
+                dt = now - last
+                last = now
                 if self.hang:
                     continue
                 self._tick_motion(dt)
@@ -544,10 +545,10 @@ class Controller:
         m = self.motion
         if m is None or m.done:
             return
-        # A motion's clock starts when it was set, not at the previous tick (its planning held the lock).
-        now = time.monotonic()
-        dt = min(dt, now - self._motion_clock)
-        self._motion_clock = now
+        if self._motion_clock is not None:
+            # A motion's clock starts when it was set, not at the previous tick (its planning held the lock).
+            dt = min(dt, time.monotonic() - self._motion_clock)
+            self._motion_clock = None
         k = self.config.speed * self.speed_slider
         q_before = self.q.copy()
         if isinstance(m, _SpeedMotion):
