@@ -1,7 +1,8 @@
 """The pick executor: the only code that moves the arm.
 
-States (see docs/robot.md for the transition table): idle, planned, approved, moving (approach and final
-approach), gripping, lifting, transferring, releasing (release and retreat), done, failed (a pick that
+States (see docs/robot.md for the transition table): idle, planned, approved, moving (depart, above,
+approach, final approach), gripping, lifting, transferring (transfer and the descent to the place
+location), releasing (release and retreat), done, failed (a pick that
 did not succeed: grip not confirmed, part lost, refused at execution), fault (the arm or the link failed:
 protective or emergency stop, lost link, missed deadline; a person acknowledges), stopped (an operator's
 stop; acknowledged likewise).
@@ -69,6 +70,8 @@ STATES: tuple[State, ...] = (
 BUSY: frozenset[str] = frozenset({"approved", "moving", "gripping", "lifting", "transferring", "releasing"})
 """States in which a pick is executing (or about to)."""
 PHASE: dict[str, State] = {
+    "depart": "moving",
+    "above": "moving",
     "approach": "moving",
     "contact": "moving",
     "lift": "lifting",

@@ -1,15 +1,16 @@
 """Pick planning: from the pipeline's (SP_opt, NV_opt) to a checked sequence of UR5e waypoints.
 
-`plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: an approach pose
-`approach_offset_m` out along the surface normal NV_opt, a contact pose with the tool axis against the normal
-(its tilt from vertical limited to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`,
-a lift (at least `robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup
-clears the bin walls), a joint-space transfer at that height to above the `place` location of the object's
-category (refused when the joint-space path sags below it), a linear descent to it, the release and a
-retreat. Every
-waypoint carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along
-the linear segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the
-live arm (before the plan is offered and again just before motion) and returns readable refusal reasons.
+`plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: a straight lift to the
+carry height when the arm starts lower, a joint-space move at the carry height to above the approach pose,
+a linear descent to the approach pose `approach_offset_m` out along the surface normal NV_opt, a contact
+pose with the tool axis against the normal (its tilt from vertical limited to `robot.max_tilt_deg`), a
+slow final approach at `robot.approach_speed`, a lift (at least `robot.lift_m`, and up to
+`robot.carry_height_m` so that the part hanging below the cup clears the bin walls), a joint-space
+transfer at that height to above the `place` location of the object's category (joint-space moves that sag
+below the carry height are refused), a linear descent to it, the release and a retreat. Every waypoint
+carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along the linear
+segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the live arm
+(before the plan is offered and again just before motion) and returns readable refusal reasons.
 
 Frames: the pipeline's points are in the world frame (z up, origin at the bin floor's centre); waypoint
 poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose origin is
@@ -34,7 +35,7 @@ from pipeline.result import PipelineResult
 from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose
 
-WaypointName = Literal["approach", "contact", "lift", "transfer", "place", "retreat"]
+WaypointName = Literal["depart", "above", "approach", "contact", "lift", "transfer", "place", "retreat"]
 Motion = Literal["move_j", "move_l"]
 
 IK_MATCH_TOL_RAD = 0.02
@@ -190,6 +191,15 @@ def tool_rotation(normal: npt.ArrayLike, max_tilt_deg: float) -> tuple[Rotation,
     return turn * _R_DOWN, used
 
 
+def _check_high(
+    qa: Joints, qb: Joints, tool: kinematics.Mat4, z: float, base: npt.NDArray, what: str
+) -> None:
+    """Refuse a joint-space move whose TCP sags more than TRANSFER_DIP_M below base-frame height `z`."""
+    low = _lowest_tcp_z(qa, qb, tool)
+    if low < z - TRANSFER_DIP_M:
+        raise _PlanError(f"transfer_low: {what} dips to z = {low + base[2]:.3f} m (joint-space path)")
+
+
 def _lowest_tcp_z(qa: Joints, qb: Joints, tool: kinematics.Mat4) -> float:
     """Lowest base-frame TCP height along the joint-space line qa -> qb (what moveJ follows)."""
     return min(float(kinematics.forward(qa + t * (qb - qa), tool)[2, 3]) for t in np.linspace(0.0, 1.0, 21))
@@ -310,22 +320,14 @@ def plan_pick(
     release = _pose(place, _R_DOWN)
     retreat = _pose(place + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
 
+    # Into the bin: joint-space only at the carry height (above the approach point), then straight down.
+    above = _pose([approach[0], approach[1], max(carry_z, approach[2])], rot)
+
     vj, aj = rc.max_joint_speed, rc.joint_acceleration
     vl, al = rc.max_linear_speed, rc.linear_acceleration
     va = min(rc.approach_speed, rc.max_linear_speed)
     q0 = np.asarray(q_now, float)
-    try:
-        q_app = _ik_elbow_up(approach, q0, tool, "approach")
-        q_con = _linear_ik(approach, contact, q_app, tool, "contact")
-        q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
-        q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
-        q_rel = _linear_ik(transfer, release, q_tr, tool, "place")
-        q_ret = _linear_ik(release, retreat, q_rel, tool, "retreat")
-        low = _lowest_tcp_z(q_lift, q_tr, tool)
-        if low < carry_z - TRANSFER_DIP_M:
-            raise _PlanError(f"transfer_low: the joint-space transfer dips to z = {low + base[2]:.3f} m")
-    except _PlanError as e:
-        return refuse(str(e))
+    tcp0 = kinematics.matrix_to_pose(kinematics.forward(q0, tool))
 
     def jdur(qa: Joints, qb: Joints) -> float:
         return trapezoid_duration(float(np.abs(qb - qa).max()), vj, aj)
@@ -333,8 +335,29 @@ def plan_pick(
     def ldur(pa: Pose, pb: Pose, v: float) -> float:
         return trapezoid_duration(float(np.linalg.norm(pb[:3] - pa[:3])), v, al)
 
-    waypoints = [
-        Waypoint("approach", "move_j", approach, q_app, vj, aj, jdur(q0, q_app)),
+    waypoints: list[Waypoint] = []
+    try:
+        q_start, p_start = q0, tcp0
+        if tcp0[2] < carry_z - TRANSFER_DIP_M:  # start low (inside the bin, or after a release): go up first
+            depart = np.concatenate([[tcp0[0], tcp0[1], carry_z], tcp0[3:6]])
+            q_dep = _linear_ik(tcp0, depart, q0, tool, "depart")
+            waypoints.append(Waypoint("depart", "move_l", depart, q_dep, vl, al, ldur(tcp0, depart, vl)))
+            q_start, p_start = q_dep, depart
+        q_above = _ik_elbow_up(above, q_start, tool, "above")
+        _check_high(q_start, q_above, tool, min(carry_z, float(p_start[2])), base, "the move into position")
+        q_app = _linear_ik(above, approach, q_above, tool, "approach")
+        q_con = _linear_ik(approach, contact, q_app, tool, "contact")
+        q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
+        q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
+        _check_high(q_lift, q_tr, tool, carry_z, base, "the transfer")
+        q_rel = _linear_ik(transfer, release, q_tr, tool, "place")
+        q_ret = _linear_ik(release, retreat, q_rel, tool, "retreat")
+    except _PlanError as e:
+        return refuse(str(e))
+
+    waypoints += [
+        Waypoint("above", "move_j", above, q_above, vj, aj, jdur(q_start, q_above)),
+        Waypoint("approach", "move_l", approach, q_app, vl, al, ldur(above, approach, vl)),
         Waypoint("contact", "move_l", contact, q_con, va, al, ldur(approach, contact, va)),
         Waypoint("lift", "move_l", lift, q_lift, vl, al, ldur(contact, lift, vl)),
         Waypoint("transfer", "move_j", transfer, q_tr, vj, aj, jdur(q_lift, q_tr)),

@@ -122,16 +122,17 @@ def test_whole_pick_cycle_through_ur_rtde(cell):
     order = ["planned", "approved", "moving", "gripping", "lifting", "transferring", "releasing", "done"]
     assert [s for s in dict.fromkeys(states)] == order
     reasons = [e.reason for e in evs]
-    for step in ("approach", "contact", "grip confirmed", "lift", "transfer", "release confirmed", "retreat"):
+    steps = ("above", "approach", "contact", "grip confirmed", "lift", "transfer", "place")
+    for step in (*steps, "release confirmed", "retreat"):
         assert step in reasons
     assert reasons.index("grip confirmed") < reasons.index("lift") < reasons.index("release confirmed")
     assert evs[-1].data["outcome"] == "success" and evs[-1].plan_id == plan.id
 
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ", "moveL", "moveL"]
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL", "moveJ", "moveL", "moveL"]
     assert all(m["result"] == "done" and m["asynchronous"] for m in moves)
     # Speeds the controller saw are the capped ones.
-    assert moves[1]["speed"] == pytest.approx(ex.cfg.robot.approach_speed)
+    assert moves[2]["speed"] == pytest.approx(ex.cfg.robot.approach_speed)
     assert max(m["speed"] for m in moves if m["type"] == "moveL") <= ex.cfg.robot.max_linear_speed
     assert max(m["speed"] for m in moves if m["type"] == "moveJ") <= ex.cfg.robot.max_joint_speed
 
@@ -257,7 +258,7 @@ def test_part_lost_during_transfer_is_a_failed_pick(cell):
     last = ex.events()[-1]
     assert last.reason.startswith("part_lost:") and last.data["outcome"] == "failure"
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveJ"]  # no descent, no retreat
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL", "moveJ"]  # no descent
     assert moves[-1]["result"] != "done"
 
 
@@ -270,7 +271,7 @@ def test_grip_not_confirmed_backs_off_and_fails(cell):
     assert ex.state == "failed"
     assert ex.events()[-1].reason.startswith("grip_not_confirmed:")
     moves = ur.query("moves")
-    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL"]
+    assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL"]
     np.testing.assert_allclose(moves[-1]["target"], plan.waypoint("approach").pose, atol=1e-9)
 
 
@@ -279,14 +280,14 @@ def test_deadline_stops_the_arm_and_faults():
     arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=0.05)  # 20 times too slow
     arm.connect()
     ex = Executor(arm, InstantGripper(), cfg)
-    arm.q = _offer(ex).waypoint("approach").q + [0.1, 0, 0, 0, 0, 0]  # start 0.1 rad from the approach
+    arm.q = _offer(ex).waypoint("above").q + [0.1, 0, 0, 0, 0, 0]  # start 0.1 rad from the first target
     with ex:
         plan = _offer(ex, frame_id=2)
         assert plan.waypoints[0].duration_s < 0.6
         assert ex.approve(plan.id, "bob").accepted
         assert ex.wait_idle(1.5 * plan.waypoints[0].duration_s + 3)
     assert ex.state == "fault"
-    assert ex.events()[-1].reason.startswith("deadline: the approach move took over")
+    assert ex.events()[-1].reason.startswith("deadline: the above move took over")
     assert arm.motion_status() == "done" and len(arm.moves) == 1  # stopped where it was
 
 

@@ -36,11 +36,15 @@ def test_vertical_pick_waypoints(cfg):
     assert isinstance(plan, PickPlan), plan
     base = np.array(cfg.robot.base_in_world)
     names = [w.name for w in plan.waypoints]
-    assert names == ["approach", "contact", "lift", "transfer", "place", "retreat"]
+    assert names == ["above", "approach", "contact", "lift", "transfer", "place", "retreat"]
     contact = plan.waypoint("contact")
     np.testing.assert_allclose(contact.pose[:3], point - base, atol=1e-9)
     np.testing.assert_allclose(_tool_axis(contact.pose), [0, 0, -1], atol=1e-9)
     np.testing.assert_allclose(plan.waypoint("approach").pose[:3], point - base + [0, 0, 0.08], atol=1e-9)
+    above = plan.waypoint("above").pose[
+        :3
+    ]  # the joint-space move ends above the approach, at the carry height
+    np.testing.assert_allclose(above, [*(point - base)[:2], cfg.robot.carry_height_m - base[2]], atol=1e-9)
     # The lift goes up to the carry height, where the part hanging below the cup clears the bin walls.
     carry = cfg.robot.carry_height_m
     assert carry > point[2] + cfg.robot.lift_m
@@ -70,7 +74,8 @@ def test_speeds_are_capped_by_the_config(cfg):
     assert isinstance(plan, PickPlan)
     speeds = {w.name: w.speed for w in plan.waypoints}
     assert speeds == {
-        "approach": 0.5,
+        "above": 0.5,
+        "approach": 0.1,
         "contact": 0.02,
         "lift": 0.1,
         "transfer": 0.5,
@@ -125,7 +130,7 @@ def test_unreachable_contact_is_no_ik(cfg):
     cfg.robot = dataclasses.replace(cfg.robot, base_in_world=(0.0, -1.5, 0.0))
     r = _plan(cfg, (0.0, 0.15, 0.02), (0, 0, 1))
     assert isinstance(r, Refusal)
-    assert r.reasons == ["no_ik: approach pose unreachable"]
+    assert r.reasons == ["no_ik: above pose unreachable"]
 
 
 def test_results_that_cannot_be_planned(cfg):
@@ -168,3 +173,18 @@ def test_check_plan_passes_a_good_plan_and_names_each_problem(cfg):
     far = dataclasses.replace(plan.waypoint("lift"), pose=plan.waypoint("lift").pose + [0, 2.0, 0, 0, 0, 0])
     broken = dataclasses.replace(plan, waypoints=[far if w.name == "lift" else w for w in plan.waypoints])
     assert "no_ik: lift pose unreachable" in check_plan(broken, arm, cfg)
+
+
+def test_a_low_start_departs_straight_up_first(cfg):
+    first = _plan(cfg, (0.05, 0.0, 0.05), (0, 0, 1))
+    assert isinstance(first, PickPlan)
+    q_in_bin = first.waypoint("contact").q  # e.g. after a failed grip the arm rests in the bin
+    plan = plan_pick(single_object_result((-0.1, 0.05, 0.05), (0, 0, 1)), 1, 8, cfg, q_in_bin, lambda: 0.0)
+    assert isinstance(plan, PickPlan), plan
+    assert [w.name for w in plan.waypoints][:2] == ["depart", "above"]
+    depart = plan.waypoint("depart")
+    start = first.waypoint("contact").pose
+    np.testing.assert_allclose(depart.pose[:2], start[:2], atol=1e-9)  # straight up, same orientation
+    np.testing.assert_allclose(depart.pose[3:], start[3:], atol=1e-9)
+    assert depart.pose[2] + cfg.robot.base_in_world[2] == pytest.approx(cfg.robot.carry_height_m)
+    assert depart.motion == "move_l" and depart.speed == cfg.robot.max_linear_speed
