@@ -57,3 +57,22 @@ def test_stacked_box_is_its_own_mask(seed):
     labels, _ = segment(frame)
     n_s, n_o = segmentation_counts(frame.gt_masks, labels, CFG.segmentation.min_area_px)
     assert (n_s, n_o) == (2, 2)
+
+
+def test_bin_walls_inside_the_workspace_are_not_objects():
+    # A workspace box reaching 5 mm past the bin's walls (at x = +-0.30, y = +-0.20) holds the walls'
+    # inner faces; the segmenter drops them (steep normals, next to a side face).
+    from perception_helpers import box, scene
+
+    cfg = CellConfig()
+    cfg.workspace.min = (-0.305, -0.205, -0.01)
+    cfg.workspace.max = (0.305, 0.205, 0.30)
+    frame = scene(box(0.0, 0.0, 0.10, 0.08, 0.05), box(0.2, 0.1, 0.06, 0.06, 0.04), small=False)
+    prep = prepare(frame, cfg.workspace)
+    assert np.any(prep.workspace & (frame.gt_masks == 0) & (np.abs(prep.points[..., 0]) > 0.295))
+    labels = GeometricSegmenter(cfg.segmentation, cfg.workspace).segment(
+        frame, prep.fused, prep.valid, prep.workspace
+    )
+    assert labels.max() == 2
+    assert np.mean(frame.gt_masks[labels > 0] > 0) > 0.97
+    assert segmentation_counts(frame.gt_masks, labels, cfg.segmentation.min_area_px) == (2, 2)

@@ -30,7 +30,6 @@ import math
 import cv2
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
 
 from pipeline.config import FilteringConfig, SegmentationConfig, WorkspaceConfig
 from pipeline.filtering import largest_plane
@@ -118,7 +117,7 @@ class GeometricSegmenter:
         """Pixels on the bin floor: near RANSAC's largest up-facing plane, (H, W)."""
         cand = workspace & ok
         if up_cam is not None:
-            cand &= normals @ up_cam.astype(np.float32) > math.cos(math.radians(20))
+            cand &= _dot(normals, up_cam) > math.cos(math.radians(20))
         idx = np.flatnonzero(cand)
         if len(idx) < 3:
             return np.zeros(cand.shape, bool)
@@ -132,7 +131,7 @@ class GeometricSegmenter:
         )
         if plane is None:
             return np.zeros(cand.shape, bool)
-        dist = np.abs((points - plane.centroid.astype(np.float32)) @ plane.normal.astype(np.float32))
+        dist = np.abs(_dot(points, plane.normal) - np.float32(plane.normal @ plane.centroid))
         return workspace & (dist < 0.75 * jump)
 
     def _edges(
@@ -153,15 +152,16 @@ class GeometricSegmenter:
         edges[1:, :] |= dy
         edges[:-1, :] |= dy
         cos_max = np.float32(math.cos(math.radians(self.cfg.concave_angle_deg)))
+        n_ch = [np.ascontiguousarray(normals[..., i]) for i in range(3)]
+        p_ch = [np.ascontiguousarray(points[..., i]) for i in range(3)]
         s = _CREASE_PX
         for axis in (0, 1):
             a = (slice(None, -s), slice(None)) if axis == 0 else (slice(None), slice(None, -s))
             b = (slice(s, None), slice(None)) if axis == 0 else (slice(None), slice(s, None))
-            na, nb = normals[a], normals[b]
-            dn = na - nb
-            dp = points[a] - points[b]
-            concave = np.einsum("ijk,ijk->ij", dn, dp) < 0
-            bent = np.einsum("ijk,ijk->ij", na, nb) < cos_max
+            na, nb = [c[a] for c in n_ch], [c[b] for c in n_ch]
+            pa, pb = [c[a] for c in p_ch], [c[b] for c in p_ch]
+            concave = sum((na[i] - nb[i]) * (pa[i] - pb[i]) for i in range(3)) < 0
+            bent = na[0] * nb[0] + na[1] * nb[1] + na[2] * nb[2] < cos_max
             crease = concave & bent & ok[a] & ok[b]
             edges[a] |= crease
             edges[b] |= crease
@@ -175,35 +175,42 @@ class GeometricSegmenter:
         points_camera: npt.NDArray[np.float32],
         pose: npt.NDArray[np.float64],
     ) -> npt.NDArray[np.integer]:
-        """Remove regions that are bin walls: mostly horizontal normals, within 2 cm of a side face."""
+        """Remove regions that are bin walls: at least 70 % of their normals within 30 degrees of
+        horizontal and more than half of their points within 2 cm of a side face (per-region sums)."""
         assert self.workspace is not None
         lo = np.asarray(self.workspace.min)
         hi = np.asarray(self.workspace.max)
         up_cam = pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-        out = labels.copy()
-        for index, box in enumerate(ndimage.find_objects(labels)):
-            if box is None:
-                continue
-            sel = (labels[box] == index + 1) & ok[box]
-            if not np.any(sel):
-                continue
-            steep = np.mean(np.abs(normals[box][sel] @ up_cam) < math.sin(math.radians(30)))
-            if steep < 0.7:
-                continue
-            world = points_camera[box][sel] @ pose[:3, :3].T + pose[:3, 3]
-            near_side = (world[:, 0] < lo[0] + 0.02) | (world[:, 0] > hi[0] - 0.02)
-            near_side |= (world[:, 1] < lo[1] + 0.02) | (world[:, 1] > hi[1] - 0.02)
-            if np.mean(near_side) > 0.5:
-                out[labels == index + 1] = 0
-        return out
+        flat = labels.reshape(-1)
+        idx = np.flatnonzero(flat)  # only the regions' pixels
+        lab = flat[idx]
+        okf = ok.reshape(-1)[idx]
+        nrm = normals.reshape(-1, 3)[idx]
+        pts = points_camera.reshape(-1, 3)[idx]
+        steep = okf & (np.abs(nrm @ up_cam.astype(np.float32)) < math.sin(math.radians(30)))
+        wx = pts @ pose[0, :3].astype(np.float32) + np.float32(pose[0, 3])
+        wy = pts @ pose[1, :3].astype(np.float32) + np.float32(pose[1, 3])
+        near = okf & ((wx < lo[0] + 0.02) | (wx > hi[0] - 0.02) | (wy < lo[1] + 0.02) | (wy > hi[1] - 0.02))
+        n = int(flat.max()) + 1
+        n_ok = np.bincount(lab, weights=okf, minlength=n)
+        n_steep = np.bincount(lab, weights=steep, minlength=n)
+        n_near = np.bincount(lab, weights=near, minlength=n)
+        wall = (n_ok > 0) & (n_steep >= 0.7 * n_ok) & (n_near > 0.5 * n_ok)
+        wall[0] = False
+        return np.where(wall[labels], 0, labels) if wall.any() else labels
+
+
+def _dot(a: npt.NDArray[np.float32], v: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+    """a . v per pixel for an (H, W, 3) array and a 3-vector, one coordinate plane at a time, (H, W)."""
+    v32 = np.asarray(v, np.float32)
+    return a[..., 0] * v32[0] + a[..., 1] * v32[1] + a[..., 2] * v32[2]
 
 
 def _relabel(labels: npt.NDArray[np.integer], min_area: int) -> npt.NDArray[np.uint16]:
-    """Drop regions smaller than `min_area` pixels and number the rest 1..K in raster order."""
-    ids, first, counts = np.unique(labels.reshape(-1), return_index=True, return_counts=True)
-    keep = (ids != 0) & (counts >= min_area)
-    ids, first = ids[keep], first[keep]
-    order = ids[np.argsort(first)]
-    table = np.zeros(int(labels.max()) + 1, np.uint16)
-    table[order] = np.arange(1, len(order) + 1, dtype=np.uint16)
+    """Drop regions smaller than `min_area` pixels and number the rest 1..K in their seeds' order (the
+    raster order of each seed's first pixel)."""
+    counts = np.bincount(labels.reshape(-1))
+    keep = counts >= min_area
+    keep[0] = False
+    table = (np.cumsum(keep) * keep).astype(np.uint16)
     return table[labels]
