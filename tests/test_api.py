@@ -234,3 +234,43 @@ def test_vocabulary_round_trip_and_recordings(server):
     assert c.post("/api/replay/stop").status_code == 200
     assert c.post("/api/capture").status_code == 200
     assert c.get("/api/status").json()["camera"]["source"] == "cell"
+
+
+def test_serve_command_prints_a_working_login_link(tmp_path):
+    """`seg2grasp serve` as a user starts it: the printed link's token works; Ctrl-C stops it cleanly."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(
+        f'[app]\nrecordings_dir = "{tmp_path / "rec"}"\n'
+        f'[classification]\nexemplar_file = "{tmp_path / "ex.json"}"\n'
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--config", str(cfg), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        link = None
+        for _ in range(50):
+            line = proc.stdout.readline()
+            m = re.search(r"(http://127\.0\.0\.1:\d+)/\?token=(\S+)", line)
+            if m:
+                link = m
+                break
+        assert link is not None, "no login link printed"
+        base, token = link.group(1), link.group(2)
+        c = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=30)
+        wait_for(lambda: c.get("/api/status").json()["frame_id"] >= 1, 60, "the first frame")
+        st = c.get("/api/status").json()
+        assert st["robot"]["backend"] == "sim" and st["robot"]["connected"]
+        assert httpx.get(f"{base}/api/status").status_code == 401
+    finally:
+        os.kill(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=30) in (0, 130)  # 130: the CLI's Ctrl-C status
+        proc.stdout.close()
