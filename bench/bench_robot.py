@@ -106,7 +106,7 @@ def main() -> None:
                 err = ex.events()[-1].data.get("final_error_m", float("nan"))
                 print(
                     f"pick cycle: {ex.state}, {wall:.2f} s wall for {plan.duration_s:.2f} s planned "
-                    f"(6 moves), final TCP error {1e3 * err:.3f} mm"
+                    f"({len(plan.waypoints)} moves), final TCP error {1e3 * err:.3f} mm"
                 )
             frame += 1
             plan = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame)
