@@ -274,3 +274,24 @@ def test_serve_command_prints_a_working_login_link(tmp_path):
         os.kill(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=30) in (0, 130)  # 130: the CLI's Ctrl-C status
         proc.stdout.close()
+
+
+def test_automatic_and_exception_modes(server):
+    c = server.controller
+    op = client(server, "otto")
+    wait_for(lambda: not c._attempt_plans and c.plan is not None, 60, "an idle cell with a plan")
+    before = c.stats.attempts
+    # approve-by-exception with thresholds nobody reaches: the plan waits for a person, and says why.
+    server.cfg.executor.exception_min_score = 2.0
+    seq = c.bus.last_seq
+    assert op.put("/api/mode", json={"mode": "exception"}).status_code == 200
+    assert any(e["kind"] == "exception" for e in c.bus.since(seq))
+    assert c.stats.attempts == before and c.plan is not None
+    # automatic: the offered plan is approved by the cell itself and picked.
+    assert op.put("/api/mode", json={"mode": "automatic"}).status_code == 200
+    wait_for(lambda: c.stats.attempts > before, 30, "an automatic approval")
+    assert op.put("/api/mode", json={"mode": "manual"}).status_code == 200
+    wait_for(lambda: not c._attempt_plans, 60, "the pick to end")
+    approvals = [e for e in c.bus.since(seq) if e["kind"] == "approval" and e["accepted"]]
+    assert approvals and approvals[0]["who"] == "auto"
+    server.cfg.executor.exception_min_score = 0.6

@@ -7,6 +7,9 @@ controller thread. A real dashboard on the simulated cell (no HTTP server starte
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from dashboard_helpers import make_server, teach_ground_truth
@@ -124,3 +127,26 @@ def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
     assert op.target.value.startswith(f"{o.id}:")
     op.target.value = "auto"
     assert c.override is None and c.detections_doc["target"] == c.result.target
+
+
+def test_teach_by_example_from_a_click(server):
+    p = panel(server, "integrator")
+    c = server.controller
+    snap = c.submit("snapshot", None).data
+    o = next(o for o in snap.result.objects if o.best is not None)
+    point = o.candidates.points[o.best].astype(float)
+    p.click_target.value = False
+    p.clicked(point + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
+    assert p.clicked_object == o.id
+    p.category.value = "bottle"
+    assert p.cat_name.value == "bottle"  # the form shows the chosen category
+    for cb in p.teach._impl.update_cb:  # noqa: SLF001 - press the button
+        cb(None)
+    assert p.last_reply.code == 200 and "bottle" in p.last_reply.message, p.last_reply
+    store = json.loads(Path(server.cfg.classification.exemplar_file).read_text())
+    assert "bottle" in json.dumps(store)
+    before = c.result.object(o.id).label
+    for cb in p.reclassify._impl.update_cb:  # noqa: SLF001
+        cb(None)
+    # Taught as its true category earlier and now as a bottle too: no longer confidently its old label.
+    assert c.result.object(o.id).label != before
