@@ -108,14 +108,11 @@ def test_asynchronous_moves_report_progress(clients):
     ur, ctrl, recv = clients
     start = recv.getActualTCPPose()
     target = [start[0], start[1] + 0.25, start[2] - 0.05, *start[3:]]
-    t = time.monotonic()
-    assert ctrl.moveL(target, 0.1, 0.5, True)
-    returned_after = time.monotonic() - t
+    assert ctrl.moveL(target, 0.03, 0.5, True)  # 0.26 m at 0.3 m/s (x10): about 0.9 s
     status = ctrl.getAsyncOperationProgressEx()
-    assert status.isAsyncOperationRunning()
+    assert status.isAsyncOperationRunning(), "moveL(async) returned after the move"
+    assert dist(recv.getActualTCPPose(), target) > 0.01
     assert wait_for(lambda: not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning(), 5.0)
-    finished_after = time.monotonic() - t
-    assert returned_after < finished_after / 2
     assert reached(recv, target)
     q_target = [-0.2, -1.6, 1.7, -1.7, -1.57, 0.0]
     assert ctrl.moveJ(q_target, 0.5, 1.0, True)
