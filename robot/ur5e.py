@@ -28,6 +28,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -110,6 +111,8 @@ class UR5eArm(Arm):
         """Why the link last went down (one line), for the dashboard."""
         self.restarts = 0
         """How many times a worker was started."""
+        self.link_log: deque[tuple[float, str]] = deque(maxlen=100)
+        """(time.monotonic(), why) of every link loss, newest last."""
         self._link: Link = "down"
         self._connected = False
         self._closing = threading.Event()
@@ -305,6 +308,7 @@ class UR5eArm(Arm):
             return
         self._link = "down"
         self.last_error = reason
+        self.link_log.append((time.monotonic(), reason))
         if self._move is not None and self._move.result is None:
             self._move.result = "failed"
         for slot in pending:

@@ -189,6 +189,8 @@ def test_hung_controller_does_not_freeze_the_application(cell):
         refusal = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 5)
         time.sleep(1.0)
     assert isinstance(refusal, Refusal)
+    # The controller stopped answering but kept its sockets open: the frozen getTimestamp() gave it away.
+    assert any("timestamp stopped advancing" in why for _, why in ex.arm.link_log), ex.arm.link_log
     assert probe.calls > 50 and probe.worst < 0.5, (probe.calls, probe.worst)
     # A fresh connection to the hung controller is refused by the probe, with a reason, without freezing.
     ticks: list[float] = []
@@ -336,3 +338,48 @@ def _wait_for_plan(ex: Executor, frame_id: int) -> PickPlan:
             assert isinstance(r, PickPlan), r
             return r
         time.sleep(0.1)
+
+
+def _kinematic_executor(clock=time.time) -> tuple[KinematicArm, Executor]:
+    cfg = CellConfig()
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=50.0)
+    arm.connect()
+    return arm, Executor(arm, InstantGripper(), cfg, clock=clock)
+
+
+def test_approvals_are_single_use_fresh_and_expire():
+    now = [1000.0]
+    arm, ex = _kinematic_executor(clock=lambda: now[0])
+    with ex:
+        assert ex.approve("0123456789ab", "mallory").reason.startswith("foreign:")
+        old = _offer(ex, frame_id=1)
+        new = _offer(ex, frame_id=1)  # replaces the older offer of the same scene
+        assert ex.approve(old.id, "alice").reason.startswith("reused:")
+        ex.new_frame(2)
+        assert ex.state == "idle" and ex.offered is None
+        assert not ex.approve(new.id, "alice").accepted
+        assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 1), Refusal)  # stale frame
+        late = _offer(ex, frame_id=2)
+        now[0] = late.expires_at + 0.1
+        assert ex.approve(late.id, "alice").reason.startswith("expired:")
+        rejected = _offer(ex, frame_id=3)
+        assert ex.reject(rejected.id, "alice").accepted and ex.state == "idle"
+        assert ex.approve(rejected.id, "alice").reason.startswith("reused:")
+        good = _offer(ex, frame_id=4)
+        assert ex.approve(good.id, "alice").accepted
+        assert ex.approve(good.id, "bob").reason.startswith("reused:")
+        assert ex.wait_idle(10.0) and ex.state == "done"
+    assert len(arm.moves) == len(good.waypoints)  # only the approved plan moved the arm
+    assert [e.who for e in ex.events() if e.state == "approved" and e.reason == "approved"] == ["alice"]
+
+
+def test_the_approved_plan_is_checked_again_before_motion():
+    arm, ex = _kinematic_executor()
+    plan = _offer(ex)
+    arm.safe = lambda pose: False  # the controller's safety limits changed after the offer
+    with ex:
+        assert ex.approve(plan.id, "alice").accepted
+        assert ex.wait_idle(5.0)
+    assert ex.state == "failed"
+    assert ex.events()[-1].reason.startswith("refused at execution: safety_limits:")
+    assert arm.moves == []
