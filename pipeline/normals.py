@@ -9,10 +9,10 @@ P_u x P_v is, up to a positive factor, the normal
 
 which always points toward the camera (n . P = -Z^2 < 0). It is normalised to unit length.
 
-A normal is invalid ((0, 0, 0) and `ok` False) where the pixel or any of its four difference neighbours
-has no depth reading, or where a difference spans a depth jump (the tangent is more than `max_stretch`
-times longer than the pixel footprint: a surface steeper than about 80 degrees to the view, or two
-surfaces). No NaN leaves here.
+A normal is invalid ((0, 0, 0) and `ok` False) where the smoothing window of the pixel or of any of its
+four difference neighbours is not entirely valid (a one-sided window would bias the slope), or where a
+difference spans a depth jump (the tangent is more than `max_stretch` times longer than the pixel
+footprint: a surface steeper than about 80 degrees to the view, or two surfaces). No NaN leaves here.
 
 Arrays: depth (H, W) float32 metres (0 = none); valid (H, W) bool; normals (H, W, 3) float32 in the
 camera frame (OpenCV). A 640 x 576 frame takes a few milliseconds.
@@ -50,6 +50,9 @@ def estimate_normals(
         den = cv2.boxFilter(vf, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
         num = cv2.boxFilter(z, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
         z = np.divide(num, den, out=np.zeros_like(den), where=den > 0)
+        full = den >= smooth_px * smooth_px - 0.5  # a one-sided window would bias the slope
+    else:
+        full = valid
 
     ys, xs = slice(k, h - k), slice(k, w - k)
     zc = z[ys, xs]
@@ -63,11 +66,7 @@ def estimate_normals(
     norm = np.sqrt(nx * nx + ny * ny + nz * nz)
 
     ok_in = (
-        valid[ys, xs]
-        & valid[ys, 2 * k :]
-        & valid[ys, : w - 2 * k]
-        & valid[2 * k :, xs]
-        & valid[: h - 2 * k, xs]
+        full[ys, xs] & full[ys, 2 * k :] & full[ys, : w - 2 * k] & full[2 * k :, xs] & full[: h - 2 * k, xs]
     )
     # Depth-jump test: |P_u| ~ sqrt((Z / fx)^2 + Z_u^2) > max_stretch Z / fx, i.e. |Z_u| fx > s Z.
     s = np.float32(math.sqrt(max(max_stretch**2 - 1.0, 0.0)))
