@@ -29,10 +29,12 @@ def test_config(tmp_path: Path) -> CellConfig:
     return cfg
 
 
-def make_server(tmp_path: Path, seed: int = 1, n_objects: int = 6, start: bool = True) -> DashboardServer:
+def make_server(
+    tmp_path: Path, seed: int = 1, n_objects: int = 6, start: bool = True, time_scale: float = 0.0
+) -> DashboardServer:
     """A dashboard on 127.0.0.1 (ephemeral port) whose camera only captures when asked or after a pick."""
     cfg = test_config(tmp_path)
-    cell = build_cell(cfg, level="easy", seed=seed, n_objects=n_objects, time_scale=0.0)
+    cell = build_cell(cfg, level="easy", seed=seed, n_objects=n_objects, time_scale=time_scale)
     server = DashboardServer(
         cfg, cell, host="127.0.0.1", port=0, token=TOKEN, camera_period_s=1e6, ground_truth_masks=True
     )

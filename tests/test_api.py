@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import httpx
 import pytest
@@ -295,3 +296,30 @@ def test_automatic_and_exception_modes(server):
     approvals = [e for e in c.bus.since(seq) if e["kind"] == "approval" and e["accepted"]]
     assert approvals and approvals[0]["who"] == "auto"
     server.cfg.executor.exception_min_score = 0.6
+
+
+def test_stop_interrupts_a_pick_at_once_and_acknowledge_clears_it(tmp_path):
+    """Arm motions at real speed: Stop during the approach ends the motion; only Acknowledge clears it."""
+    s = make_server(tmp_path, seed=3, time_scale=1.0)
+    try:
+        teach_ground_truth(s)
+        op = client(s, "otto")
+        wait_for(lambda: s.controller.plan is not None, 30, "a plan")
+        assert op.post(f"/api/picks/{plan_id(op)}/approve").status_code == 202
+        wait_for(lambda: s.executor.state == "moving", 30, "the arm to move")
+        q0 = s.cell.arm.state().q.copy()
+        assert op.post("/api/robot/stop").status_code == 200
+        wait_for(lambda: s.executor.state == "stopped", 2, "the stop")
+        q1 = s.cell.arm.state().q.copy()
+        time.sleep(0.5)
+        assert abs(s.cell.arm.state().q - q1).max() < 1e-6, "the arm kept moving after Stop"
+        assert abs(q1 - q0).max() < 0.5
+        doc = op.get("/api/status").json()
+        assert doc["robot"]["state"] == "stopped"
+        vera = client(s, "vera")
+        assert vera.post("/api/robot/acknowledge").status_code == 403
+        assert op.post("/api/robot/acknowledge").status_code == 200
+        wait_for(lambda: s.executor.state not in ("stopped", "fault"), 5, "the acknowledge")
+        assert s.controller.stats.attempts == 1 and s.controller.stats.successes == 0
+    finally:
+        s.close()
