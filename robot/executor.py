@@ -415,13 +415,21 @@ class Executor:
             try:
                 cmd, plan = self._commands.get(timeout=0.05)
             except queue.Empty:
-                self._watch_idle()
+                try:
+                    self._watch_idle()
+                except Exception:
+                    log.exception("executor: watching the arm failed")
                 continue
             if cmd == "close":
                 break
             if cmd == "execute" and plan is not None:
-                self._execute(plan)
-                self._idle.set()
+                try:
+                    self._execute(plan)
+                except Exception as e:  # a bug in a backend must not leave the executor "moving" forever
+                    log.exception("executor: pick %s failed unexpectedly", plan.id)
+                    self._abort(plan, _Abort("fault", f"internal: {type(e).__name__}: {e}"))
+                finally:
+                    self._idle.set()
         try:
             self.arm.stop()
         except DeviceError:
@@ -487,6 +495,8 @@ class Executor:
                 self.arm.stop()
             except DeviceError:
                 pass
+            except Exception:
+                log.exception("executor: arm.stop() failed")
         with self._lock:
             state = "stopped" if self._stop_request.is_set() and a.state != "fault" else a.state
             self._set(state, a.reason, plan.id, "executor", {"outcome": "failure", "reason": a.reason})

@@ -383,3 +383,20 @@ def test_the_approved_plan_is_checked_again_before_motion():
     assert ex.state == "failed"
     assert ex.events()[-1].reason.startswith("refused at execution: safety_limits:")
     assert arm.moves == []
+
+
+def test_a_backend_bug_faults_instead_of_hanging_the_executor():
+    arm, ex = _kinematic_executor()
+    plan = _offer(ex)
+
+    def broken(pose, speed, acceleration):
+        raise ValueError("bad pose")
+
+    arm.move_l = broken  # the first linear move (the approach) hits a bug in the backend
+    with ex:
+        assert ex.approve(plan.id, "alice").accepted
+        assert ex.wait_idle(5.0)
+        assert ex.state == "fault"
+        assert ex.events()[-1].reason == "internal: ValueError: bad pose"
+        assert ex.acknowledge("alice").accepted  # the executor thread is still alive
+        assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 2), PickPlan)
