@@ -181,3 +181,26 @@ def test_regrasp_from_the_result_arrays_alone_matches(bin_frame):
         np.testing.assert_array_equal(a.candidates.reason, b.candidates.reason)
         np.testing.assert_allclose(a.candidates.terms, b.candidates.terms, atol=1e-4)
     assert cached.target == rebuilt.target
+
+
+def test_tilted_camera_gives_the_same_world_answer():
+    # The same box seen from a camera tilted 25 degrees (a rotation that is not its own inverse): the
+    # suction point, its normal and Alg. 1's centroid agree in the world frame.
+    from perception_helpers import SMALL
+
+    from pipeline.synthetic import look_down_pose, render
+
+    objects = [box(0.03, -0.02, 0.10, 0.08, 0.05)]
+    answers = []
+    for tilt in (0.0, 25.0):
+        frame = render(objects, SMALL, look_down_pose(0.5, tilt_deg=tilt), seed=3)
+        assert not np.allclose(frame.T_world_camera[:3, :3], frame.T_world_camera[:3, :3].T) or tilt == 0
+        with Pipeline(config()) as p:
+            result = p.run(frame, frame.gt_masks)
+        o = result.object(1)
+        assert o.best is not None
+        answers.append((o.candidates.points[o.best], o.candidates.normals[o.best], o.centroid))
+    (p0, n0, c0), (p1, n1, c1) = answers
+    assert n1[2] > np.cos(np.radians(3)) and n0[2] > np.cos(np.radians(3))
+    assert abs(p1[2] - 0.05) < 0.003 and np.linalg.norm(p1[:2] - p0[:2]) < 0.012
+    assert np.linalg.norm(c1 - c0) < 0.006
