@@ -231,15 +231,14 @@ class ControlScript(threading.Thread):
                 ctl.changed.wait(0.05)
             return ctl.program_alive(self.generation)
 
-    def _move(self, kind: str, start: str, q_or_pose: np.ndarray, target: np.ndarray) -> bool:
+    def _move(self, kind: str, linear: bool, q_or_pose: np.ndarray, target: np.ndarray) -> bool:
+        """Start a move (joints for a joint move, a TCP pose for a linear one); block unless asynchronous."""
         v, a, asynchronous = self.rd_f(6), self.rd_f(7), self.rd_i(1) == 1
         ctl = self.ctl
         with ctl.lock:
             self._stop_async_move()
-            if start == "j":
-                rec = ctl.start_move_j(kind, q_or_pose, target, v, a, asynchronous)
-            else:
-                rec = ctl.start_move_l(kind, q_or_pose, target, v, a, asynchronous)
+            start = ctl.start_move_l if linear else ctl.start_move_j
+            rec = start(kind, q_or_pose, target, v, a, asynchronous)
             if asynchronous:
                 self.async_record = rec
                 self.write_async_progress(0)
@@ -252,7 +251,7 @@ class ControlScript(threading.Thread):
         if cmd == 255:
             ctl.log("rtde_control: stop script received")
             return False
-        if cmd not in SCRIPT_COMMANDS or cmd not in EMULATED_COMMANDS:
+        if cmd not in EMULATED_COMMANDS:
             if cmd != self.prev_cmd:  # real-time ids repeat every cycle while the client streams them
                 ctl.log(f"command {cmd} ({SCRIPT_COMMANDS.get(cmd, 'unknown')}) is not emulated")
         elif not self._run(cmd):
@@ -265,19 +264,19 @@ class ControlScript(threading.Thread):
         ctl = self.ctl
         if cmd == 1:
             q = self.rd_vec(0)
-            return self._move("moveJ", "j", q, q)
+            return self._move("moveJ", False, q, q)
         if cmd == 2:
             pose = self.rd_vec(0)
             q = ctl.ik(pose)
             if q is None:
                 raise ControllerFault("moveJ_IK: no inverse kinematics solution")
-            return self._move("moveJ_IK", "j", q, pose)
+            return self._move("moveJ_IK", False, q, pose)
         if cmd == 3:
             pose = self.rd_vec(0)
-            return self._move("moveL", "l", pose, pose)
+            return self._move("moveL", True, pose, pose)
         if cmd == 4:
             q = self.rd_vec(0)
-            return self._move("moveL_FK", "l", ctl.tcp_pose(q), q)
+            return self._move("moveL_FK", True, ctl.tcp_pose(q), q)
         if cmd == 51:
             xd = self.rd_vec(0)
             with ctl.lock:
