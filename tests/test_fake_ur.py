@@ -112,8 +112,13 @@ def test_asynchronous_moves_report_progress(clients):
     status = ctrl.getAsyncOperationProgressEx()
     assert status.isAsyncOperationRunning(), "moveL(async) returned after the move"
     assert dist(recv.getActualTCPPose(), target) > 0.01
+    assert wait_for(lambda: np.linalg.norm(recv.getActualTCPSpeed()[:3]) > 0.05, 0.5)
+    direction = np.asarray(target[:3]) - np.asarray(start[:3])
+    speed = np.asarray(recv.getActualTCPSpeed()[:3])
+    assert np.dot(speed, direction) / (np.linalg.norm(speed) * np.linalg.norm(direction)) > 0.99
     assert wait_for(lambda: not ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning(), 5.0)
     assert reached(recv, target)
+    assert wait_for(lambda: not any(recv.getActualTCPSpeed()), 0.5)
     q_target = [-0.2, -1.6, 1.7, -1.7, -1.57, 0.0]
     assert ctrl.moveJ(q_target, 0.5, 1.0, True)
     assert ctrl.getAsyncOperationProgressEx().isAsyncOperationRunning()

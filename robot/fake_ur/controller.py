@@ -132,6 +132,8 @@ class Controller:
         self.t0 = time.monotonic()
         self.q = np.array(config.initial_q, dtype=float)
         self.qd = np.zeros(6)
+        self.tcp_speed = np.zeros(6)
+        """TCP twist in the base frame: (vx, vy, vz, wx, wy, wz)."""
         self.tcp_offset = np.zeros(6)
         self.payload_mass = 0.0
         self.payload_cog = [0.0, 0.0, 0.0]
@@ -363,6 +365,8 @@ class Controller:
                 "actual_q": list(self.q),
                 "target_qd": list(self.qd),
                 "actual_qd": list(self.qd),
+                "actual_TCP_speed": list(self.tcp_speed),
+                "target_TCP_speed": list(self.tcp_speed),
                 "actual_TCP_pose": list(tcp),
                 "target_TCP_pose": list(tcp),
                 "robot_mode": self.robot_mode,
@@ -482,6 +486,7 @@ class Controller:
             m.record.result = result
             m.record.ended = self.now()
             self.qd = np.zeros(6)
+            self.tcp_speed = np.zeros(6)
             self.log(f"move #{m.record.seq} ended: {result}")
         self.changed.notify_all()
 
@@ -581,6 +586,7 @@ class Controller:
                 self._end_motion("done")
         if dt > 0 and self.motion is m and not m.done:
             self.qd = (self.q - q_before) / dt
+            self.tcp_speed = _twist(self.tcp_pose(q_before), self.tcp_pose(), dt)
 
     def _tick_speed(self, m: _SpeedMotion, dt: float, k: float) -> None:
         speed = float(np.linalg.norm(m.xd[:3])) or 1.0
@@ -605,6 +611,12 @@ class Controller:
         if self.object_under_tcp(0.0) is not None:
             m.contact = True
             self._end_motion("contact")
+
+
+def _twist(p0: Vec, p1: Vec, dt: float) -> Vec:
+    """The base-frame twist that takes pose p0 to p1 in dt seconds, (6,)."""
+    rot = Rotation.from_rotvec(p1[3:]) * Rotation.from_rotvec(p0[3:]).inv()
+    return np.concatenate([(p1[:3] - p0[:3]) / dt, rot.as_rotvec() / dt])
 
 
 ObjStatus = Literal[0, 1, 2, 3]
