@@ -323,3 +323,75 @@ def test_stop_interrupts_a_pick_at_once_and_acknowledge_clears_it(tmp_path):
         assert s.controller.stats.attempts == 1 and s.controller.stats.successes == 0
     finally:
         s.close()
+
+
+def _raw_viser_socket(server, user: str | None):
+    """A websocket through the pass-through as a browser opens it (session cookie, viser's subprotocol)."""
+    import viser
+    import websockets.sync.client
+
+    headers = {}
+    if user is not None:
+        r = httpx.post(f"{server.url}/api/login", json={"name": user, "password": PASSWORDS[user]})
+        headers["Cookie"] = r.headers["set-cookie"].split(";")[0]
+    return websockets.sync.client.connect(
+        f"ws://127.0.0.1:{server.port}/",
+        additional_headers=headers,
+        subprotocols=[f"viser-v{viser.__version__}"],
+        max_size=None,
+        open_timeout=20,
+    )
+
+
+def test_raw_websocket_messages_are_checked_by_the_server(server):
+    """viser runs a callback for whatever a client sends (even a disabled button's press): the server
+    checks the role and the value itself."""
+    import msgspec
+    import websockets
+
+    with pytest.raises(websockets.exceptions.InvalidStatus) as e:
+        _raw_viser_socket(server, None).close()
+    assert e.value.response.status_code == 403
+
+    c = server.controller
+    wait_for(lambda: not c._attempt_plans and c.plan is not None, 60, "a plan")
+    plan = c.plan
+
+    def send(ws, handle, value) -> None:
+        msg = {"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": {"value": value}}
+        ws.send(msgspec.msgpack.encode(msg))
+
+    def hello(ws) -> None:
+        """viser counts a client as connected after its first camera message."""
+        cam = {
+            "type": "ViewerCameraMessage",
+            "wxyz": [1.0, 0.0, 0.0, 0.0],
+            "position": [0.0, -0.75, 0.85],
+            "fov": 1.0,
+            "near": 0.01,
+            "far": 100.0,
+            "image_height": 600,
+            "image_width": 800,
+            "look_at": [0.0, 0.0, 0.0],
+            "up_direction": [0.0, 0.0, 1.0],
+        }
+        ws.send(msgspec.msgpack.encode(cam))
+
+    def panel_of(name: str):
+        wait_for(lambda: any(p.who.name == name for p in server.dashboard.panels.values()), 20, "the panel")
+        return next(p for p in server.dashboard.panels.values() if p.who.name == name)
+
+    with _raw_viser_socket(server, "vera") as ws:
+        hello(ws)
+        p = panel_of("vera")
+        assert p.approve.disabled
+        send(ws, p.approve, True)  # a press of the disabled Approve button
+        wait_for(lambda: p.last_reply is not None, 10, "the callback")
+        assert p.last_reply.code == 403
+        assert c.plan is not None and c.plan.id == plan.id and c.executor.state == "planned"
+    with _raw_viser_socket(server, "otto") as ws:
+        hello(ws)
+        p = panel_of("otto")
+        send(ws, p.mode, "turbo")  # a value outside the dropdown's options
+        wait_for(lambda: p.last_reply is not None, 10, "the callback")
+        assert p.last_reply.code == 422 and c.mode == "manual"
