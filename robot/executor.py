@@ -35,7 +35,7 @@ import numpy as np
 from pipeline.config import CellConfig
 from pipeline.result import PipelineResult
 from robot.interfaces import Arm, DeviceError, VacuumGripper
-from robot.planning import PickPlan, Refusal, Waypoint, check_plan, plan_pick
+from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
 log = logging.getLogger(__name__)
 
@@ -533,7 +533,12 @@ class Executor:
         """Start one waypoint's motion and supervise it until it arrives (executor thread)."""
         rc = self.cfg.robot
         if w.motion == "move_j":
-            self.arm.move_j(w.q, min(w.speed, rc.max_joint_speed), w.acceleration)
+            # The controller's own inverse kinematics (a real arm's calibrated model) for the planned pose,
+            # on the planned branch: a calibrated UR lands on the pose, not on the nominal model's joints.
+            q = self.arm.inverse_kinematics(w.pose, w.q)
+            if q is None or np.abs(np.asarray(q) - w.q).max() > IK_MATCH_TOL_RAD:
+                raise _Abort("fault", f"no_ik: the controller has no solution for {w.name} near the plan")
+            self.arm.move_j(np.asarray(q, float), min(w.speed, rc.max_joint_speed), w.acceleration)
         else:
             cap = rc.approach_speed if w.name == "contact" else rc.max_linear_speed
             self.arm.move_l(w.pose, min(w.speed, cap), w.acceleration)

@@ -38,6 +38,8 @@ from robot.interfaces import Arm, Joints, Pose
 WaypointName = Literal["depart", "above", "approach", "contact", "lift", "transfer", "place", "retreat"]
 Motion = Literal["move_j", "move_l"]
 
+MOVED_TOL_RAD = 0.01
+"""check_plan: the arm counts as moved since planning when a joint differs by more than this."""
 IK_MATCH_TOL_RAD = 0.02
 """check_plan: the arm's own IK solution must agree with the planned joints within this, per joint."""
 ELBOW_LIMIT = math.pi
@@ -108,6 +110,8 @@ class PickPlan:
     score: float
     """FinalScore (Eq. 2) of the chosen candidate under the result's weights."""
     waypoints: list[Waypoint] = field(default_factory=list)
+    q_start: Joints | None = None
+    """The arm's joints the plan starts from, (6,); `check_plan` refuses when the arm has moved since."""
 
     def waypoint(self, name: WaypointName) -> Waypoint:
         return next(w for w in self.waypoints if w.name == name)
@@ -377,6 +381,7 @@ def plan_pick(
         tilt_deg=used_tilt,
         score=float(obj.candidates.scores(result.weights)[obj.best]),
         waypoints=waypoints,
+        q_start=q0,
     )
 
 
@@ -414,14 +419,18 @@ def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
         reasons.append(
             f"tilt_limit: the tool tilts {t:.1f} deg from vertical (limit {cfg.robot.max_tilt_deg})"
         )
-    q_prev = np.asarray(st.q, float)
+    q_now = np.asarray(st.q, float)
+    if plan.q_start is not None and np.abs(q_now - plan.q_start).max() > MOVED_TOL_RAD:
+        reasons.append("moved: the arm is no longer where the plan starts; plan again")
+    q_prev = q_now
     for w in plan.waypoints:
         if not arm.is_pose_within_safety_limits(w.pose):
             reasons.append(f"safety_limits: {w.name} pose is outside the controller's safety limits")
-        q = arm.inverse_kinematics(w.pose, q_prev)
+        # A joint-space target keeps its planned branch (elbow up); a linear one follows the previous joints.
+        q = arm.inverse_kinematics(w.pose, w.q if w.motion == "move_j" else q_prev)
         if q is None:
             reasons.append(f"no_ik: {w.name} pose unreachable")
-        elif w.motion == "move_l" and np.abs(np.asarray(q) - w.q).max() > IK_MATCH_TOL_RAD:
+        elif np.abs(np.asarray(q) - w.q).max() > IK_MATCH_TOL_RAD:
             reasons.append(f"ik_branch: {w.name} needs a different joint solution than planned")
         q_prev = w.q
     return reasons

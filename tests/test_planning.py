@@ -170,6 +170,10 @@ def test_check_plan_passes_a_good_plan_and_names_each_problem(cfg):
     tilted = _plan(cfg, (0.05, 0.05, 0.05), (0.3, 0.0, 1.0))
     assert any(r.startswith("tilt_limit:") for r in check_plan(tilted, arm, strict))
 
+    arm.q = arm.q + [0.05, 0, 0, 0, 0, 0]  # someone moved the arm since the plan was made
+    assert check_plan(plan, arm, cfg) == ["moved: the arm is no longer where the plan starts; plan again"]
+    arm.q = arm.q - [0.05, 0, 0, 0, 0, 0]
+
     far = dataclasses.replace(plan.waypoint("lift"), pose=plan.waypoint("lift").pose + [0, 2.0, 0, 0, 0, 0])
     broken = dataclasses.replace(plan, waypoints=[far if w.name == "lift" else w for w in plan.waypoints])
     assert "no_ik: lift pose unreachable" in check_plan(broken, arm, cfg)
