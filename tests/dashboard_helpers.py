@@ -20,7 +20,7 @@ ROLES = {"vera": "viewer", "otto": "operator", "ingrid": "integrator"}
 TOKEN = "test-token-0123456789"
 
 
-def test_config(tmp_path: Path) -> CellConfig:
+def dashboard_config(tmp_path: Path) -> CellConfig:
     cfg = load_config(None)
     cfg.app.recordings_dir = str(tmp_path / "recordings")
     cfg.app.cloud_voxel_m = 0.007  # < 20k points: software WebGL in the browser tests
@@ -33,7 +33,7 @@ def make_server(
     tmp_path: Path, seed: int = 1, n_objects: int = 6, start: bool = True, time_scale: float = 0.0
 ) -> DashboardServer:
     """A dashboard on 127.0.0.1 (ephemeral port) whose camera only captures when asked or after a pick."""
-    cfg = test_config(tmp_path)
+    cfg = dashboard_config(tmp_path)
     cell = build_cell(cfg, level="easy", seed=seed, n_objects=n_objects, time_scale=time_scale)
     server = DashboardServer(
         cfg, cell, host="127.0.0.1", port=0, token=TOKEN, camera_period_s=1e6, ground_truth_masks=True

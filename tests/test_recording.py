@@ -102,3 +102,47 @@ def test_rerun_reports_where_the_choice_differs(tmp_path: Path, capsys):
     assert code in (0, 1)
     assert main(["rerun", str(tmp_path / "nothing")]) == 2
     assert main(["rerun", str(rec.dir), "--weights", "1,x,2"]) == 2
+
+
+@pytest.mark.slow
+def test_replay_command_serves_a_recording_as_the_camera(tmp_path: Path):
+    import re
+
+    import httpx
+    from dashboard_helpers import wait_for
+
+    from app.recording import Recorder
+
+    rec = Recorder(tmp_path / "recordings", "r")
+    for i in (1, 2, 3):
+        rec.add_frame(synthetic_scene(4, seed=i), i)
+    rec.close()
+    assert main(["replay", str(tmp_path / "missing")]) == 2
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(
+        f'[app]\nrecordings_dir = "{tmp_path / "out"}"\n'
+        f'[classification]\nexemplar_file = "{tmp_path / "e.json"}"\n'
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "replay", str(rec.dir), "--config", str(cfg), "--port", "0"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        m = None
+        for _ in range(50):
+            m = re.search(r"(http://127\.0\.0\.1:\d+)/\?token=(\S+)", proc.stdout.readline())
+            if m:
+                break
+        assert m is not None
+        c = httpx.Client(base_url=m.group(1), headers={"Authorization": f"Bearer {m.group(2)}"}, timeout=30)
+        wait_for(lambda: c.get("/api/status").json()["frame_id"] >= 1, 60, "the first replayed frame")
+        st = c.get("/api/status").json()
+        assert st["camera"]["source"] == "replay"
+        det = c.get("/api/detections/latest").json()
+        assert det["coordinates"] == "world" and len(det["objects"]) >= 1
+    finally:
+        os.kill(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=30) in (0, 130)
+        proc.stdout.close()
