@@ -248,6 +248,25 @@ def test_stop_script_and_trigger_protective_stop(clients):
     assert any("triggerProtectiveStop" in text for _, text in ur.query("events"))
 
 
+def test_power_on_and_brake_release_from_power_off(fake_ur):
+    ur = fake_ur(extra_args=["--powered-off"])
+    recv = rtde_receive.RTDEReceiveInterface(ur.host)
+    assert recv.getRobotMode() == 3
+    with pytest.raises(RuntimeError, match="control script"):
+        rtde_control.RTDEControlInterface(ur.host)  # no program starts on an arm without power
+    dash = dashboard_client.DashboardClient(ur.host)
+    dash.connect(2000)
+    dash.powerOn()
+    assert wait_for(lambda: recv.getRobotMode() == 5, 1.0)
+    dash.brakeRelease()
+    assert wait_for(lambda: recv.getRobotMode() == 7, 1.0)
+    ctrl = rtde_control.RTDEControlInterface(ur.host)
+    assert ctrl.moveJ([0.1, *HOME[1:]], 1.0, 1.0)
+    ctrl.disconnect()
+    dash.disconnect()
+    recv.disconnect()
+
+
 def test_watchdog_stops_the_program_without_kicks(clients):
     ur, ctrl, recv = clients
     assert ctrl.setWatchdog(5.0)

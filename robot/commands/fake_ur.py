@@ -62,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="base-frame z below which the tool protective-stops",
     )
     parser.add_argument(
+        "--powered-off", action="store_true", help="start powered off (dashboard: power on, brake release)"
+    )
+    parser.add_argument(
         "--send", metavar="LINE", help="send one control-channel command to a running emulator"
     )
     parser.add_argument(
@@ -107,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         objects=list(args.object),
         safety_plane_z=args.safety_plane_z,
         grip_tolerance_m=args.grip_tolerance,
+        powered_off=args.powered_off,
     )
     ur = FakeUR(config)
     try:

@@ -66,6 +66,8 @@ class FakeURConfig:
     max_frequency: float = 500.0
     """Data packages are sent at the recipe's frequency, capped here."""
     serial_number: str = "20255500001"
+    powered_off: bool = False
+    """Start powered off (robot mode 3): the dashboard's `power on` and `brake release` make it RUNNING."""
 
 
 @dataclass
@@ -137,7 +139,7 @@ class Controller:
         self.tcp_offset = np.zeros(6)
         self.payload_mass = 0.0
         self.payload_cog = [0.0, 0.0, 0.0]
-        self.robot_mode = ROBOT_MODE_RUNNING
+        self.robot_mode = ROBOT_MODE_POWER_OFF if config.powered_off else ROBOT_MODE_RUNNING
         self.safety_mode = SAFETY_NORMAL
         self.protective_stop_time: float | None = None
         self.program_running = False
