@@ -14,7 +14,9 @@ Steps (all vectorised image operations):
 4. Regions: the foreground (inside the workspace, not floor) minus the edges, eroded by one pixel,
    split into 4-connected components; components smaller than a quarter of `min_area_px` are not seeds.
 5. A marker watershed (`cv2.watershed`) over Eq. 1's inverted depth S'_D grows the seeds over the edge
-   bands, stopping at the background; masks smaller than `min_area_px` are dropped.
+   bands; the background floods only what no seed reaches (its front costs more than any step inside
+   the foreground), and the watershed's one-pixel ridges go to a neighbouring object; masks smaller
+   than `min_area_px` are dropped.
 6. Bin walls inside the workspace box (with a pose): a region whose normals are mostly within 30 degrees
    of horizontal and which lies within 2 cm of a side face of the box is a wall, not an object.
 
@@ -96,9 +98,18 @@ class GeometricSegmenter:
         n_kept = int(keep.max())
         background = n_kept + 1
         markers[~fg] = background
-        image = cv2.cvtColor((inverted_depth(depth, valid) * 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        # The flooding image: Eq. 1's S'_D over the foreground, rescaled to 64..255, and 0 elsewhere, so
+        # that the background's front (a step of at least 64 levels) only floods what no seed reaches.
+        inv = inverted_depth(depth, fg)
+        gray = np.where(fg, np.float32(64) + np.float32(191) * inv, 0).astype(np.uint8)
+        image = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
         cv2.watershed(image, markers)
-        labels = np.where(fg & (markers > 0) & (markers < background), markers, 0)
+        objects = np.where((markers > 0) & (markers < background), markers, 0).astype(np.uint16)
+        # cv2.watershed marks a one-pixel boundary (-1) wherever two fronts meet, also between an object
+        # and the background: give those foreground pixels to a neighbouring object.
+        ridge = fg & (markers == -1)
+        labels = np.where(ridge, cv2.dilate(objects, np.ones((3, 3), np.uint8)), objects)
+        labels = np.where(fg, labels, 0)
 
         if pose is not None and self.workspace is not None:
             labels = self._drop_walls(labels, normals, ok, points, np.asarray(pose, np.float64))
