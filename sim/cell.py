@@ -346,13 +346,13 @@ class SimCell:
 
     def _check_suction(self) -> None:
         s = self.suction
-        s.wrenches.append(self._weld_wrench())
         if not s.armed:
             rose = self.d.xpos[s.body, 2] - s.obj_z0 > RISE_OBJECT_M
             cup_rose = self.d.mocap_pos[self.cup_mocap, 2] - s.cup_z0 > RISE_CUP_M
             s.armed = bool(rose or cup_rose)
             if not s.armed:
-                return
+                return  # the switch-on transient and the pre-load never enter the average
+        s.wrenches.append(self._weld_wrench())
         if len(s.wrenches) < WRENCH_WINDOW:
             return
         reason = self.break_rule.violated(np.mean(np.array(s.wrenches), axis=0))
