@@ -428,14 +428,35 @@ class Panel:
             self.info.content = "Nothing under the pointer."
             return
         oid, point = hit
-        self.info.content = describe(snap.result, snap.weights, oid, point)
+        text = describe(snap.result, snap.weights, oid, point)
         if oid <= 0:
+            self.info.content = text
             return
         self.clicked_object = oid
+        o = snap.result.object(oid)
+        if o is not None and o.best is not None:
+            text += "  \n" + self._planner_says(snap, oid)
+        self.info.content = text
         if self.click_target.value and allowed(self.who.role, COMMAND_ROLES["target"]):
             reply = self.act("target", object_id=oid)
             if reply.ok:
-                self.info.content += f"  \n**Target set to object {oid}.**"
+                self.info.content = text + f"  \n**Target set to object {oid}.**"
+
+    def _planner_says(self, snap: Snapshot, oid: int) -> str:
+        """Whether the planner could pick this object from the arm's joints now (a dry run: pure
+        computation on the snapshot, viser pool thread; the executor still plans and checks for real)."""
+        from robot.planning import Refusal, plan_pick
+
+        arm = getattr(self.controller.executor, "arm", None)
+        if arm is None or not arm.is_connected:
+            return "Planner: the arm is not connected."
+        try:
+            out = plan_pick(snap.result, oid, snap.frame_id, self.dash.cfg, arm.state().q, time.time)
+        except Exception as e:  # noqa: BLE001 - an inspection must not fail the click
+            return f"Planner: {type(e).__name__}: {e}"
+        if isinstance(out, Refusal):
+            return f"Planner: **refused**: {out.reason}"
+        return f"Planner: pickable (tilt {out.tilt_deg:.0f} deg, {out.duration_s:.1f} s)"
 
     # controller thread
 

@@ -122,6 +122,7 @@ def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
     op.clicked(origin, np.array([0.0, 0.0, -1.0]))
     assert op.clicked_object == o.id
     assert f"Object {o.id}" in op.info.content and "w_theta*S_theta" in op.info.content
+    assert "Planner: pickable" in op.info.content
     assert c.override == o.id and c.detections_doc["target"] == o.id
     assert c.plan is not None and c.plan.object_id == o.id
     assert op.target.value.startswith(f"{o.id}:")
@@ -150,3 +151,22 @@ def test_teach_by_example_from_a_click(server):
         cb(None)
     # Taught as its true category earlier and now as a bottle too: no longer confidently its old label.
     assert c.result.object(o.id).label != before
+
+
+def test_a_rejected_candidate_shows_its_reason(server):
+    from app.scene import describe
+    from pipeline.result import REASONS
+
+    snap = server.controller.submit("snapshot", None).data
+    shown = 0
+    for o in snap.result.objects:
+        bad = np.nonzero(o.candidates.reason != 0)[0]
+        if len(bad):
+            i = int(bad[0])
+            text = describe(snap.result, snap.weights, o.id, o.candidates.points[i])
+            assert f"rejected, **{REASONS[int(o.candidates.reason[i])]}**" in text
+            shown += 1
+    assert shown > 0
+    unpickable = [o for o in snap.result.objects if o.best is None]
+    for o in unpickable:
+        assert f"Not pickable: {o.rejected}" in describe(snap.result, snap.weights, o.id, None)
