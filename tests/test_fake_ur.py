@@ -308,6 +308,15 @@ def test_digital_outputs_through_rtde_io(clients):
     assert recv.getDigitalOutState(3)
     assert io.setStandardDigitalOut(3, False)
     assert wait_for(lambda: recv.getActualDigitalOutputBits() == 1 << 16, 1.0)
+    # The speed slider scales motion: a moveJ at half the slider takes about twice as long.
+    assert io.setSpeedSlider(0.5)
+    assert wait_for(lambda: recv.getSpeedScaling() == 0.5, 1.0)
+    assert ctrl.moveJ([0.5, *HOME[1:]], 1.0, 1.4)
+    assert io.setSpeedSlider(1.0)
+    assert wait_for(lambda: recv.getSpeedScaling() == 1.0, 1.0)
+    assert ctrl.moveJ(HOME, 1.0, 1.4)
+    slow, fast = (m["ended"] - m["started"] for m in ur.query("moves"))
+    assert 1.5 < slow / fast < 2.6
     io.disconnect()
 
 
