@@ -6,8 +6,9 @@ Steps (all vectorised image operations):
 2. The bin floor: RANSAC's largest plane (`pipeline.filtering.largest_plane`) among workspace points whose
    normal faces "up" (world +z with a pose; every valid point without one), and every point within
    `floor band` of it (0.75 x the depth-jump threshold at that depth) is floor, not an object.
-3. Edges: depth jumps between 4-neighbours larger than `depth_jump_m` x (z / 0.5 m) (the jump threshold
-   grows with depth like the pixel footprint), plus *concave* creases between normals 4 pixels apart: the
+3. Edges: depth jumps between 4-neighbours of the 5 x 5 median-filtered depth (steps stay sharp, noise
+   drops) larger than `depth_jump_m` x (z / 0.5 m) (the threshold grows with depth like the pixel
+   footprint), plus *concave* creases between normals 4 pixels apart: the
    pair (p, q) is concave when (n_p - n_q) . (x_p - x_q) < 0 (the LCCP convexity criterion) and the normals
    differ by more than `concave_angle_deg`. Pixels without a valid normal are edges too. Convex creases
    (the edges of a box, the ridge of a lying can) never split an object.
@@ -85,8 +86,12 @@ class GeometricSegmenter:
         )
         jump = (cfg.depth_jump_m / 0.5) * depth  # (H, W) threshold per pixel
 
+        # Depth jumps are looked for in a 5 x 5 median of the depth: it keeps steps sharp and cuts the
+        # per-pixel noise (which grows with z^2) about four times.
+        median = cv2.medianBlur(depth, 5)
+        stepped = np.where(valid & (median > 0), median, depth)
         floor = self._floor(points, normals, ok, workspace, depth, jump, up_cam)
-        edges = self._edges(depth, normals, ok, points, jump, valid)
+        edges = self._edges(stepped, normals, ok, points, jump, valid)
         fg = workspace & ~floor
         interior = fg & ~edges
         interior = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
