@@ -32,7 +32,7 @@ from app.recording import RecordingCamera
 from app.web import make_app
 from pipeline.config import CellConfig
 from pipeline.errors import UserError
-from robot.interfaces import Camera
+from robot.interfaces import Camera, DeviceError
 
 
 @dataclass
@@ -58,21 +58,12 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
 
         sim_cell = SimCell(cfg, **sim_kwargs)
         closers.append(sim_cell.close)
-    if cfg.robot.backend == "sim":
-        assert sim_cell is not None
-        arm = sim_cell.arm
+    from robot import devices
+
+    arm = devices.make_arm(cfg, sim_cell=sim_cell)
+    gripper = devices.make_gripper(cfg, sim_cell=sim_cell)
+    if sim_cell is not None and cfg.robot.backend == "sim":
         joint_states = sim_cell.joint_states
-    else:
-        from robot import devices
-
-        arm = devices.make_arm(cfg)
-    if cfg.gripper.backend == "sim":
-        assert sim_cell is not None
-        gripper = sim_cell.gripper
-    else:
-        from robot import devices
-
-        gripper = devices.make_gripper(cfg)
     if replay is not None:
         camera: Camera = RecordingCamera(replay)
     elif cfg.camera.backend == "sim":
@@ -82,7 +73,13 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
         raise UserError("camera.backend = 'replay' needs a recording: use `seg2grasp replay DIR`")
     for dev in (camera, arm, gripper):
         if not dev.is_connected:
-            dev.connect()
+            try:
+                dev.connect()
+            except (DeviceError, OSError) as e:
+                for fn in closers:
+                    with contextlib.suppress(Exception):
+                        fn()
+                raise UserError(f"cannot connect the {type(dev).__name__}: {e}") from None
         closers.insert(0, dev.disconnect)
     backend = cfg.robot.backend
     return Cell(camera, arm, gripper, backend, joint_states, closers)
