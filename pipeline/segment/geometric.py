@@ -63,7 +63,9 @@ class GeometricSegmenter:
         """Instance ids, (H, W) uint16, 0 = background, restricted to `workspace`."""
         depth = np.where(valid, frame.depth, 0).astype(np.float32)
         normals, ok = estimate_normals(depth, valid, frame.intrinsics)
-        return self.segment_with_normals(frame, valid, workspace, frame.points_camera(), normals, ok)
+        points = frame.points_camera()
+        points[~valid] = 0.0  # NaN depth gives NaN points
+        return self.segment_with_normals(frame, valid, workspace, points, normals, ok)
 
     def segment_with_normals(
         self,
@@ -90,12 +92,12 @@ class GeometricSegmenter:
         # per-pixel noise (which grows with z^2) about four times.
         median = cv2.medianBlur(depth, 5)
         stepped = np.where(valid & (median > 0), median, depth)
-        floor = self._floor(points, normals, ok, workspace, depth, jump, up_cam)
+        floor = self._floor(points, normals, ok, workspace, jump, up_cam)
         edges = self._edges(stepped, normals, ok, points, jump, valid)
         fg = workspace & ~floor
         interior = fg & ~edges
         interior = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        n_seeds, seeds, stats, _ = cv2.connectedComponentsWithStats(interior.astype(np.uint8), connectivity=4)
+        _, seeds, stats, _ = cv2.connectedComponentsWithStats(interior.astype(np.uint8), connectivity=4)
         small = stats[:, cv2.CC_STAT_AREA] < max(1, cfg.min_area_px // 4)
         small[0] = True
         keep = np.cumsum(~small) * (~small)  # new ids 1..K for kept seeds, 0 for dropped
@@ -126,7 +128,6 @@ class GeometricSegmenter:
         normals: npt.NDArray[np.float32],
         ok: npt.NDArray[np.bool_],
         workspace: npt.NDArray[np.bool_],
-        depth: npt.NDArray[np.float32],
         jump: npt.NDArray[np.float32],
         up_cam: npt.NDArray[np.float64] | None,
     ) -> npt.NDArray[np.bool_]:
