@@ -204,3 +204,16 @@ def test_tilted_camera_gives_the_same_world_answer():
     assert n1[2] > np.cos(np.radians(3)) and n0[2] > np.cos(np.radians(3))
     assert abs(p1[2] - 0.05) < 0.003 and np.linalg.norm(p1[:2] - p0[:2]) < 0.012
     assert np.linalg.norm(c1 - c0) < 0.006
+
+
+def test_nan_and_inf_depth_are_masked_everywhere():
+    # Frames built in memory (the simulator's) may carry NaN or inf where there is no reading.
+    frame = scene(box(0.0, 0.0, 0.06, 0.06, 0.05), box(0.1, 0.05, 0.05, 0.05, 0.08))
+    frame.depth[100:110, 100:200] = np.nan
+    frame.depth[:5] = np.inf
+    with Pipeline(config()) as p:
+        result = p.run(frame)
+    assert len(result.objects) == 2 and all(o.best is not None for o in result.objects)
+    assert gt_id_of(frame, result, result.target) == 2
+    assert np.isfinite(result.points).all() and np.isfinite(result.normals).all()
+    assert not result.normal_ok[100:110, 100:200].any() and not result.workspace_mask[:5].any()
