@@ -19,6 +19,7 @@ weight and suction-parameter changes re-rank or re-grasp the frozen current fram
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import math
 import queue
@@ -313,11 +314,13 @@ class Controller:
                 self._executor_event(args["event"])
                 return Reply(200)
             handler = getattr(self, f"_cmd_{command}")
+            try:
+                inspect.signature(handler).bind(name, **args)
+            except TypeError as e:
+                raise Invalid(f"{command}: {e}") from None
             reply = handler(name, **args)
         except Invalid as e:
             reply = Reply(e.code, str(e))
-        except TypeError as e:
-            reply = Reply(422, f"{command}: {e}")
         except Exception as e:  # noqa: BLE001 - one failing command must not kill the controller thread
             self.last_error = f"{command}: {type(e).__name__}: {e}"
             reply = Reply(503, self.last_error)
