@@ -6,6 +6,8 @@ the numbers are exact; tests/test_fake_ur.py covers the same behaviour through t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -62,6 +64,13 @@ def test_movej_time_is_set_by_the_largest_joint_travel():
     ctl.start_move_j("moveJ", q, q, 1.0, 1.4, False)
     assert run(ctl) == pytest.approx(trapezoid_duration(0.8, 1.0, 1.4), rel=0.05, abs=2 * DT)
     assert np.allclose(ctl.q, q)
+
+
+def test_no_joint_moves_faster_than_180_degrees_per_second():
+    ctl = Controller(FakeURConfig())
+    q = HOME_Q + np.array([2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    ctl.start_move_j("moveJ", q, q, 6.0, 40.0, False)  # asks for 6 rad/s
+    assert run(ctl) == pytest.approx(trapezoid_duration(2.0, math.pi, 40.0), rel=0.05, abs=2 * DT)
 
 
 def test_stop_brakes_at_the_given_deceleration():

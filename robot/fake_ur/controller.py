@@ -563,6 +563,7 @@ class Controller:
             self._tick_speed(m, dt, k)
         else:
             a = m.amax * k * k
+            u_before = m.u
             if m.stop_decel is not None:
                 m.v = max(0.0, m.v - m.stop_decel * k * k * dt)
                 m.u = min(m.length, m.u + m.v * dt)
@@ -579,6 +580,14 @@ class Controller:
                 else:
                     m.u += m.v * dt
             q_new = m.path(m.u)
+            step = float(np.abs(q_new - self.q).max())
+            limit = kin.MAX_JOINT_SPEED * k * dt
+            if step > limit and m.u > u_before:
+                # No joint faster than 180 deg/s (x K): slow down along the path, as near a singularity.
+                f = limit / step
+                m.u = u_before + (m.u - u_before) * f
+                m.v *= f
+                q_new = m.path(m.u)
             if not self.above_safety_plane(q_new):
                 self.protective_stop(
                     f"safety plane: the tool went below z = {self.config.safety_plane_z:.3f} m"
