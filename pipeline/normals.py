@@ -83,6 +83,15 @@ def estimate_normals(
     return n, ok
 
 
+def scale_for(depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_]) -> tuple[int, int]:
+    """(spacing_px, smooth_px) for a frame: (2, 5) up to a median depth of 0.8 m, (3, 7) beyond, where the
+    depth noise (which grows with z^2) needs a longer baseline and more smoothing."""
+    if not np.any(valid):
+        return 2, 5
+    z = float(np.median(depth[valid][:: max(1, int(valid.sum()) // 20000)]))
+    return (2, 5) if z <= 0.8 else (3, 7)
+
+
 def rotate_normals(
     normals: npt.NDArray[np.float32], rotation: npt.NDArray[np.floating] | None
 ) -> npt.NDArray[np.float32]:

@@ -32,7 +32,7 @@ from pipeline.filtering import filter_masks
 from pipeline.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
-from pipeline.normals import estimate_normals, rotate_normals
+from pipeline.normals import estimate_normals, rotate_normals, scale_for
 from pipeline.result import ObjectResult, PipelineResult, Weights, choose_target
 from pipeline.segment import Segmenter, make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter
@@ -83,7 +83,8 @@ class Pipeline:
         cfg = self.cfg
         t0 = time.perf_counter()
         prep = prepare(frame, cfg.workspace)
-        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics)
+        spacing, smooth = scale_for(prep.depth, prep.valid)
+        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
         if masks is None:
             seg = self.segmenter
             if isinstance(seg, GeometricSegmenter):

@@ -2,7 +2,7 @@
 
 Steps (all vectorised image operations):
 
-1. Image-space normals of the depth image (`pipeline.normals`).
+1. Image-space normals of the depth image (`pipeline.normals`, smoothed more beyond 0.8 m: `scale_for`).
 2. The bin floor: RANSAC's largest plane (`pipeline.filtering.largest_plane`) among workspace points whose
    normal faces "up" (world +z with a pose; every valid point without one), and every point within
    `floor band` of it (0.75 x the depth-jump threshold at that depth) is floor, not an object.
@@ -38,7 +38,7 @@ from pipeline.config import FilteringConfig, SegmentationConfig, WorkspaceConfig
 from pipeline.filtering import largest_plane
 from pipeline.frame import Frame
 from pipeline.fusion import inverted_depth
-from pipeline.normals import estimate_normals
+from pipeline.normals import estimate_normals, scale_for
 
 _CREASE_PX = 4
 """Pixel distance between the two normals compared by the concavity test."""
@@ -62,7 +62,7 @@ class GeometricSegmenter:
     ) -> npt.NDArray[np.uint16]:
         """Instance ids, (H, W) uint16, 0 = background, restricted to `workspace`."""
         depth = np.where(valid, frame.depth, 0).astype(np.float32)
-        normals, ok = estimate_normals(depth, valid, frame.intrinsics)
+        normals, ok = estimate_normals(depth, valid, frame.intrinsics, *scale_for(depth, valid))
         points = frame.points_camera()
         points[~valid] = 0.0  # NaN depth gives NaN points
         return self.segment_with_normals(frame, valid, workspace, points, normals, ok)
