@@ -74,7 +74,8 @@ class GraspScene:
     points: npt.NDArray[np.float32]
     """Organised cloud in result coordinates, (H, W, 3), metres."""
     points_camera: npt.NDArray[np.float32]
-    """The same cloud in the camera frame, (H, W, 3)."""
+    """The filtered cloud in the camera frame (`pipeline.normals.smoothed_cloud`), (H, W, 3): what the
+    cup-disc samples read (Alg. 2's "filter P_T"; its noise is a few times lower than the raw cloud's)."""
     normals_camera: npt.NDArray[np.float32]
     """Unit normals in the camera frame toward the camera, (H, W, 3); 0 where invalid."""
     normal_ok: npt.NDArray[np.bool_]

@@ -29,6 +29,34 @@ import numpy.typing as npt
 from pipeline.frame import Intrinsics
 
 
+def smooth_depth(
+    depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_], smooth_px: int = 5
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+    """The validity-weighted box-filtered depth, (H, W) float32 (0 where no pixel of the window is valid),
+    and where its window was entirely valid, (H, W) bool. `smooth_px` is the window's side (1 = none)."""
+    z = np.where(valid, depth, 0).astype(np.float32)
+    if smooth_px <= 1:
+        return z, valid.copy()
+    size = (int(smooth_px), int(smooth_px))
+    den = cv2.boxFilter(valid.astype(np.float32), -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    num = cv2.boxFilter(z, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    smoothed = np.divide(num, den, out=np.zeros_like(den), where=den > 0)
+    return smoothed, den >= smooth_px * smooth_px - 0.5  # a one-sided window would bias a slope
+
+
+def smoothed_cloud(
+    depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_], intrinsics: Intrinsics, smooth_px: int = 5
+) -> npt.NDArray[np.float32]:
+    """The organised camera-frame cloud of the box-filtered depth, (H, W, 3) float32, (0, 0, 0) where the
+    depth is invalid: Alg. 2's "filtered" P_T, which the cup-support test samples."""
+    z, _ = smooth_depth(depth, valid, smooth_px)
+    z = np.where(valid, z, np.float32(0))
+    h, w = z.shape
+    u = ((np.arange(w, dtype=np.float32) - np.float32(intrinsics.cx)) / np.float32(intrinsics.fx))[None, :]
+    v = ((np.arange(h, dtype=np.float32) - np.float32(intrinsics.cy)) / np.float32(intrinsics.fy))[:, None]
+    return np.stack([z * u, z * v, z], axis=-1)
+
+
 def estimate_normals(
     depth: npt.NDArray[np.floating],
     valid: npt.NDArray[np.bool_],
@@ -43,16 +71,7 @@ def estimate_normals(
     """
     h, w = valid.shape
     k = int(spacing_px)
-    vf = valid.astype(np.float32)
-    z = np.where(valid, depth, 0).astype(np.float32)
-    if smooth_px > 1:
-        size = (int(smooth_px), int(smooth_px))
-        den = cv2.boxFilter(vf, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        num = cv2.boxFilter(z, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-        z = np.divide(num, den, out=np.zeros_like(den), where=den > 0)
-        full = den >= smooth_px * smooth_px - 0.5  # a one-sided window would bias the slope
-    else:
-        full = valid
+    z, full = smooth_depth(depth, valid, smooth_px)
 
     ys, xs = slice(k, h - k), slice(k, w - k)
     zc = z[ys, xs]

@@ -32,7 +32,7 @@ from pipeline.filtering import filter_masks
 from pipeline.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
-from pipeline.normals import estimate_normals, rotate_normals, scale_for
+from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
 from pipeline.result import ObjectResult, PipelineResult, Weights, choose_target
 from pipeline.segment import Segmenter, make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter
@@ -113,7 +113,7 @@ class Pipeline:
         rot, trans = _result_transform(frame)
         scene = GraspScene(
             points=prep.points,
-            points_camera=prep.points_camera,
+            points_camera=smoothed_cloud(prep.depth, prep.valid, frame.intrinsics, smooth),
             normals_camera=normals_cam,
             normal_ok=normal_ok,
             labels=labels,
@@ -200,10 +200,11 @@ class Pipeline:
         if not isinstance(scene, GraspScene):
             t_cr = _camera_from_result(frame)
             rot = t_cr[:3, :3].astype(np.float32)
+            valid = np.any(result.points != 0, axis=-1)
+            depth = np.where(valid, (result.points @ rot[2] + np.float32(t_cr[2, 3])), 0).astype(np.float32)
             scene = GraspScene(
                 points=result.points,
-                points_camera=(result.points @ rot.T + t_cr[:3, 3].astype(np.float32))
-                * result.normal_ok[..., None],
+                points_camera=smoothed_cloud(depth, valid, frame.intrinsics, scale_for(depth, valid)[1]),
                 normals_camera=rotate_normals(result.normals, rot),
                 normal_ok=result.normal_ok,
                 labels=result.masks,

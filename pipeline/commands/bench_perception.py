@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.filtering import filter_masks
     from pipeline.fusion import prepare
     from pipeline.grasping import GraspScene, grasp_objects
-    from pipeline.normals import estimate_normals, rotate_normals
+    from pipeline.normals import estimate_normals, rotate_normals, smoothed_cloud
     from pipeline.run import Pipeline
     from pipeline.segment.geometric import GeometricSegmenter
     from pipeline.synthetic import synthetic_scene
@@ -156,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
     up = np.array([0.0, 0.0, 1.0])
 
     def alg2() -> dict[int, Any]:
-        scene = GraspScene(prep.points, prep.points_camera, normals_cam, ok, gt, k, t_cr, up, True)
+        cloud = smoothed_cloud(prep.depth, prep.valid, k)
+        scene = GraspScene(prep.points, cloud, normals_cam, ok, gt, k, t_cr, up, True)
         return grasp_objects(scene, centroids, cfg.grasp, cfg.workspace)
 
     figures["grasping_alg2"], candidates = _median_ms(alg2, args.repeat, "grasping_alg2")
@@ -165,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
         n_c, ok_c = estimate_normals(prep.depth, prep.valid, k)
         pl = filter_masks(prep.points_camera, prep.valid, gt, k, cfg.filtering)
         cents = {i: rot @ p.centroid + trans for i, p in pl.items() if p is not None}
-        scene = GraspScene(prep.points, prep.points_camera, n_c, ok_c, gt, k, t_cr, up, True)
+        cloud = smoothed_cloud(prep.depth, prep.valid, k)
+        scene = GraspScene(prep.points, cloud, n_c, ok_c, gt, k, t_cr, up, True)
         grasp_objects(scene, cents, cfg.grasp, cfg.workspace)
 
     figures["normals_filtering_grasping"], _ = _median_ms(core, args.repeat, "normals_filtering_grasping")
