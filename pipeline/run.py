@@ -6,7 +6,8 @@ segmentation (`pipeline.segment`), mask filtering (`pipeline.filtering`, Alg. 1)
 which runs in a thread pool in parallel with filtering and grasping, as the paper says.
 
 Timings (milliseconds, wall clock): "segmentation" includes input preparation and the image-space
-normals (computed once, shared by the geometric segmenter and Alg. 2); "grasping" is Alg. 2 and Eq. 2;
+normals (computed once, shared by the geometric segmenter and Alg. 2); "grasping" is Alg. 2 and Eq. 2
+with its filtered cloud;
 "classification" is the classifier's own time in its worker threads (it overlaps filtering and
 grasping); "total" is the whole call.
 

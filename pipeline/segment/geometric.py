@@ -8,9 +8,9 @@ Steps (all vectorised image operations):
    `floor band` of it (0.75 x the depth-jump threshold at that depth) is floor, not an object.
 3. Edges: depth jumps between 4-neighbours of the 5 x 5 median-filtered depth (steps stay sharp, noise
    drops) larger than `depth_jump_m` x (z / 0.5 m) (the threshold grows with depth like the pixel
-   footprint), plus *concave* creases between normals 4 pixels apart: the
-   pair (p, q) is concave when (n_p - n_q) . (x_p - x_q) < 0 (the LCCP convexity criterion) and the normals
-   differ by more than `concave_angle_deg`. Pixels without a valid normal are edges too. Convex creases
+   footprint), plus *concave* creases between normals 4 pixels apart: the pair (p, q) is concave when
+   (n_p - n_q) . (x_p - x_q) < 0 (the LCCP convexity criterion) and the normals differ by more than
+   `concave_angle_deg`. Pixels without a valid normal are edges too. Convex creases
    (the edges of a box, the ridge of a lying can) never split an object.
 4. Regions: the foreground (inside the workspace, not floor) minus the edges, eroded by one pixel,
    split into 4-connected components; components smaller than a quarter of `min_area_px` are not seeds.
