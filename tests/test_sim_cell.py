@@ -257,3 +257,20 @@ def test_capture_from_another_thread_while_the_arm_moves(cfg: CellConfig) -> Non
         assert np.allclose(cell.joint_states(), q, atol=1e-6)
     finally:
         cell.close()
+
+
+def test_reset_builds_a_new_seeded_heap_in_another_bin(cfg: CellConfig) -> None:
+    cell = SimCell(cfg, "easy", seed=0, time_scale=0.0)
+    try:
+        first = [s.name for s in cell.specs]
+        cell.reset("medium", 4, bin="white")
+        assert cell.bin == "white" and cell.level == "medium"
+        assert [s.name for s in cell.specs] == [s.name for s, _ in make_heap("medium", 4)] != first
+        remaining = cell.remaining_objects()
+        assert 15 <= len(remaining) <= len(cell.specs)  # a few may bounce out of the small box
+        ws = cell.workspace()
+        assert ws.max[0] == pytest.approx(0.17) and ws.max[1] == pytest.approx(0.12)
+        frame = cell.render()
+        assert {int(k) for k in frame.gt_objects or {}} <= set(remaining)
+    finally:
+        cell.close()
