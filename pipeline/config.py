@@ -147,6 +147,19 @@ class VocabularyConfig:
 
     categories: list[Category] = field(default_factory=_default_categories)
     """The category vocabulary: names, prompts and place locations."""
+    sort_unknown: bool = True
+    """Objects labelled "unknown" are picked and released at `unknown_place` (the unsorted tote);
+    false: they are refused with the reason no_place."""
+    unknown_place: Vec3 = (0.45, -0.75, 0.15)
+    """Where objects labelled "unknown" are released, world frame, metres."""
+
+    def place_of(self, label: str) -> Vec3 | None:
+        """The release location for a label: its category's, the unsorted tote's for "unknown" (when
+        `sort_unknown`), else None."""
+        category = next((c for c in self.categories if c.name == label), None)
+        if category is not None:
+            return category.place
+        return self.unknown_place if self.sort_unknown else None
 
 
 @dataclass

@@ -304,12 +304,12 @@ def plan_pick(
             f"tilt_limit: the surface is {surface_tilt:.1f} deg from horizontal; the tool tilts at most "
             f"{rc.max_tilt_deg:.0f} deg and the cup seals within {rc.max_misalignment_deg:.0f} deg more"
         )
-    category = next((c for c in cfg.vocabulary.categories if c.name == obj.label), None)
-    if category is None:
+    place_world = cfg.vocabulary.place_of(obj.label)
+    if place_world is None:
         reasons.append(f"no_place: label {obj.label!r} has no place location in the vocabulary")
     if reasons:
         return refuse(*reasons)
-    assert category is not None
+    assert place_world is not None
 
     base = np.array(rc.base_in_world, float)
     tool = kinematics.tool_matrix(rc.tool_offset_m)
@@ -319,7 +319,7 @@ def plan_pick(
     # The transfer runs at the carry height, so that the part hanging below the cup clears the bin walls.
     carry_z = max(float(point[2]) + rc.lift_m, rc.carry_height_m) - base[2]
     lift = _pose([contact[0], contact[1], carry_z], rot)
-    place = np.array(category.place, float) - base
+    place = np.array(place_world, float) - base
     transfer = _pose([place[0], place[1], max(carry_z, place[2])], _R_DOWN)
     release = _pose(place, _R_DOWN)
     retreat = _pose(place + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
@@ -375,7 +375,7 @@ def plan_pick(
         object_id=object_id,
         created=now,
         expires_at=now + cfg.executor.approval_ttl_s,
-        category=category.name,
+        category=obj.label,
         point_world=point,
         normal_world=normal,
         tilt_deg=used_tilt,

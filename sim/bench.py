@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from pipeline.classify import Classifier
 from pipeline.config import CellConfig
 from pipeline.fusion import prepare
 from pipeline.result import PipelineResult
@@ -190,41 +191,48 @@ def cycle_time_s(
     return t + _move_s(float(np.linalg.norm(home - dest)), v, a)
 
 
+TEACH_SEED = 900_000
+"""Seed of the teaching heaps: never a benchmark seed."""
+
+
+def teach_from_heaps(cfg: CellConfig, classifier: Classifier, seed: int = TEACH_SEED) -> int:
+    """Teach every visible object of one simulated teaching heap per level (seed `seed`) to `classifier`,
+    under its ground-truth category; returns the number of examples taught. Used by the bench and by the
+    dashboard on a simulated cell whose classifier has not been taught yet."""
+    from sim.cell import SimCell
+
+    taught = 0
+    for level in ("easy", "medium", "hard"):
+        cell = SimCell(cfg, level, seed, time_scale=0.0)
+        try:
+            frame = cell.render()
+            prep = prepare(frame, cell.workspace())
+            assert frame.gt_masks is not None and frame.gt_objects is not None
+            for oid, info in frame.gt_objects.items():
+                mask = frame.gt_masks == int(oid)
+                if np.count_nonzero(mask & frame.valid) < 400:
+                    continue
+                try:
+                    classifier.teach(frame, mask, prep.points, info["category"])
+                    taught += 1
+                except Exception:  # noqa: BLE001 - a mask the classifier cannot describe is skipped
+                    continue
+        finally:
+            cell.close()
+    return taught
+
+
 class Bench:
     """Runs sets for one configuration; the classifier is taught once from a separate seeded heap."""
 
-    def __init__(self, cfg: CellConfig, teach_seed: int = 900_000) -> None:
+    def __init__(self, cfg: CellConfig, teach_seed: int = TEACH_SEED) -> None:
         from pipeline.classify import make_classifier
 
         self.cfg = copy.deepcopy(cfg)
         self._tmp = tempfile.TemporaryDirectory(prefix="seg2grasp-bench-")
         self.cfg.classification.exemplar_file = str(Path(self._tmp.name) / "exemplars.json")
         self.classifier = make_classifier(self.cfg, Path(self._tmp.name))
-        self.taught = self._teach(teach_seed)
-
-    def _teach(self, seed: int) -> int:
-        """Teach every category from one teaching heap per level (seed `seed`, never a benchmark seed)."""
-        from sim.cell import SimCell
-
-        taught = 0
-        for level in ("easy", "medium", "hard"):
-            cell = SimCell(self.cfg, level, seed, time_scale=0.0)
-            try:
-                frame = cell.render()
-                prep = prepare(frame, cell.workspace())
-                assert frame.gt_masks is not None and frame.gt_objects is not None
-                for oid, info in frame.gt_objects.items():
-                    mask = frame.gt_masks == int(oid)
-                    if np.count_nonzero(mask & frame.valid) < 400:
-                        continue
-                    try:
-                        self.classifier.teach(frame, mask, prep.points, info["category"])
-                        taught += 1
-                    except Exception:  # noqa: BLE001 - a mask the classifier cannot describe is skipped
-                        continue
-            finally:
-                cell.close()
-        return taught
+        self.taught = teach_from_heaps(self.cfg, self.classifier, teach_seed)
 
     def run_set(
         self,
@@ -247,8 +255,7 @@ class Bench:
         cfg = copy.deepcopy(self.cfg)
         cfg.workspace = cell.workspace()
         pipe = Pipeline(cfg, classifier=self.classifier)
-        places = {c.name: c.place for c in cfg.vocabulary.categories}
-        default_place = cfg.vocabulary.categories[0].place
+        default_place = cfg.vocabulary.unknown_place
         objects = len(cell.remaining_objects())
         limit = 3 * objects if max_attempts is None else min(max_attempts, 3 * objects)
         attempts = successes = fails_in_row = empty_frames = 0
@@ -281,7 +288,7 @@ class Bench:
                 empty_frames = 0
                 attempts += 1
                 normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
-                place = places.get(choice.label, default_place)
+                place = cfg.vocabulary.place_of(choice.label) or default_place
                 out = cell.pick(choice.point, normal, place)
                 cycle_s += cycle_time_s(cfg, choice.point, place if out.success else None, 0.0)
                 if out.success:

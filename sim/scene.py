@@ -187,7 +187,10 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
     assets = []
     for name in sorted({s.ycb for s in heap if s.ycb}):
         assets.append(f'<mesh name="ycb_{name}" vertex="{_f(ycb_hull(name).ravel())}"/>')
-    trays = "\n".join(_tray_xml(i, c.place) for i, c in enumerate(cfg.vocabulary.categories))
+    places = [c.place for c in cfg.vocabulary.categories]
+    if cfg.vocabulary.sort_unknown:
+        places.append(cfg.vocabulary.unknown_place)
+    trays = "\n".join(_tray_xml(i, place) for i, place in enumerate(places))
     objects = "\n".join(_object_xml(i, s) for i, s in enumerate(heap))
     first_obj = "obj0" if heap else "table_anchor"
     return f"""

@@ -121,9 +121,19 @@ def test_tilt_is_limited_to_max_tilt(cfg):
     ],
 )
 def test_refusals_name_the_reason(cfg, point, normal, label, code):
+    cfg.vocabulary.sort_unknown = False
     r = _plan(cfg, point, normal, label)
     assert isinstance(r, Refusal)
     assert any(reason.startswith(code + ":") for reason in r.reasons), r.reasons
+
+
+def test_unknown_objects_go_to_the_unsorted_tote(cfg):
+    plan = _plan(cfg, (0.0, 0.0, 0.05), (0, 0, 1), "unknown")
+    assert isinstance(plan, PickPlan), plan
+    base = np.array(cfg.robot.base_in_world)
+    release = plan.waypoint("place").pose[:3] + base
+    np.testing.assert_allclose(release, cfg.vocabulary.unknown_place, atol=1e-9)
+    assert plan.category == "unknown"
 
 
 def test_unreachable_contact_is_no_ik(cfg):

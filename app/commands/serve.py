@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.config import load_config
+from pipeline.classify import Classifier
+from pipeline.config import CellConfig, load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,9 +34,23 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
     sim_kwargs = {"level": args.level, "seed": args.seed} if cfg.robot.backend == "sim" else {}
     cell = build_cell(cfg, replay=replay, **sim_kwargs)
     server = DashboardServer(cfg, cell, host=host, port=port, token=args.token)
+    _teach_untaught_sim_classifier(cfg, server.pipeline.classifier, replay)
     print(f"Seg2Grasp dashboard: {server.login_link}", flush=True)
     try:
         server.serve_forever()
     finally:
         server.close()
     return 0
+
+
+def _teach_untaught_sim_classifier(cfg: CellConfig, classifier: Classifier, replay: str | None) -> None:
+    """On the simulated cell, an exemplar store with no examples is taught once from the simulator's
+    seeded teaching heaps (the bench does the same), so the demo's objects get labels instead of
+    "unknown". Taught examples persist in `classification.exemplar_file`; operators can teach more."""
+    counts = getattr(getattr(classifier, "exemplar", classifier), "counts", None)
+    if replay is not None or cfg.camera.backend != "sim" or counts is None or sum(counts().values()) > 0:
+        return
+    from sim.bench import teach_from_heaps
+
+    n = teach_from_heaps(cfg, classifier)
+    print(f"taught the classifier {n} examples from the simulated teaching heaps", flush=True)
