@@ -28,7 +28,7 @@ import numpy as np
 
 from pipeline.errors import UserError
 from pipeline.frame import Frame, load_frame, save_frame
-from robot.interfaces import Camera, requires_connection
+from robot.interfaces import Camera, InProcessDevice, requires_connection
 
 LOG_NAME = "log.jsonl"
 FRAMES_DIR = "frames"
@@ -124,7 +124,7 @@ def list_recordings(root: str | Path) -> list[dict[str, Any]]:
     return out
 
 
-class RecordingCamera(Camera):
+class RecordingCamera(InProcessDevice, Camera):
     """A recording's frames served as the camera: each `capture` returns the current frame and advances,
     wrapping at the end; `step(n)` moves the cursor (stepping through the frames). Controller thread only."""
 
@@ -135,18 +135,7 @@ class RecordingCamera(Camera):
             raise UserError(f"{self.path}: the recording holds no frames")
         self.index = 0
         self.auto_advance = True
-        self._connected = False
         self._lock = threading.Lock()
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def step(self, n: int) -> int:
         """Move the cursor by `n` frames (clamped); returns the new index."""

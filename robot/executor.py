@@ -26,6 +26,7 @@ import logging
 import queue
 import threading
 import time
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -53,20 +54,7 @@ State = Literal[
     "fault",
     "stopped",
 ]
-STATES: tuple[State, ...] = (
-    "idle",
-    "planned",
-    "approved",
-    "moving",
-    "gripping",
-    "lifting",
-    "transferring",
-    "releasing",
-    "done",
-    "failed",
-    "fault",
-    "stopped",
-)
+STATES: tuple[State, ...] = typing.get_args(State)
 BUSY: frozenset[str] = frozenset({"approved", "moving", "gripping", "lifting", "transferring", "releasing"})
 """States in which a pick is executing (or about to)."""
 PHASE: dict[str, State] = {

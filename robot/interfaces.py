@@ -76,6 +76,23 @@ class Device(abc.ABC):
         self.disconnect()
 
 
+class InProcessDevice(Device):
+    """A device with no link of its own (the simulated cell's, a recording, a test's): connecting only
+    marks it usable, so that calls before `connect()` still raise NotConnectedError."""
+
+    _connected: bool = False
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+
 @dataclass
 class ArmState:
     """A snapshot of the arm."""

@@ -41,6 +41,7 @@ from robot.interfaces import (
     Camera,
     DeviceError,
     GripperState,
+    InProcessDevice,
     Joints,
     MotionStatus,
     Pose,
@@ -605,29 +606,18 @@ def _close_renderers(renderers: list[mujoco.Renderer]) -> None:
         renderers.pop().close()
 
 
-class SimCamera(Camera):
+class SimCamera(InProcessDevice, Camera):
     """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`: any thread."""
 
     def __init__(self, cell: SimCell) -> None:
         self.cell = cell
-        self._connected = False
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     @requires_connection
     def capture(self) -> Frame:
         return self.cell.render()
 
 
-class SimArm(Arm):
+class SimArm(InProcessDevice, Arm):
     """The UR5e twin. Motion methods belong to the executor's thread; a move runs on the cell's motion thread.
 
     Poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame (the TCP is the cup's lip).
@@ -635,22 +625,14 @@ class SimArm(Arm):
 
     def __init__(self, cell: SimCell) -> None:
         self.cell = cell
-        self._connected = False
         self._thread: threading.Thread | None = None
         self._cancel = threading.Event()
         self._status: MotionStatus = "idle"
         self._t = 0.0
 
-    def connect(self) -> None:
-        self._connected = True
-
     def disconnect(self) -> None:
         self.stop()
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
+        super().disconnect()
 
     @requires_connection
     def state(self) -> ArmState:
@@ -778,26 +760,15 @@ class SimArm(Arm):
         self._status = "failed" if fail_at_end else "done"
 
 
-class SimGripper(VacuumGripper):
+class SimGripper(InProcessDevice, VacuumGripper):
     """The suction cup at the twin's TCP. `grip`/`release`: the executor's thread; `state`: any thread."""
 
     def __init__(self, cell: SimCell) -> None:
         self.cell = cell
-        self._connected = False
         self._active = False
         self._vacuum = False
         self._lost = False
         self.last_seal: SealResult | None = None
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     @requires_connection
     def activate(self) -> None:

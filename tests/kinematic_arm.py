@@ -19,6 +19,7 @@ from robot.interfaces import (
     Arm,
     ArmState,
     GripperState,
+    InProcessDevice,
     Joints,
     MotionStatus,
     ObjectStatus,
@@ -28,7 +29,7 @@ from robot.interfaces import (
 )
 
 
-class KinematicArm(Arm):
+class KinematicArm(InProcessDevice, Arm):
     def __init__(self, q: Joints, tool_offset_m: float, speedup: float = 20.0) -> None:
         self.q = np.asarray(q, float)
         self.tool = kinematics.tool_matrix(tool_offset_m)
@@ -38,18 +39,7 @@ class KinematicArm(Arm):
         self.robot_mode = 7
         self.safe: Callable[[Pose], bool] = lambda pose: True
         self._traj: tuple[np.ndarray, np.ndarray, float, float] | None = None
-        self._connected = False
         self._lock = threading.Lock()
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def _advance(self) -> np.ndarray:
         with self._lock:
@@ -116,7 +106,7 @@ class KinematicArm(Arm):
         return self.safe(pose)
 
 
-class InstantGripper(VacuumGripper):
+class InstantGripper(InProcessDevice, VacuumGripper):
     """Holds whatever it grips at once, unless `holds` is False; `drop()` loses the part."""
 
     def __init__(self) -> None:
@@ -124,17 +114,6 @@ class InstantGripper(VacuumGripper):
         self.vacuum = False
         self.obj: ObjectStatus = "none"
         self.holds = True
-        self._connected = False
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def state(self) -> GripperState:
         return GripperState(self.active, self.vacuum, self.obj)
