@@ -152,3 +152,21 @@ def test_bad_frame_from_a_subprocess_has_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stdout == ""
     assert proc.stderr.strip() == f"error: {d / 'depth.png'}: every depth pixel is 0 (no readings)"
+
+
+def test_a_reader_that_stops_early_gets_no_traceback(frame_dir):
+    # `seg2grasp detect FRAME | head -0`: the reader is gone before the table is written.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "app.cli", "detect", str(frame_dir)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    err = proc.stderr.decode()
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    assert proc.returncode == 141
