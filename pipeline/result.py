@@ -13,14 +13,23 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-Reason = Literal["", "too_steep", "cup_off_surface", "near_wall", "outside_workspace"]
-REASONS: tuple[Reason, ...] = ("", "too_steep", "cup_off_surface", "near_wall", "outside_workspace")
+Reason = Literal["", "too_steep", "cup_off_surface", "near_wall", "outside_workspace", "failed_before"]
+REASONS: tuple[Reason, ...] = (
+    "",
+    "too_steep",
+    "cup_off_surface",
+    "near_wall",
+    "outside_workspace",
+    "failed_before",
+)
 """Rejection reasons of a candidate, by code (index); code 0 is a valid candidate.
 
 - too_steep: its normal's elevation is not above delta (Alg. 2's angle threshold).
 - cup_off_surface: fewer than psi points of the cup disc are on the object within phi (the cup cannot seal).
 - near_wall: the cup disc would touch the bin wall (leave the workspace box's side faces minus the margin).
 - outside_workspace: the point itself lies outside the workspace box.
+- failed_before: a recent pick failed near this point or too often on this object (`pipeline.memory`; set
+  only by a `FailureMemory.apply`, never by Alg. 2).
 """
 
 

@@ -42,6 +42,7 @@ import numpy.typing as npt
 from pipeline.classify import Classifier
 from pipeline.config import CellConfig
 from pipeline.fusion import prepare
+from pipeline.memory import FailureMemory
 from pipeline.result import PipelineResult
 
 Planner = Literal["seg2grasp", "highest-point", "mask-centroid"]
@@ -82,12 +83,21 @@ def _label_at(result: PipelineResult, pixel: tuple[int, int]) -> str:
     return o.label if o is not None else "unknown"
 
 
-def choose(result: PipelineResult, planner: Planner, cfg: CellConfig | None = None) -> Choice | None:
+def choose(
+    result: PipelineResult,
+    planner: Planner,
+    cfg: CellConfig | None = None,
+    memory: FailureMemory | None = None,
+) -> Choice | None:
     """The planner's suction point on one perceived frame (world coordinates), or None.
 
     The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
-    workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do."""
+    workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do. With a
+    `memory`, seg2grasp's result is steered by `FailureMemory.apply` and the baselines skip points within
+    its radius of a remembered failure (the same memory for every planner)."""
     if planner == "seg2grasp":
+        if memory is not None:
+            memory.apply(result)
         if result.target is None:
             return None
         o = result.object(result.target)
@@ -101,6 +111,8 @@ def choose(result: PipelineResult, planner: Planner, cfg: CellConfig | None = No
         inset = cfg.workspace.wall_margin_m + cfg.grasp.cup_radius_m
         lo, hi = np.asarray(cfg.workspace.min[:2]) + inset, np.asarray(cfg.workspace.max[:2]) - inset
         usable &= np.all((pts[..., :2] >= lo) & (pts[..., :2] <= hi), axis=-1)
+    if memory is not None and memory.failures:
+        usable &= memory.allowed(pts)
     if planner == "highest-point":
         z = np.where(usable, pts[..., 2], -1.0).astype(np.float32)
         z = cv2.medianBlur(z, 5)
@@ -244,9 +256,14 @@ class Bench:
         n_objects: int | None = None,
         max_attempts: int | None = None,
         oracle_masks: bool = False,
+        failure_memory: bool = True,
+        log: list[dict[str, Any]] | None = None,
     ) -> dict[str, Any]:
         """One episode; returns its per-set record. `oracle_masks`: the pipeline is given the true visible
-        masks instead of its segmenter's (isolates grasping from segmentation; sr is then 1)."""
+        masks instead of its segmenter's (isolates grasping from segmentation; sr is then 1).
+        `failure_memory`: steer every planner away from recently failed points and on to the next
+        object after repeated failures (`pipeline.memory.FailureMemory`); False: the plain loop.
+        `log`: when given, one record per attempt is appended (object, reason, approach tilt, ...)."""
         from pipeline.run import Pipeline
         from sim.cell import SimCell
 
@@ -264,6 +281,7 @@ class Bench:
         reasons: Counter[str] = Counter()
         perception_ms: list[float] = []
         cycle_s = 0.0
+        memory = FailureMemory() if failure_memory else None
         try:
             while (
                 cell.remaining_objects()
@@ -274,7 +292,7 @@ class Bench:
                 frame = cell.render()
                 tp = time.perf_counter()
                 result = pipe.run(frame, frame.gt_masks if oracle_masks else None)
-                choice = choose(result, planner, cfg)
+                choice = choose(result, planner, cfg, memory)
                 p_ms = (time.perf_counter() - tp) * 1e3
                 perception_ms.append(p_ms)
                 assert frame.gt_masks is not None
@@ -290,6 +308,23 @@ class Bench:
                 normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
                 place = cfg.vocabulary.place_of(choice.label) or default_place
                 out = cell.pick(choice.point, normal, place)
+                if memory is not None:
+                    memory.record(choice.point, out.success, out.reason)
+                if log is not None:
+                    spec = cell.specs[out.object_id - 1] if out.object_id else None
+                    log.append(
+                        {
+                            "attempt": attempts,
+                            "reason": out.reason,
+                            "object": spec.name if spec else None,
+                            "shape": spec.shape if spec else None,
+                            "mass_kg": round(spec.mass_kg, 3) if spec else None,
+                            "tilt_deg": round(
+                                math.degrees(math.acos(min(1.0, abs(float(choice.normal[2]))))), 1
+                            ),
+                            "point": [round(float(x), 4) for x in choice.point],
+                        }
+                    )
                 cycle_s += cycle_time_s(cfg, choice.point, place if out.success else None, 0.0)
                 if out.success:
                     successes += 1

@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--oracle-masks", action="store_true", help="give the pipeline the true masks (isolates grasping)"
     )
+    parser.add_argument(
+        "--no-failure-memory",
+        action="store_true",
+        help="retry without steering away from failed points (the plain loop; default: pipeline.memory)",
+    )
     parser.add_argument("--json", action="store_true", help="print the JSON document")
     parser.add_argument("--paper", action="store_true", help="Table I and both studies, one Markdown report")
     parser.add_argument("--out", default="bench/paper.md", help="--paper: where the report goes")
@@ -61,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
                 args.camera_height,
                 max_attempts=args.max_attempts,
                 oracle_masks=args.oracle_masks,
+                failure_memory=not args.no_failure_memory,
             )
             for k in range(args.sets)
         ]
@@ -112,6 +118,7 @@ def _paper(bench: Any, args: argparse.Namespace) -> int:
                         n_objects=n,
                         max_attempts=args.max_attempts,
                         oracle_masks=args.oracle_masks,
+                        failure_memory=not args.no_failure_memory,
                     )
                 )
                 bar.update(1)

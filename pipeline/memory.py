@@ -1,0 +1,156 @@
+"""A failure memory for the pick loop: do not try the same spot again, and move on after repeated failures.
+
+A real suction cell that fails a pick does not send the cup back to the same point on the next frame:
+the part is usually still there, in the same pose, and fails the same way (wedged under a neighbour, a
+face too tilted for the arm, a seal that leaks). `FailureMemory` remembers where recent picks failed and,
+applied to the next frame's `PipelineResult`:
+
+1. rejects every suction candidate within `radius_m` of a remembered failure (reason `failed_before`),
+   so the object's next-best point elsewhere on it is tried instead;
+2. after `max_failures` failures on one object (the perceived object under the failed point in the new
+   frame), rejects all of that object's candidates, so Alg. 1's target rule moves on to the next object;
+3. never leaves the cell without a target because of itself: when its rejections would leave no object
+   with a suction point, the object-level skip is dropped, then the point-level one (the cell retries).
+
+A failure is forgotten after `ttl_attempts` later attempts (the heap changes as parts are removed).
+The memory lives in world coordinates (result coordinates of frames with a pose), so it survives the
+segmenter renumbering objects between frames.
+
+Usage (the bench's pick loop, `sim/bench.py`; a dashboard's controller does the same)::
+
+    memory = FailureMemory()
+    result = pipeline.run(frame)
+    memory.apply(result)           # in place, before reading result.target
+    ...pick result.target's best point...
+    memory.record(point, success)  # after every attempt
+
+Thread: one memory per pick loop; call `record` and `apply` from the loop's thread (the result it
+mutates belongs to that thread, as for `PipelineResult.rerank`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pipeline.result import REASONS, PipelineResult, choose_target
+
+FAILED_BEFORE = REASONS.index("failed_before")
+
+
+@dataclass
+class Failure:
+    """One remembered failed attempt."""
+
+    point: npt.NDArray[np.float64]
+    """The suction point that failed, (3,), result coordinates (metres)."""
+    attempt: int
+    """The memory's attempt counter when it failed."""
+    reason: str = ""
+
+
+@dataclass
+class FailureMemory:
+    """Remembers failed suction points and steers the next frame's choice away from them."""
+
+    radius_m: float = 0.03
+    """Candidates within this distance of a remembered failure are rejected (about two cup radii)."""
+    max_failures: int = 2
+    """After this many remembered failures on one object, its candidates are all rejected (move on)."""
+    ttl_attempts: int = 8
+    """A failure is forgotten after this many later attempts."""
+    match_m: float = 0.02
+    """A failure belongs to the object whose cloud point is nearest to it, when within this distance."""
+    failures: list[Failure] = field(default_factory=list)
+    attempts: int = 0
+
+    def record(self, point: npt.ArrayLike, success: bool, reason: str = "") -> None:
+        """Note one attempt at `point`, (3,); a failure is remembered, a success only ages the memory."""
+        self.attempts += 1
+        if not success:
+            self.failures.append(Failure(np.asarray(point, dtype=np.float64).copy(), self.attempts, reason))
+        self.failures = [f for f in self.failures if self.attempts - f.attempt < self.ttl_attempts]
+
+    def clear(self) -> None:
+        """Forget everything (a new heap, a new bin)."""
+        self.failures.clear()
+        self.attempts = 0
+
+    def points(self) -> npt.NDArray[np.float64]:
+        """The remembered failed points, (K, 3)."""
+        return np.array([f.point for f in self.failures], dtype=np.float64).reshape(-1, 3)
+
+    def allowed(self, points: npt.NDArray[np.floating]) -> npt.NDArray[np.bool_]:
+        """Which of `points`, (..., 3), lie farther than `radius_m` from every remembered failure, (...)."""
+        f = self.points()
+        if len(f) == 0:
+            return np.ones(points.shape[:-1], bool)
+        flat = np.asarray(points, np.float64).reshape(-1, 3)
+        d2 = ((flat[:, None, :] - f[None, :, :]) ** 2).sum(axis=-1)
+        return (d2.min(axis=1) > self.radius_m**2).reshape(points.shape[:-1])
+
+    def failures_per_object(self, result: PipelineResult) -> dict[int, int]:
+        """Remembered failures attributed to the objects of `result`: id -> count. A failure belongs to the
+        object whose masked cloud point is nearest to it (within `match_m`); others are unattributed."""
+        f = self.points()
+        if len(f) == 0 or result.masks is None or result.points is None:
+            return {}
+        labels = result.masks.reshape(-1)
+        sel = labels > 0
+        if result.normal_ok is not None:
+            sel &= result.points.reshape(-1, 3)[:, 2] != 0  # (0, 0, 0) is invalid depth
+        pts = result.points.reshape(-1, 3)[sel].astype(np.float64)
+        ids = labels[sel]
+        if len(pts) == 0:
+            return {}
+        out: dict[int, int] = {}
+        for p in f:
+            d2 = ((pts - p) ** 2).sum(axis=1)
+            k = int(np.argmin(d2))
+            if d2[k] <= self.match_m**2:
+                out[int(ids[k])] = out.get(int(ids[k]), 0) + 1
+        return out
+
+    def apply(self, result: PipelineResult) -> PipelineResult:
+        """Reject candidates near remembered failures and skip objects that failed `max_failures` times,
+        then re-choose every object's best point and the target, in place; returns `result`."""
+        if not self.failures:
+            return result
+        from pipeline.grasping import rejection_summary
+
+        w = result.weights
+        original = {o.id: o.candidates.reason.copy() for o in result.objects}
+        near: dict[int, npt.NDArray[np.bool_]] = {}
+        for o in result.objects:
+            c = o.candidates
+            near[o.id] = (~self.allowed(c.points)) & (c.reason == 0) if len(c) else np.zeros(0, bool)
+        counts = self.failures_per_object(result)
+        skip = {oid for oid, n in counts.items() if n >= self.max_failures}
+
+        def pickable(with_skip: bool, with_near: bool) -> bool:
+            for o in result.objects:
+                if with_skip and o.id in skip:
+                    continue
+                ok = original[o.id] == 0
+                if with_near:
+                    ok &= ~near[o.id]
+                if ok.any():
+                    return True
+            return False
+
+        any_before = pickable(False, False)
+        use_skip = bool(skip) and pickable(True, True)
+        use_near = use_skip or pickable(False, True) or not any_before
+        for o in result.objects:
+            reason = original[o.id].copy()
+            if use_near:
+                reason[near[o.id]] = FAILED_BEFORE
+            if use_skip and o.id in skip:
+                reason[reason == 0] = FAILED_BEFORE
+            o.candidates.reason = reason
+            o.best = o.candidates.best(w)
+            o.rejected = None if o.best is not None else rejection_summary(o.candidates)
+        result.target = choose_target(result.objects, result.target_rule, result.camera_position, result.up)
+        return result

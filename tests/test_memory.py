@@ -1,0 +1,88 @@
+"""The pick loop's failure memory (`pipeline.memory.FailureMemory`): a failed point is not tried again,
+an object that failed repeatedly is skipped for the next target, the memory never leaves the cell with
+nothing to try, and it forgets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from perception_helpers import box, config, scene
+
+from pipeline.memory import FailureMemory
+from pipeline.result import REASONS
+from pipeline.run import Pipeline
+
+FAILED = REASONS.index("failed_before")
+
+
+@pytest.fixture(scope="module")
+def two_boxes():
+    # Ids 1 (tall, 10 cm: the target by the highest rule) and 2 (low, 5 cm); masks given.
+    frame = scene(box(-0.1, 0.0, 0.12, 0.09, 0.10), box(0.12, 0.02, 0.10, 0.08, 0.05))
+    return frame
+
+
+def run(frame):
+    with Pipeline(config()) as p:
+        return p.run(frame, frame.gt_masks)
+
+
+def best_point(result, object_id):
+    o = result.object(object_id)
+    assert o is not None and o.best is not None
+    return o.candidates.points[o.best].astype(float)
+
+
+def test_a_failed_point_is_not_tried_again(two_boxes):
+    first = run(two_boxes)
+    assert first.target == 1
+    p0 = best_point(first, 1)
+    memory = FailureMemory()
+    memory.record(p0, success=False, reason="torsion")
+    second = memory.apply(run(two_boxes))
+    assert second.target == 1  # one failure: the same object, elsewhere on it
+    p1 = best_point(second, 1)
+    assert np.linalg.norm(p1 - p0) > memory.radius_m
+    c = second.object(1).candidates
+    near = np.linalg.norm(c.points - p0, axis=1) <= memory.radius_m
+    assert near.any() and np.all(c.reason[near] != 0)
+    assert np.any(c.reason[near] == FAILED)
+
+
+def test_repeated_failures_move_on_to_the_next_object(two_boxes):
+    memory = FailureMemory()
+    result = run(two_boxes)
+    for _ in range(memory.max_failures):
+        memory.apply(result)
+        assert result.target == 1
+        memory.record(best_point(result, 1), success=False, reason="friction")
+        result = run(two_boxes)
+    memory.apply(result)
+    assert result.target == 2
+    assert result.object(1).best is None
+    assert "failed_before" in (result.object(1).rejected or "")
+    assert memory.failures_per_object(result) == {1: memory.max_failures}
+
+
+def test_the_memory_never_leaves_the_cell_without_a_target():
+    frame = scene(box(0.0, 0.0, 0.12, 0.09, 0.08))
+    memory = FailureMemory(radius_m=0.5)  # every candidate of the only object is near the failure
+    result = run(frame)
+    memory.record(best_point(result, 1), success=False)
+    memory.record(best_point(result, 1), success=False)
+    memory.apply(result)
+    assert result.target == 1 and result.object(1).best is not None
+
+
+def test_failures_are_forgotten_after_ttl_attempts(two_boxes):
+    memory = FailureMemory(ttl_attempts=3)
+    memory.record([0.0, 0.0, 0.1], success=False)
+    memory.record([0.2, 0.0, 0.1], success=True)
+    memory.record([0.2, 0.0, 0.1], success=True)
+    assert len(memory.failures) == 1
+    memory.record([0.2, 0.0, 0.1], success=True)
+    assert memory.failures == []
+    result = run(two_boxes)
+    target, best = result.target, result.object(1).best
+    memory.apply(result)
+    assert (result.target, result.object(1).best) == (target, best)
