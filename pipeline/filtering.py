@@ -167,3 +167,45 @@ def filter_masks(
         np.random.default_rng(1000),
     )
     return {int(i): plane for i, plane in zip(ids, planes, strict=True)}
+
+
+OCCLUSION_STEP_M = 0.005
+"""A neighbouring object counts as lying over a mask's border when it is this much higher, metres."""
+OCCLUSION_REACH_PX = 4
+"""How far across a border (pixels) the neighbour is looked for: past the band of missing depth that
+time-of-flight cameras leave along depth edges."""
+
+
+def occluded_fractions(
+    labels: npt.NDArray[np.integer],
+    height: npt.NDArray[np.floating],
+    valid: npt.NDArray[np.bool_],
+    step_m: float = OCCLUSION_STEP_M,
+    reach_px: int = OCCLUSION_REACH_PX,
+) -> dict[int, float]:
+    """Per object id, the fraction of its border pixels next to another object that is higher by more
+    than `step_m` (something lies on it, or leans over it): 0 for a free part on top of the heap, large
+    for a part pinned under others. labels (H, W) ids (0 none), height (H, W) metres along "up", valid
+    (H, W). A pixel is on the border when a pixel `reach_px` away in one of 8 directions has another id
+    (or none); it is occluded when such a pixel has another object's id with a valid, higher reading."""
+    lab = np.asarray(labels, np.int64)
+    h, w = lab.shape
+    ok = valid & (lab > 0)
+    border = np.zeros((h, w), bool)
+    under = np.zeros((h, w), bool)
+    k = int(reach_px)
+    for dy, dx in ((-k, 0), (k, 0), (0, -k), (0, k), (-k, -k), (-k, k), (k, -k), (k, k)):
+        ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+        xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+        a, b = lab[ys, xs], lab[yd, xd]
+        differs = (a > 0) & (b != a)
+        border[ys, xs] |= differs
+        under[ys, xs] |= (
+            differs & (b > 0) & ok[yd, xd] & ok[ys, xs] & (height[yd, xd] > height[ys, xs] + step_m)
+        )
+    ids = lab[border]
+    if ids.size == 0:
+        return {}
+    n_border = np.bincount(ids)
+    n_under = np.bincount(lab[border & under], minlength=len(n_border))
+    return {int(i): float(n_under[i] / n_border[i]) for i in np.nonzero(n_border)[0] if i > 0}

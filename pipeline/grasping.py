@@ -57,6 +57,23 @@ def _disc_pattern() -> npt.NDArray[np.float64]:
 DISC = _disc_pattern()
 """Unit-disc sample offsets of the cup, (37, 2): rings of 1, 6, 12 and 18 at 0, r/3, 2r/3 and r."""
 DISC_SAMPLES = len(DISC)
+_RINGS = ((0, 1), (1, 7), (7, 19), (19, 37))
+"""Index ranges of the disc's rings, centre first."""
+
+
+def _disc_parents() -> npt.NDArray[np.intp]:
+    """For each disc sample, its radial neighbour toward the centre: the nearest sample of the previous
+    ring (the centre is its own parent), (37,)."""
+    parent = np.zeros(DISC_SAMPLES, np.intp)
+    for (lo0, hi0), (lo, hi) in zip(_RINGS[:-1], _RINGS[1:], strict=True):
+        inner = DISC[lo0:hi0]
+        for j in range(lo, hi):
+            parent[j] = lo0 + int(np.argmin(((inner - DISC[j]) ** 2).sum(axis=1)))
+    return parent
+
+
+DISC_PARENT = _disc_parents()
+"""Radial neighbour toward the centre of every disc sample, (37,) (`GraspConfig.curved_support`)."""
 
 _POWER_STEPS = 12
 """Power-iteration steps of the per-candidate plane fit."""
@@ -248,12 +265,26 @@ def _cup_support(
     # 2. Graspable points G: same object with a valid normal, within phi of n_p, no step.
     g = inside & (np.take(own_ids, flat) == cand_ids[:, None])
     cos_phi = np.float32(math.cos(math.radians(cfg.phi_deg)))
-    g &= (
-        np.take(nx_, flat) * n_p[:, 0:1] + np.take(ny_, flat) * n_p[:, 1:2] + np.take(nz_, flat) * n_p[:, 2:3]
-    ) >= cos_phi
+    sn = [np.take(ch, flat) for ch in (nx_, ny_, nz_)]  # sample normals, 3 x (K, M)
+    cos_c = sn[0] * n_p[:, 0:1] + sn[1] * n_p[:, 1:2] + sn[2] * n_p[:, 2:3]
     d = [np.take(ch, flat) - p[:, i : i + 1] for i, ch in enumerate((px_, py_, pz_))]  # q - p, 3 x (K, M)
     step = (d[0] - off[0]) ** 2 + (d[1] - off[1]) ** 2 + (d[2] - off[2]) ** 2
     g &= step <= (0.5 * r) ** 2
+    if cfg.curved_support:
+        # A smooth surface: every radial step turns the normal by at most phi, the whole disc by at most
+        # 2 phi, and the sample sags at most r/3 below the centre's tangent plane (no crease, no step).
+        cos_pp = sn[0] * sn[0][:, DISC_PARENT] + sn[1] * sn[1][:, DISC_PARENT] + sn[2] * sn[2][:, DISC_PARENT]
+        sag = -(d[0] * n_p[:, 0:1] + d[1] * n_p[:, 1:2] + d[2] * n_p[:, 2:3])
+        cos_2phi = np.float32(math.cos(math.radians(min(2.0 * cfg.phi_deg, 89.0))))
+        smooth = g & (cos_pp >= cos_phi) & (cos_c >= cos_2phi) & (sag <= r / 3)
+        chain = smooth[:, :1] & (cos_c[:, :1] >= cos_phi)
+        rings = [chain]
+        for lo, hi in _RINGS[1:]:
+            ok = smooth[:, lo:hi] & np.concatenate(rings, axis=1)[:, DISC_PARENT[lo:hi]]
+            rings.append(ok)
+        g = (g & (cos_c >= cos_phi)) | np.concatenate(rings, axis=1)
+    else:
+        g &= cos_c >= cos_phi
     count = g.sum(axis=1)
 
     # 3. A plane per candidate: weighted covariance C of G (its six entries), and its smallest

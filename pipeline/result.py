@@ -121,6 +121,9 @@ class ObjectResult:
     label_confidence: float = 0.0
     top_k: list[tuple[str, float]] = field(default_factory=list)
     """Best labels with their probabilities."""
+    occluded: float = 0.0
+    """Fraction of the mask's border next to a higher object (`pipeline.filtering.occluded_fractions`):
+    0 for a free part, large for one lying under others (the "highest-free" target rule avoids those)."""
 
     @property
     def area_px(self) -> int:
@@ -152,7 +155,7 @@ class PipelineResult:
     target: int | None
     """Id of the target object T (Alg. 1 among objects that offer a suction point), or None."""
     weights: Weights
-    target_rule: Literal["highest", "nearest"] = "highest"
+    target_rule: Literal["highest", "nearest", "highest-free"] = "highest"
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
@@ -204,17 +207,26 @@ class PipelineResult:
         }
 
 
+FREE_OCCLUSION = 0.1
+"""The "highest-free" rule's limit on `ObjectResult.occluded`."""
+
+
 def choose_target(
     objects: list[ObjectResult],
-    rule: Literal["highest", "nearest"],
+    rule: Literal["highest", "nearest", "highest-free"],
     camera_position: npt.NDArray[np.float64],
     up: npt.NDArray[np.float64],
 ) -> int | None:
     """Alg. 1's target T among objects that offer a suction point: the highest centroid along `up`
-    ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code)."""
+    ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code), or the
+    highest among those with at most `FREE_OCCLUSION` of their border under a higher neighbour
+    ("highest-free": not a part pinned under others; the highest of all when none is free)."""
     pickable = [o for o in objects if o.best is not None]
     if not pickable:
         return None
+    if rule == "highest-free":
+        free = [o for o in pickable if o.occluded <= FREE_OCCLUSION]
+        return max(free or pickable, key=lambda o: float(o.centroid @ up)).id
     if rule == "highest":
         return max(pickable, key=lambda o: float(o.centroid @ up)).id
     return min(pickable, key=lambda o: float(np.linalg.norm(o.centroid - camera_position))).id

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from pipeline.classify import Classifier, Label, make_classifier
 from pipeline.config import CellConfig, GraspConfig
 from pipeline.errors import FrameError
-from pipeline.filtering import filter_masks
+from pipeline.filtering import filter_masks, occluded_fractions
 from pipeline.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
@@ -147,6 +147,9 @@ class Pipeline:
                     plane_area_m2=plane.area_m2,
                 )
             )
+        occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
+        for o in objects:
+            o.occluded = occluded.get(o.id, 0.0)
         weights = _weights(cfg.grasp)
         _grasp(scene, objects, cfg.grasp, cfg, weights)
         t_grasp = time.perf_counter()
