@@ -287,6 +287,12 @@ class Controller:
                     waiter.reply = reply
                     waiter.done.set()
                 continue  # drain commands before capturing
+            if self._plan_expired():
+                # A plan nobody decided on within executor.approval_ttl_s is offered afresh on the same
+                # frame (the override stays), so the plan on screen is always one that can be approved.
+                self._offer()
+                self._publish("plan")
+                continue
             if self._capture_due():
                 try:
                     self._capture()
@@ -295,6 +301,12 @@ class Controller:
                     self.capture_requested = False
                     self.last_capture_t = time.monotonic()
                     self._publish_status()
+
+    def _plan_expired(self) -> bool:
+        plan = self.plan
+        if plan is None or self.executor_state in BUSY_STATES:
+            return False
+        return time.time() > float(getattr(plan, "expires_at", float("inf")))
 
     def _capture_due(self) -> bool:
         if self.frozen:
@@ -504,6 +516,7 @@ class Controller:
         t0 = time.perf_counter()
         snap = self._snapshot(changed)
         self._publish_detections()
+        self._publish_status()  # the status panel drawn by the listeners shows this change, not the last
         for fn in self._listeners:
             try:
                 fn(snap)
@@ -750,6 +763,7 @@ class Controller:
                 self.classifier.set_vocabulary(cats)
         self.cfg.vocabulary.categories[:] = cats
         self.bus.publish("vocabulary", names=[c.name for c in cats])
+        self._publish("status")  # every panel shows the new list (and the scene its trays) at once
         return Reply(200, f"{len(cats)} categories", self.vocabulary_json())
 
     def vocabulary_json(self) -> dict[str, Any]:
@@ -795,7 +809,7 @@ class Controller:
             self.recorder.add_frame(self.frame, self.frame_id)
             self.recorder.log("detections", **self.detections_doc)
         self.bus.publish("recording", state="started", name=self.recorder.name)
-        self._publish_status()
+        self._publish("status")  # the panels show it at once
         return Reply(200, f"recording {self.recorder.name}", {"name": self.recorder.name})
 
     def _cmd_record_stop(self, who: str) -> Reply:
@@ -806,7 +820,7 @@ class Controller:
         self.recorder = None
         self.recordings()
         self.bus.publish("recording", state="stopped", name=name, frames=frames)
-        self._publish_status()
+        self._publish("status")  # the panels list the new recording at once
         return Reply(200, f"recording {name} stopped ({frames} frames)", {"name": name, "frames": frames})
 
     def recordings(self) -> list[dict[str, Any]]:

@@ -17,7 +17,9 @@ Setting a handle's value from Python runs its callback in the setting thread wit
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import secrets
 import threading
 import time
@@ -30,10 +32,26 @@ import viser.uplot
 
 from app.auth import Principal, allowed
 from app.controller import COMMAND_ROLES, MODES, Controller, Reply, Snapshot
+from app.recording import RecordingCamera
 from app.scene import COLOR_MODES, Scene, describe, overlay_image
 from pipeline.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
+CONFIRMED = {
+    "teach": "Taught",
+    "reclassify": "Re-classified",
+    "vocabulary": "Vocabulary saved",
+    "profile_save": "Profile saved",
+    "profile_load": "Profile loaded",
+    "record_start": "Recording",
+    "record_stop": "Recording stopped",
+    "replay": "Replay",
+    "live_camera": "Live camera",
+    "acknowledge": "Acknowledged",
+}
+"""Commands whose success is confirmed with a notification (title)."""
+ORDER_STATUS, ORDER_TABS, ORDER_VIEW, ORDER_CAMERA, ORDER_CHART = 1.0, 1e6, 1.5e6, 2e6, 3e6
+"""Side-panel order of the shared folders and each client's tab group (viser's `order`)."""
 
 
 class Dashboard:
@@ -48,7 +66,11 @@ class Dashboard:
     ) -> None:
         self.controller = controller
         self.cfg = cfg
-        self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        # viser prints a banner with its loopback URL whatever `verbose` says; users must only see the
+        # dashboard's login link (viser is reachable through the pass-through only), so it is swallowed.
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        self.started_t = time.time()
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
@@ -117,67 +139,72 @@ class Dashboard:
 
     def _on_snapshot(self, snap: Snapshot) -> None:
         self.scene.render(snap)
+        self.scene.draw_places(self._places())
         self._update_status(snap)
         with self._lock:
             panels = list(self.panels.values())
         for p in panels:
             p.sync(snap)
 
+    def _places(self) -> list[tuple[str, tuple[float, float, float]]]:
+        voc = self.cfg.vocabulary
+        out = [(c["name"], tuple(c["place"])) for c in self.controller.vocabulary_json()["categories"]]
+        if voc.sort_unknown:
+            out.append(("unknown", tuple(voc.unknown_place)))
+        return out  # type: ignore[return-value]
+
     def _build_status(self) -> None:
+        # Order in the side panel: the status text, then each client's tabs (plan, Approve, the clicked
+        # object's info: what an operator needs without scrolling), then the camera image and the chart.
         gui = self.server.gui
-        with gui.add_folder("Status"):
+        with gui.add_folder("Status", order=ORDER_STATUS):
             self.status_md = gui.add_markdown("Starting...")
+        with gui.add_folder("Camera and masks", order=ORDER_CAMERA):
+            self.image = gui.add_image(np.zeros((36, 40, 3), np.uint8), label=None, format="jpeg")
+        with gui.add_folder("Picks over time", order=ORDER_CHART):
             self.chart = gui.add_uplot(
-                (np.zeros(1), np.zeros(1), np.zeros(1)),
+                chart_data([], self.started_t, self.started_t),
                 (
                     viser.uplot.Series(label="time"),
                     viser.uplot.Series(label="attempts", stroke="blue", width=2),
                     viser.uplot.Series(label="successes", stroke="green", width=2),
                 ),
-                title="Picks",
+                scales={"x": viser.uplot.Scale(time=True, auto=True), "y": viser.uplot.Scale(auto=True)},
+                title="Picks (attempts, successes)",
                 aspect=2.0,
             )
-            self.image = gui.add_image(
-                np.zeros((36, 40, 3), np.uint8), label="Camera and masks", format="jpeg"
-            )
-            self.color_mode = gui.add_dropdown("Colour by", COLOR_MODES, initial_value="image")
-
-        @self.color_mode.on_update
-        def _(event: Any) -> None:
-            # A view setting shared by all clients (not cell state): validated, then the cloud is re-sent.
-            try:
-                self.scene.set_color_mode(str(self.color_mode.value))
-            except ValueError:
-                self.color_mode.value = self.scene.color_mode
 
     def _update_status(self, snap: Snapshot) -> None:
         st = self.controller.status()
         if not st:
             return
         robot, grip, stats = st["robot"], st["gripper"], st["stats"]
+        cam = self.controller.camera
+        where = ""
+        if isinstance(cam, RecordingCamera) and cam.frames:
+            where = f" {cam.path.name} frame {cam.index + 1} of {len(cam.frames)}"
         lat = ", ".join(f"{k} {v:.0f}" for k, v in st.get("latency_ms", {}).items())
         lines = [
             f"**Mode** {st['mode']}{' (frozen)' if st['frozen'] else ''} | **frame** {st['frame_id']} | "
-            f"**camera** {st['camera']['source']} {st['camera']['fps']:.1f} fps",
+            f"**camera** {st['camera']['source']}{where} {st['camera']['fps']:.2f} fps",
             f"**Robot** {robot['backend']} {'connected' if robot['connected'] else 'DISCONNECTED'}, "
             f"{robot['state']}, link {robot.get('link', '?')} | **gripper** {grip.get('object', '?')}",
             f"**Latency ms** {lat}",
             f"**Picks** attempts {stats['attempts']}, successes {stats['successes']}, pr {stats['pr']:.2f}, "
             f"or {stats['or']:.2f}, {stats['picks_per_hour']:.0f}/h",
         ]
+        if robot["state"] in ("stopped", "fault"):
+            lines.insert(
+                0,
+                f"**ROBOT {robot['state'].upper()}**: nothing moves until an "
+                "operator presses *Acknowledge fault* (Pick tab).",
+            )
         if st.get("recording"):
             lines.append(f"**Recording** {st['recording']}")
         if st.get("error"):
             lines.append(f"**Last error** {st['error']}")
         self.status_md.content = "  \n".join(lines)
-        hist = self.controller.stats.history
-        if hist:
-            t = np.array([h[0] for h in hist])
-            self.chart.data = (
-                t,
-                np.array([h[1] for h in hist], float),
-                np.array([h[2] for h in hist], float),
-            )
+        self.chart.data = chart_data(list(self.controller.stats.history), self.started_t, time.time())
         if snap.changed in ("frame", "rerank", "plan") and snap.frame is not None and snap.result is not None:
             self.image.image = overlay_image(snap.frame, snap.result, snap.target)
 
@@ -226,9 +253,9 @@ class Panel:
         def can(cmd: str) -> bool:
             return allowed(who.role, COMMAND_ROLES[cmd])
 
-        tabs = gui.add_tab_group()
+        tabs = gui.add_tab_group(order=ORDER_TABS)
         with tabs.add_tab("Pick"):
-            gui.add_markdown(f"Signed in as **{who.name}** ({who.role})")
+            gui.add_markdown(f"Signed in as **{_who_text(who)}** ({who.role})")
             self.plan_md = gui.add_markdown("No plan yet.")
             self.mode = gui.add_dropdown(
                 "Mode", MODES, initial_value=dash.controller.mode, disabled=not can("mode")
@@ -264,6 +291,7 @@ class Panel:
         with tabs.add_tab("Vocabulary"):
             dis = not can("vocabulary")
             self.vocab_md = gui.add_markdown("")
+            self.clicked_md = gui.add_markdown("Clicked object: none (click one in the scene to teach it).")
             self.category = gui.add_dropdown("Category", ("(new)",), initial_value="(new)", disabled=dis)
             self.cat_name = gui.add_text("Name", initial_value="", disabled=dis)
             self.cat_prompts = gui.add_text("Prompts (; separated)", initial_value="", disabled=dis)
@@ -272,6 +300,12 @@ class Panel:
             self.cat_remove = gui.add_button("Remove category", disabled=dis)
             self.teach = gui.add_button("Teach clicked object as category", disabled=dis)
             self.reclassify = gui.add_button("Re-classify now", disabled=dis)
+        with gui.add_folder("View", order=ORDER_VIEW):
+            # The cloud's colouring is shared by every browser (one scene): operators may change it, a
+            # viewer only looks.
+            self.color_mode = gui.add_dropdown(
+                "Colour by", COLOR_MODES, initial_value=dash.scene.color_mode, disabled=not can("capture")
+            )
         with tabs.add_tab("Record"):
             dis = not can("record_start")
             self.rec_start = gui.add_button("Start recording", disabled=dis)
@@ -289,13 +323,22 @@ class Panel:
         return self._sync_thread == threading.get_ident()
 
     def act(self, command: str, **args: Any) -> Reply:
-        """Submit a command as this panel's user and show a refusal (viser pool thread)."""
+        """Submit a command as this panel's user and show a refusal, or for the commands whose effect
+        is not visible in the scene (CONFIRMED) the server's answer (viser pool thread)."""
         reply = self.controller.submit(command, self.who, **args)
         self.last_reply = reply
-        if not reply.ok and self.client is not None:
-            self.client.add_notification(
-                title=f"{command} refused", body=reply.message, auto_close_seconds=6.0, color="red"
-            )
+        if self.client is not None:
+            if not reply.ok:
+                self.client.add_notification(
+                    title=f"{command} refused", body=reply.message, auto_close_seconds=6.0, color="red"
+                )
+            elif command in CONFIRMED:
+                self.client.add_notification(
+                    title=CONFIRMED[command],
+                    body=reply.message or "done",
+                    auto_close_seconds=3.0,
+                    color="green",
+                )
         return reply
 
     def _on(self, handle: Any, fn: Callable[[], Any]) -> None:
@@ -318,6 +361,7 @@ class Panel:
         on(self.ack, lambda: self.act("acknowledge"))
         on(self.capture, lambda: self.act("capture"))
         on(self.target, self._target_changed)
+        on(self.color_mode, self._color_mode_changed)
         for i, h in enumerate((self.w_theta, self.w_d, self.w_g)):
             on(h, lambda i=i: self._weight_changed(i))
         for h in (self.cup, self.phi, self.delta, self.psi):
@@ -332,8 +376,8 @@ class Panel:
         on(self.teach, self._teach)
         on(self.reclassify, lambda: self.act("reclassify"))
         on(self.rec_start, lambda: self.act("record_start"))
-        on(self.rec_stop, lambda: self.act("record_stop"))
-        on(self.replay, lambda: self.act("replay", name=self.recording.value))
+        on(self.rec_stop, self._record_stop)
+        on(self.replay, self._replay)
         on(self.step_back, lambda: self.act("step", n=-1))
         on(self.step_fwd, lambda: self.act("step", n=1))
         on(self.live, lambda: self.act("live_camera"))
@@ -404,19 +448,79 @@ class Panel:
             cats[idx] = entry  # edit in place; a new name renames (its taught examples follow)
             if entry["name"] != sel:
                 renames = {sel: entry["name"]}
-        self.act("vocabulary", categories=cats, renames=renames)
+        if self.act("vocabulary", categories=cats, renames=renames).ok:
+            self._select_category(entry["name"])  # the saved one stays selected: a second save edits it
 
     def _category_remove(self) -> None:
+        if self.category.value == "(new)":
+            self._refuse("remove", "choose a category to remove first")
+            return
         cats = [c for c in self._vocab() if c["name"] != self.category.value]
-        self.act("vocabulary", categories=cats)
+        if self.act("vocabulary", categories=cats).ok:
+            self._select_category("(new)")
+
+    def _select_category(self, name: str) -> None:
+        """Select `name` in the Category dropdown and show its fields ("(new)": empty fields)."""
+        if name not in self.category.options:
+            self.category.options = (*self.category.options, name)
+        self.category.value = name
+        if name == "(new)":
+            self.cat_name.value = ""
+            self.cat_prompts.value = ""
+            self.cat_place.value = (0.0, -0.45, 0.15)
+        else:
+            self._category_selected()
+
+    def _refuse(self, what: str, why: str) -> None:
+        """A refusal decided in the panel itself (nothing was submitted)."""
+        self.last_reply = Reply(409, why)
+        if self.client is not None:
+            self.client.add_notification(
+                title=f"{what} refused", body=why, auto_close_seconds=6.0, color="red"
+            )
+
+    def _color_mode_changed(self) -> None:
+        """Colour by changed in this browser. Showing the scene's mode (below and in `show_color_mode`)
+        sets the value to what the scene already has, which returns at the first test: no guard needed."""
+        scene = self.dash.scene
+        mode = str(self.color_mode.value)
+        if mode == scene.color_mode:
+            return
+        if not allowed(self.who.role, COMMAND_ROLES["capture"]):
+            self._refuse("colour", f"a {self.who.role} cannot change the view of the other browsers")
+        else:
+            try:
+                scene.set_color_mode(mode)
+            except ValueError as e:
+                self._refuse("colour", str(e))
+        with self.dash._lock:  # noqa: SLF001 - every browser shows the shared mode
+            panels = list(self.dash.panels.values())
+        for p in {*panels, self}:
+            p.show_color_mode(scene.color_mode)
+
+    def show_color_mode(self, mode: str) -> None:
+        """Show the shared colour mode (any thread)."""
+        if self.color_mode.value != mode:
+            self.color_mode.value = mode
+
+    def _record_stop(self) -> None:
+        reply = self.act("record_stop")
+        name = (reply.data or {}).get("name") if reply.ok else None
+        if name and name in self.recording.options:
+            self.recording.value = name  # ready for "Replay as camera"
+
+    def _replay(self) -> None:
+        if self.recording.value == "-":
+            self._refuse("replay", "choose a recording in the Recording dropdown first")
+            return
+        self.act("replay", name=self.recording.value)
 
     def _teach(self) -> None:
         if self.clicked_object is None:
-            self.last_reply = Reply(409, "click an object first")
-            if self.client is not None:
-                self.client.add_notification(
-                    title="teach", body="click an object first", auto_close_seconds=4.0
-                )
+            self._refuse("teach", "click an object in the scene first")
+            return
+        if self.category.value == "(new)":
+            self._refuse("teach", "choose the category to teach in the Category dropdown first")
             return
         self.act("teach", object_id=self.clicked_object, category=self.category.value)
 
@@ -434,8 +538,15 @@ class Panel:
             return
         self.clicked_object = oid
         o = snap.result.object(oid)
-        if o is not None and o.best is not None:
-            text += "  \n" + self._planner_says(snap, oid)
+        if o is not None:
+            self.clicked_md.content = (
+                f"Clicked object: **{oid}** ({o.label} {o.label_confidence:.2f}, frame {snap.frame_id})"
+            )
+        if o is None or o.best is None:
+            # Not pickable: the info says why; asking to make it the target would only be refused.
+            self.info.content = text
+            return
+        text += "  \n" + self._planner_says(snap, oid)
         self.info.content = text
         if self.click_target.value and allowed(self.who.role, COMMAND_ROLES["target"]):
             reply = self.act("target", object_id=oid)
@@ -521,10 +632,10 @@ def _plan_text(snap: Snapshot) -> str:
     if plan is not None:
         o = r.object(plan.object_id) if r is not None else None
         label = f"{o.label} ({o.label_confidence:.2f})" if o is not None else "?"
-        left = max(0.0, float(plan.expires_at) - time.time())
+        until = time.strftime("%H:%M:%S", time.localtime(float(plan.expires_at)))
         return (
             f"**Plan** `{plan.id}`: object {plan.object_id} {label}, frame {snap.frame_id}, "
-            f"score {getattr(plan, 'score', 0.0):.3f}, expires in {left:.0f} s"
+            f"score {getattr(plan, 'score', 0.0):.3f}, approvable until {until} (then offered afresh)"
         )
     if snap.refusal:
         return f"**No plan**: {snap.refusal}"
@@ -537,3 +648,25 @@ def _plan_text(snap: Snapshot) -> str:
 def weights_of(snap: Snapshot) -> dict[str, float]:
     """The snapshot's weights as a dict (tests, API)."""
     return dataclasses.asdict(snap.weights)
+
+
+def _who_text(who: Principal) -> str:
+    return "the start-up link" if who.name == "token" else who.name
+
+
+def chart_data(
+    history: list[tuple[float, int, int]], start_t: float, now: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The "Picks" chart's series: time (seconds since the epoch, what uPlot's time axis expects), the
+    cumulative attempts and successes. Starts at 0 at the session's start, steps at each outcome of
+    `history` ((time, attempts, successes) rows) and runs on to `now`, so the axis always spans the
+    session in local clock time. Returns three (N,) float64 arrays."""
+    t, a, s = [start_t], [0.0], [0.0]
+    for ht, ha, hs in history:
+        t.append(float(ht))
+        a.append(float(ha))
+        s.append(float(hs))
+    t.append(max(float(now), t[-1]))
+    a.append(a[-1])
+    s.append(s[-1])
+    return np.array(t), np.array(a), np.array(s)

@@ -157,14 +157,16 @@ class Scene:
         self._mesh_v, self._mesh_f = _octahedron(0.003)
         ws = cfg.workspace
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (0.0, -0.75, 0.85)
-        server.initial_camera.look_at = (0.0, -0.05, 0.05)
+        # The first view looks over the bin from the side opposite the robot (its base is at
+        # robot.base_in_world, y < 0 by default), so the twin stands behind the bin, not in front of it.
+        server.initial_camera.position, server.initial_camera.look_at = initial_view(cfg)
         server.scene.add_line_segments(
             "/workspace", _box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
         )
         server.scene.add_grid("/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001))
         self.robot_handle: Any = None
         self.base = np.asarray(cfg.robot.base_in_world, float)
+        self._places_key: tuple | None = None
 
     # controller thread
 
@@ -345,6 +347,36 @@ class Scene:
             "/plan", segs, (255, 150, 0), thickness=0.004
         )
 
+    def draw_places(self, places: list[tuple[str, tuple[float, float, float]]]) -> None:
+        """The place trays [/places/*]: a 16 cm square on the floor under each (name, place) with the
+        name above it, redrawn only when the list changed (controller thread)."""
+        key = tuple((n, tuple(round(float(x), 4) for x in p)) for n, p in places)
+        with self._lock:
+            if key == self._places_key:
+                return
+            for name in [n for n in self._handles if n.startswith("/places/")]:
+                self._hide(name)
+            for i, (name, p) in enumerate(key):
+                x, y, z = p
+                half = 0.08
+                sq = np.array(
+                    [
+                        [x - half, y - half, 0.0],
+                        [x + half, y - half, 0.0],
+                        [x + half, y + half, 0.0],
+                        [x - half, y + half, 0.0],
+                    ],
+                    np.float32,
+                )
+                segs = np.stack([sq, np.roll(sq, -1, axis=0)], axis=1)
+                self._handles[f"/places/{i}/tray"] = self.server.scene.add_line_segments(
+                    f"/places/{i}/tray", segs, (90, 90, 90), thickness=0.004
+                )
+                self._handles[f"/places/{i}/label"] = self.server.scene.add_label(
+                    f"/places/{i}/label", f"tray: {name}", position=(x, y, 0.02)
+                )
+            self._places_key = key
+
     def _hide(self, name: str) -> None:
         handle = self._handles.pop(name, None)
         if handle is not None:
@@ -399,6 +431,20 @@ class Scene:
             return None
         i = near[np.argmin(t[near])]
         return int(labels[i]), cloud.points[i].astype(np.float64)
+
+
+def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The browser's first camera (position, look-at), world frame: above the bin's side away from the
+    robot base, looking down at the bin floor at about 45 degrees."""
+    lo, hi = np.asarray(cfg.workspace.min, float), np.asarray(cfg.workspace.max, float)
+    centre = (lo + hi) / 2.0
+    base = np.asarray(cfg.robot.base_in_world, float)
+    away = centre[:2] - base[:2]
+    away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([0.0, 1.0])
+    dist = 0.65
+    pos = (centre[0] + away[0] * dist, centre[1] + away[1] * dist, lo[2] + 0.7)
+    look = (float(centre[0]), float(centre[1] - 0.1 * away[1]), float(lo[2]))
+    return tuple(float(v) for v in pos), look  # type: ignore[return-value]
 
 
 def object_label(o: ObjectResult, is_target: bool, skipped: bool = False) -> str:

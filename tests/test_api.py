@@ -258,13 +258,18 @@ def test_serve_command_prints_a_working_login_link(tmp_path):
     )
     try:
         link = None
+        printed = []
         for _ in range(50):
             line = proc.stdout.readline()
+            printed.append(line)
             m = re.search(r"(http://127\.0\.0\.1:\d+)/\?token=(\S+)", line)
             if m:
                 link = m
                 break
         assert link is not None, "no login link printed"
+        # Only the dashboard's own lines: not viser's banner with its loopback port (browsers can't use it).
+        assert not any("viser" in ln or "ws://" in ln or "Websocket" in ln for ln in printed), printed
+        assert sum("http://" in ln for ln in printed) == 1, printed
         base, token = link.group(1), link.group(2)
         c = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=30)
         wait_for(lambda: c.get("/api/status").json()["frame_id"] >= 1, 60, "the first frame")

@@ -170,3 +170,112 @@ def test_a_rejected_candidate_shows_its_reason(server):
     unpickable = [o for o in snap.result.objects if o.best is None]
     for o in unpickable:
         assert f"Not pickable: {o.rejected}" in describe(snap.result, snap.weights, o.id, None)
+
+
+def press(button) -> None:
+    for cb in button._impl.update_cb:  # noqa: SLF001 - press the button
+        cb(None)
+
+
+def test_the_picks_chart_runs_on_the_wall_clock(server):
+    """uPlot's time axis reads seconds since the epoch: the series must hold today's times (not 0, which
+    it shows as 1970), start at the session's start and run up to now."""
+    import time
+
+    server.controller.submit("capture", None)  # a frame redraws the status
+    t = np.asarray(server.dashboard.chart.data[0], float)
+    now = time.time()
+    assert len(t) >= 2 and np.all(np.diff(t) >= 0)
+    assert abs(t[0] - server.dashboard.started_t) < 1e-6 and now - 3600 < t[0] <= now
+    assert now - 60 < t[-1] <= now + 1
+    from app.gui import chart_data
+
+    tt, a, s = chart_data([(now - 5, 1, 0), (now - 2, 2, 1)], now - 10, now)
+    assert (
+        list(tt) == [now - 10, now - 5, now - 2, now] and list(a) == [0, 1, 2, 2] and list(s) == [0, 0, 1, 1]
+    )
+
+
+def test_vocabulary_edits_show_at_once_and_keep_the_form_on_the_category(server):
+    p = panel(server, "integrator")
+    p.category.value = "(new)"
+    p.cat_name.value = "mug"
+    p.cat_prompts.value = "a mug; a coffee cup"
+    press(p.cat_save)
+    assert p.last_reply.code == 200, p.last_reply
+    assert "**mug**" in p.vocab_md.content  # no wait for the next frame
+    assert p.category.value == "mug"  # a second save edits it instead of adding a twin
+    p.cat_name.value = "cup"
+    press(p.cat_save)
+    names = [c["name"] for c in server.controller.vocabulary_json()["categories"]]
+    assert "cup" in names and "mug" not in names and p.category.value == "cup"
+    assert "**cup**" in p.vocab_md.content and "**mug**" not in p.vocab_md.content
+    trays = server.dashboard.scene._places_key  # noqa: SLF001 - the trays drawn in the scene follow
+    assert "cup" in [n for n, _ in trays] and "mug" not in [n for n, _ in trays]
+    press(p.cat_remove)
+    assert "cup" not in [c["name"] for c in server.controller.vocabulary_json()["categories"]]
+    assert p.category.value == "(new)" and p.cat_name.value == ""
+    before = server.controller.vocabulary_json()
+    press(p.cat_remove)  # nothing chosen: refused in the panel, nothing removed
+    assert p.last_reply.code == 409 and server.controller.vocabulary_json() == before
+
+
+def test_a_stopped_recording_is_listed_and_chosen_for_replay(server):
+    p = panel(server, "operator")
+    press(p.replay)  # nothing chosen yet: refused with a reason, no request with "-"
+    assert p.last_reply.code == 409 and "choose a recording" in p.last_reply.message
+    press(p.rec_start)
+    assert p.last_reply.code == 200, p.last_reply
+    assert "**Recording**" in server.dashboard.status_md.content
+    press(p.rec_stop)
+    name = p.last_reply.data["name"]
+    assert name in p.recording.options and p.recording.value == name
+    assert "**Recording**" not in server.dashboard.status_md.content
+
+
+def test_a_viewer_cannot_change_the_shared_colour_mode(server):
+    v = panel(server, "viewer")
+    op = panel(server, "operator")
+    assert server.dashboard.scene.color_mode == "image"
+    v.color_mode.value = "instance"
+    assert v.last_reply.code == 409 and server.dashboard.scene.color_mode == "image"
+    assert v.color_mode.value == "image"  # shown back as it is
+    op.color_mode.value = "instance"
+    assert server.dashboard.scene.color_mode == "instance" and v.color_mode.value == "instance"
+    op.color_mode.value = "image"
+    assert server.dashboard.scene.color_mode == "image"
+
+
+def test_clicking_an_unpickable_object_explains_it_without_a_refusal(server):
+    op = panel(server, "operator")
+    c = server.controller
+    snap = c.submit("snapshot", None).data
+    bad = [o for o in snap.result.objects if o.best is None]
+    if not bad:
+        pytest.skip("every object of this heap is pickable")
+    o = bad[0]
+    p = o.candidates.points[0].astype(float) if len(o.candidates) else o.centroid.astype(float)
+    op.last_reply = None
+    override = c.override
+    op.clicked(p + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
+    if op.clicked_object != o.id:
+        pytest.skip("another object lies above this one")
+    assert "Not pickable" in op.info.content and op.last_reply is None and c.override == override
+
+
+def test_an_expired_plan_is_offered_afresh_on_the_same_frame(server):
+    """A plan nobody decided on within executor.approval_ttl_s is replaced (the one on screen can always be
+    approved), without a new capture and keeping the operator's override."""
+    import time
+
+    from dashboard_helpers import wait_for
+
+    c = server.controller
+    wait_for(lambda: c.plan is not None, 20, "a plan")
+    old, frame = c.plan, c.frame_id
+    object.__setattr__(old, "expires_at", time.time() - 1.0)  # as if a minute had passed
+    wait_for(lambda: c.plan is not None and c.plan.id != old.id, 20, "a fresh plan")
+    assert c.frame_id == frame and c.plan.object_id == old.object_id
+    assert c.plan.expires_at > time.time() + 0.5 * server.cfg.executor.approval_ttl_s
+    p = panel(server, "operator")
+    assert c.plan.id in p.plan_md.content and "approvable until" in p.plan_md.content
