@@ -212,6 +212,7 @@ class Dashboard:
 
     def _twin_loop(self) -> None:
         last = None
+        last_holding = False
         while not self._stop.wait(0.1):
             try:
                 q = self._joints()
@@ -220,9 +221,11 @@ class Dashboard:
             if q is None:
                 continue
             q = np.asarray(q, float)
-            if last is None or np.max(np.abs(q - last)) > 1e-4:
-                self.scene.update_twin(q)
-                last = q
+            # The gripper as the controller last published it (a dict replaced whole: safe to read here).
+            holding = (self.controller.status() or {}).get("gripper", {}).get("object") == "held"
+            if last is None or np.max(np.abs(q - last)) > 1e-4 or holding != last_holding:
+                self.scene.update_twin(q, holding)
+                last, last_holding = q, holding
 
     def _joints(self) -> Any:
         if self.joint_states is not None:

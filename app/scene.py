@@ -384,18 +384,36 @@ class Scene:
 
     # twin thread
 
-    def update_twin(self, q: npt.ArrayLike) -> None:
-        """Draw the UR5e twin at joint angles q (6,): the links as thick segments between joint frames."""
+    def update_twin(self, q: npt.ArrayLike, holding: bool = False) -> None:
+        """Draw the UR5e twin at joint angles q (6,): the links as thick segments between joint frames,
+        the tool (flange to cup) as a thin one, and while the gripper holds an object a marker at the
+        cup [/robot_held] (the cloud is the last camera frame: the object being carried is not in it)."""
         frames = kinematics.link_frames(np.asarray(q, float))
         origins = np.array([self.base] + [self.base + f[:3, 3] for f in frames])
         segs = np.stack([origins[:-1], origins[1:]], axis=1).astype(np.float32)
+        flange = frames[-1]
+        tcp = self.base + flange[:3, 3] + flange[:3, 2] * self.cfg.robot.tool_offset_m
+        tool = np.array([[origins[-1], tcp]], np.float32)
         with self._lock:
             if self.robot_handle is None:
                 self.robot_handle = self.server.scene.add_line_segments(
                     "/robot", segs, (70, 110, 200), thickness=0.03
                 )
+                self._handles["/robot_tool"] = self.server.scene.add_line_segments(
+                    "/robot_tool", tool, (40, 40, 40), thickness=0.012
+                )
             else:
                 self.robot_handle.points = segs
+                self._handles["/robot_tool"].points = tool
+            held = self._handles.get("/robot_held")
+            if holding and held is None:
+                self._handles["/robot_held"] = self.server.scene.add_icosphere(
+                    "/robot_held", radius=0.025, color=(255, 150, 0), position=tuple(float(x) for x in tcp)
+                )
+            elif holding:
+                held.position = tuple(float(x) for x in tcp)
+            elif held is not None:
+                self._hide("/robot_held")
 
     # viser thread pool
 

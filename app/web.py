@@ -25,7 +25,7 @@ from typing import Any
 import viser
 import websockets
 import websockets.asyncio.client
-from fastapi import Depends, FastAPI, Request, WebSocket, WebSocketDisconnect
+from fastapi import Depends, FastAPI, Request, Response, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
@@ -159,6 +159,11 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
         if auth.session(request.cookies.get(COOKIE)) is None:
             return RedirectResponse("/login", status_code=303)
         return HTMLResponse(VISER_CLIENT.read_text(encoding="utf-8"))
+
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon() -> Any:
+        # No icon: an empty answer instead of a 404 in every browser console.
+        return Response(status_code=204)
 
     @app.get("/login", include_in_schema=False)
     async def login_page() -> FileResponse:

@@ -279,3 +279,18 @@ def test_an_expired_plan_is_offered_afresh_on_the_same_frame(server):
     assert c.plan.expires_at > time.time() + 0.5 * server.cfg.executor.approval_ttl_s
     p = panel(server, "operator")
     assert c.plan.id in p.plan_md.content and "approvable until" in p.plan_md.content
+
+
+def test_the_twin_shows_its_tool_and_what_it_carries(server):
+    from robot import kinematics
+
+    scene = server.dashboard.scene
+    q = np.asarray(server.cfg.robot.home_q, float)
+    scene.update_twin(q, holding=True)
+    held = scene._handles["/robot_held"]  # noqa: SLF001
+    f = kinematics.link_frames(q)[-1]
+    cup = np.asarray(server.cfg.robot.base_in_world) + f[:3, 3] + f[:3, 2] * server.cfg.robot.tool_offset_m
+    assert np.allclose(held.position, cup, atol=1e-6)
+    assert np.allclose(scene._handles["/robot_tool"].points[0, 1], cup, atol=1e-5)  # noqa: SLF001
+    scene.update_twin(q, holding=False)
+    assert "/robot_held" not in scene._handles  # noqa: SLF001
