@@ -224,18 +224,23 @@ class Scene:
             m = lab > 0
             out[m] = pal[lab[m]]
             return out
+        # Each object's points take the term of their nearest valid candidate (in pixels, within a few
+        # candidate strides); background and points far from any candidate are grey.
+        from scipy.spatial import cKDTree
+
         term = COLOR_MODES.index(mode) - 2
-        stride = max(1, self.cfg.grasp.candidate_stride_px)
-        h, w = frame.shape
-        grid = np.full((h // stride + 2, w // stride + 2), np.nan, np.float32)
+        reach = 3.0 * max(1, self.cfg.grasp.candidate_stride_px)
+        lab = ids[r, c]
+        vals = np.full(len(r), np.nan, np.float32)
         for o in result.objects:
             cand = o.candidates
-            if len(cand):
-                grid[
-                    np.round(cand.pixels[:, 0] / stride).astype(int),
-                    np.round(cand.pixels[:, 1] / stride).astype(int),
-                ] = np.where(cand.reason == 0, cand.terms[:, term], np.nan)
-        vals = grid[np.round(r / stride).astype(int), np.round(c / stride).astype(int)]
+            ok = cand.reason == 0 if len(cand) else np.zeros(0, bool)
+            sel = np.nonzero(lab == o.id)[0]
+            if not ok.any() or not len(sel):
+                continue
+            d, j = cKDTree(cand.pixels[ok]).query(np.stack([r[sel], c[sel]], -1), distance_upper_bound=reach)
+            hit = np.isfinite(d)
+            vals[sel[hit]] = cand.terms[ok][j[hit], term]
         out = score_colors(vals)
         out[np.isnan(vals)] = (90, 90, 90)
         return out
@@ -459,8 +464,8 @@ def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[flo
     base = np.asarray(cfg.robot.base_in_world, float)
     away = centre[:2] - base[:2]
     away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([0.0, 1.0])
-    dist = 0.65
-    pos = (centre[0] + away[0] * dist, centre[1] + away[1] * dist, lo[2] + 0.7)
+    dist = 0.8
+    pos = (centre[0] + away[0] * dist, centre[1] + away[1] * dist, lo[2] + 0.8)
     look = (float(centre[0]), float(centre[1] - 0.1 * away[1]), float(lo[2]))
     return tuple(float(v) for v in pos), look  # type: ignore[return-value]
 
@@ -496,14 +501,28 @@ def describe(result: PipelineResult, weights: Any, object_id: int, point: npt.Ar
         wv = weights.as_array()
         if reason:
             lines.append(f"Nearest candidate #{i}: rejected, **{reason}**")
+            # Rejected and valid candidates lie side by side on an edge: also name the nearest valid one.
+            ok = np.nonzero(cand.reason == 0)[0]
+            if len(ok):
+                dist = np.linalg.norm(cand.points[ok] - np.asarray(point, np.float32), axis=1)
+                j = int(ok[int(np.argmin(dist))])
+                lines.append(
+                    f"Nearest valid candidate #{j} ({1e3 * float(dist.min()):.0f} mm away): "
+                    + _score_text(cand.terms[j].astype(float), wv)
+                )
         else:
-            lines.append(
-                f"Nearest candidate #{i}: score {float(t @ wv):.3f} = w_theta*S_theta {wv[0] * t[0]:.3f}"
-                f" + w_d*S_d {wv[1] * t[1]:.3f} + w_g*S_g {wv[2] * t[2]:.3f}"
-            )
+            lines.append(f"Nearest candidate #{i}: " + _score_text(t, wv))
     if o.best is not None:
         lines.append(f"Best: {o.suction_json(weights)['score']:.3f}")
     return "  \n".join(lines)
+
+
+def _score_text(t: npt.NDArray[np.float64], wv: npt.NDArray[np.float64]) -> str:
+    """FinalScore (Eq. 2) of one candidate with its three weighted terms."""
+    return (
+        f"score {float(t @ wv):.3f} = w_theta*S_theta {wv[0] * t[0]:.3f}"
+        f" + w_d*S_d {wv[1] * t[1]:.3f} + w_g*S_g {wv[2] * t[2]:.3f}"
+    )
 
 
 def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:

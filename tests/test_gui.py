@@ -294,3 +294,16 @@ def test_the_twin_shows_its_tool_and_what_it_carries(server):
     assert np.allclose(scene._handles["/robot_tool"].points[0, 1], cup, atol=1e-5)  # noqa: SLF001
     scene.update_twin(q, holding=False)
     assert "/robot_held" not in scene._handles  # noqa: SLF001
+
+
+def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
+    from app.scene import describe
+
+    snap = server.controller.submit("snapshot", None).data
+    for o in snap.result.objects:
+        bad = np.nonzero(o.candidates.reason != 0)[0]
+        if len(bad) and (o.candidates.reason == 0).any():
+            text = describe(snap.result, snap.weights, o.id, o.candidates.points[int(bad[0])])
+            assert "Nearest valid candidate #" in text and "w_theta*S_theta" in text
+            return
+    pytest.skip("no object with both rejected and valid candidates")
