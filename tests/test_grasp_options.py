@@ -23,7 +23,7 @@ def small_ball():
 
 
 def test_a_small_ball_gets_no_point_from_the_plain_test(small_ball):
-    o = run(small_ball).object(1)
+    o = run(small_ball, curved_support=False).object(1)
     assert o.best is None and "cup_off_surface" in (o.rejected or "")
 
 
