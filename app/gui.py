@@ -661,14 +661,15 @@ def chart_data(
     history: list[tuple[float, int, int]], start_t: float, now: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The "Picks" chart's series: time (seconds since the epoch, what uPlot's time axis expects), the
-    cumulative attempts and successes. Starts at 0 at the session's start, steps at each outcome of
+    cumulative attempts and successes. Starts at 0 at the session's start, steps up at each outcome of
     `history` ((time, attempts, successes) rows) and runs on to `now`, so the axis always spans the
     session in local clock time. Returns three (N,) float64 arrays."""
     t, a, s = [start_t], [0.0], [0.0]
     for ht, ha, hs in history:
-        t.append(float(ht))
-        a.append(float(ha))
-        s.append(float(hs))
+        # Counters step at an outcome: the old value up to its time, then the new one (no ramps).
+        t += [float(ht), float(ht)]
+        a += [a[-1], float(ha)]
+        s += [s[-1], float(hs)]
     t.append(max(float(now), t[-1]))
     a.append(a[-1])
     s.append(s[-1])

@@ -191,9 +191,8 @@ def test_the_picks_chart_runs_on_the_wall_clock(server):
     from app.gui import chart_data
 
     tt, a, s = chart_data([(now - 5, 1, 0), (now - 2, 2, 1)], now - 10, now)
-    assert (
-        list(tt) == [now - 10, now - 5, now - 2, now] and list(a) == [0, 1, 2, 2] and list(s) == [0, 0, 1, 1]
-    )
+    assert list(tt) == [now - 10, now - 5, now - 5, now - 2, now - 2, now]  # steps, not ramps
+    assert list(a) == [0, 0, 1, 1, 2, 2] and list(s) == [0, 0, 0, 0, 1, 1]
 
 
 def test_vocabulary_edits_show_at_once_and_keep_the_form_on_the_category(server):
