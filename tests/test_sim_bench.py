@@ -77,3 +77,23 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
 def test_bench_rejects_bad_flags(capsys) -> None:
     assert main(["bench", "--sets", "0"]) == 2
     assert "--sets" in capsys.readouterr().err
+
+
+def test_the_baselines_skip_points_near_a_remembered_failure() -> None:
+    from pipeline.memory import FailureMemory
+    from pipeline.run import Pipeline
+    from pipeline.synthetic import synthetic_scene
+    from sim.bench import choose
+
+    frame = synthetic_scene(6, 3, width=320, height=288)
+    with Pipeline(CellConfig()) as p:
+        result = p.run(frame, frame.gt_masks)
+    memory = FailureMemory()
+    for planner in ("highest-point", "mask-centroid"):
+        first = choose(result, planner, CellConfig())
+        assert first is not None
+        memory.clear()
+        memory.record(first.point, success=False, reason="leak")
+        second = choose(result, planner, CellConfig(), memory)
+        assert second is not None
+        assert np.linalg.norm(second.point - first.point) > memory.radius_m
