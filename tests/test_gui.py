@@ -248,18 +248,23 @@ def test_a_viewer_cannot_change_the_shared_colour_mode(server):
 def test_clicking_an_unpickable_object_explains_it_without_a_refusal(server):
     op = panel(server, "operator")
     c = server.controller
-    snap = c.submit("snapshot", None).data
-    bad = [o for o in snap.result.objects if o.best is None]
-    if not bad:
-        pytest.skip("every object of this heap is pickable")
-    o = bad[0]
-    p = o.candidates.points[0].astype(float) if len(o.candidates) else o.centroid.astype(float)
-    op.last_reply = None
-    override = c.override
-    op.clicked(p + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
-    if op.clicked_object != o.id:
-        pytest.skip("another object lies above this one")
-    assert "Not pickable" in op.info.content and op.last_reply is None and c.override == override
+    assert c.submit("grasp", None, cup_radius_m=0.05).ok  # a 10 cm cup fits on few surfaces
+    try:
+        snap = c.submit("snapshot", None).data
+        bad = [o for o in snap.result.objects if o.best is None]
+        assert bad, "a 10 cm cup should leave some object without a suction point"
+        # Click straight down onto the top of one of them (its highest cloud point).
+        scene = server.dashboard.scene
+        o = next(o for o in bad if (scene.cloud_labels == o.id).any())
+        pts = scene.cloud.points[scene.cloud_labels == o.id].astype(float)
+        top = pts[np.argmax(pts[:, 2])]
+        op.last_reply = None
+        override = c.override
+        op.clicked(top + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
+        assert op.clicked_object == o.id
+        assert "Not pickable" in op.info.content and op.last_reply is None and c.override == override
+    finally:
+        c.submit("reset_tuning", None)
 
 
 def test_an_expired_plan_is_offered_afresh_on_the_same_frame(server):
