@@ -249,7 +249,10 @@ class Panel:
         self.last_reply: Reply | None = None
         self.shown_plan_id: str | None = None
         self.clicked_object: int | None = None
-        self._sync_thread: int | None = None
+        self._quiet = threading.local()
+        """Per thread: set while the panel itself sets handle values (sync, revert): no re-submit."""
+        self._shown: dict[int, Any] = {}
+        """id(handle) -> the controller's value last shown in it (see `_show`)."""
         self._result: Any = None
         g = dash.cfg.grasp
 
@@ -323,7 +326,27 @@ class Panel:
     # helpers
 
     def _syncing(self) -> bool:
-        return self._sync_thread == threading.get_ident()
+        return bool(getattr(self._quiet, "on", False))
+
+    def _set_quietly(self, handle: Any, value: Any) -> None:
+        """Set a handle's value without its callback submitting anything (any thread)."""
+        prev = self._syncing()
+        self._quiet.on = True
+        try:
+            handle.value = value
+        finally:
+            self._quiet.on = prev
+
+    def _show(self, handle: Any, value: Any, same: Callable[[Any, Any], bool]) -> None:
+        """Show the controller's `value` in `handle` only when the controller's value changed since it
+        was last shown: a browser's edit that is on its way to the controller (its callback has not read
+        the handle yet) is not overwritten by a redraw of the old state (controller thread)."""
+        key = id(handle)
+        if key in self._shown and same(self._shown[key], value):
+            return
+        self._shown[key] = value
+        if not same(handle.value, value):
+            handle.value = value
 
     def act(self, command: str, **args: Any) -> Reply:
         """Submit a command as this panel's user and show a refusal, or for the commands whose effect
@@ -348,7 +371,12 @@ class Panel:
         def cb(event: Any) -> None:
             if self._syncing():
                 return
+            before = self.last_reply
             fn()
+            # A refused edit shows the controller's value again.
+            reply = self.last_reply
+            if reply is not before and reply is not None and not reply.ok and id(handle) in self._shown:
+                self._set_quietly(handle, self._shown[id(handle)])
 
         if isinstance(handle, viser.GuiButtonHandle):
             handle.on_click(cb)
@@ -576,17 +604,19 @@ class Panel:
 
     def sync(self, snap: Snapshot) -> None:
         """Show the controller's state in this panel without re-submitting anything."""
-        self._sync_thread = threading.get_ident()
+        self._quiet.on = True
         try:
             self._sync(snap)
         finally:
-            self._sync_thread = None
+            self._quiet.on = False
 
     def _sync(self, snap: Snapshot) -> None:
         w = snap.weights
+        near3 = lambda a, b: abs(float(a) - float(b)) <= 1e-3  # noqa: E731
+        near9 = lambda a, b: abs(float(a) - float(b)) <= 1e-9  # noqa: E731
+        equal = lambda a, b: a == b  # noqa: E731
         for h, v in ((self.w_theta, w.angle), (self.w_d, w.distance), (self.w_g, w.count)):
-            if abs(float(h.value) - v) > 1e-3:
-                h.value = round(v, 3)
+            self._show(h, round(v, 3), near3)
         g = snap.grasp
         for h, v in (
             (self.cup, g.cup_radius_m),
@@ -594,22 +624,19 @@ class Panel:
             (self.delta, g.delta_deg),
             (self.psi, g.psi),
         ):
-            if abs(float(h.value) - v) > 1e-9:
-                h.value = v
-        if self.mode.value != snap.mode:
-            self.mode.value = snap.mode
-        if self.freeze.value != snap.frozen:
-            self.freeze.value = snap.frozen
+            self._show(h, v, near9)
+        self._show(self.mode, snap.mode, equal)
+        self._show(self.freeze, snap.frozen, equal)
         r = snap.result
         if r is not None:
             opts = ("auto",) + tuple(f"{o.id}: {o.label}" for o in r.objects if o.best is not None)
             if tuple(self.target.options) != opts:
                 self.target.options = opts
+                self._shown.pop(id(self.target), None)  # new options: show the target again
             want = next(
                 (o for o in opts if snap.override is not None and o.startswith(f"{snap.override}:")), "auto"
             )
-            if self.target.value != want:
-                self.target.value = want
+            self._show(self.target, want, equal)
         plan = snap.plan
         self.shown_plan_id = plan.id if plan is not None else None
         self.plan_md.content = _plan_text(snap)

@@ -311,3 +311,23 @@ def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
             assert "Nearest valid candidate #" in text and "w_theta*S_theta" in text
             return
     pytest.skip("no object with both rejected and valid candidates")
+
+
+def test_a_redraw_does_not_undo_an_edit_on_its_way_and_a_refused_edit_is_undone(server):
+    """A browser's new value lands in the handle before its callback runs on viser's pool; a redraw of the
+    controller's unchanged state in between must leave it (it once turned "manual" back into
+    "automatic" during a pick). A refused edit shows the controller's value again."""
+    c = server.controller
+    p = panel(server, "operator")
+    assert c.mode == "manual" and p.mode.value == "manual"
+    p.mode._impl.value = "automatic"  # noqa: SLF001 - the browser's message, before the callback
+    p.sync(c.submit("snapshot", None).data)  # a redraw (executor event, new frame) in between
+    assert p.mode.value == "automatic"
+    for cb in p.mode._impl.update_cb:  # noqa: SLF001 - now the callback runs
+        cb(None)
+    assert p.last_reply.code == 200 and c.mode == "automatic"
+    p.mode.value = "manual"
+    assert c.mode == "manual"
+    v = panel(server, "viewer")
+    v.mode.value = "automatic"
+    assert v.last_reply.code == 403 and c.mode == "manual" and v.mode.value == "manual"
