@@ -108,7 +108,8 @@ class Dashboard:
     def close(self) -> None:
         self._stop.set()
         self._twin.join(timeout=2)
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's "(viser) Server stopped"
+            self.server.stop()
 
     # viser thread pool
 
