@@ -38,6 +38,7 @@ from app.events import EventBus
 from app.recording import Recorder, RecordingCamera, list_recordings
 from pipeline.config import Category, CellConfig, GraspConfig
 from pipeline.frame import Frame
+from pipeline.memory import FailureMemory
 from pipeline.result import REASONS, PipelineResult, Weights, choose_target
 from robot.interfaces import Camera
 
@@ -209,6 +210,11 @@ class Controller:
         self.last_error: str | None = None
         self.executor_state = "idle"
         self._attempt_plans: set[str] = set()
+        self._attempt_points: dict[str, Any] = {}
+        """World suction point of each approved plan, for the failure memory when its outcome arrives."""
+        self.failure_memory = FailureMemory()
+        """Candidates near recently failed picks are rejected (failed_before), and an object that failed
+        twice is skipped, as the bench does (`pipeline.memory`)."""
         self._plan_frames: dict[str, int] = {}
         """Frame id each offered plan was made for (to say "stale" when the scene changed since)."""
         self.profiles_path = Path(cfg.app.recordings_dir) / "profiles.json"
@@ -375,8 +381,7 @@ class Controller:
         self.frame_id += 1
         self.frame = frame
         self.masks = result.masks if result.masks is not None else _masks_image(result, frame.shape)
-        self.result = result
-        self.result.rerank(self.weights)
+        self._set_result(result)
         self.override = None
         self.skipped = set()
         if self.stats.objects == 0:
@@ -388,6 +393,12 @@ class Controller:
         self.plan = None
         self._offer()
         self._publish("frame", t_start=t1)
+
+    def _set_result(self, result: PipelineResult) -> None:
+        """The current frame's result, ranked under the current weights, with remembered failures applied."""
+        result.rerank(self.weights)
+        self.failure_memory.apply(result)
+        self.result = result
 
     def _effective_target(self) -> int | None:
         r = self.result
@@ -450,6 +461,8 @@ class Controller:
         self.bus.publish("approval", **entry)
         if d.accepted:
             self._attempt_plans.add(plan_id)
+            if self.plan is not None and self.plan.id == plan_id:
+                self._attempt_points[plan_id] = self.plan.point_world
             self.stats.attempts += 1
             if self.stats.first_attempt_t is None:
                 self.stats.first_attempt_t = time.time()
@@ -486,6 +499,9 @@ class Controller:
                     self.stats.successes += 1
                 self.stats.history.append((time.time(), self.stats.attempts, self.stats.successes))
                 outcome = {"plan_id": plan_id, "success": success, "reason": doc["reason"]}
+                point = self._attempt_points.pop(plan_id, None)
+                if point is not None:
+                    self.failure_memory.record(point, success, str(doc["reason"]))
                 if self.recorder is not None:
                     self.recorder.log("outcome", **outcome)
                 self.bus.publish("outcome", **outcome)
@@ -659,8 +675,7 @@ class Controller:
     def _regrasp(self) -> None:
         t0 = time.perf_counter()
         if self.result is not None and self.frame is not None:
-            self.result = self.pipeline.regrasp(self.frame, self.result, self.grasp)
-            self.result.rerank(self.weights)
+            self._set_result(self.pipeline.regrasp(self.frame, self.result, self.grasp))
             self._offer()
         self._publish("rerank", t_start=t0)
 
@@ -794,8 +809,7 @@ class Controller:
             raise Invalid("no frame yet", 409)
         t0 = time.perf_counter()
         result = self.pipeline.run(self.frame, masks=self.masks)
-        result.rerank(self.weights)
-        self.result = result
+        self._set_result(result)
         self._offer()
         self._publish("rerank", t_start=t0)
         return Reply(200, "re-classified", {o.id: o.label for o in result.objects})

@@ -43,6 +43,7 @@ REASON_COLORS = {
     "cup_off_surface": (230, 120, 40),
     "near_wall": (200, 40, 200),
     "outside_workspace": (120, 60, 20),
+    "failed_before": (200, 30, 30),
 }
 MAX_CANDIDATES = 4000
 """At most this many valid and this many rejected candidates are drawn (evenly subsampled)."""

@@ -62,10 +62,11 @@ class SegmentationConfig:
 class FilteringConfig:
     """Mask filtering, Alg. 1: RANSAC largest plane per mask and the target T."""
 
-    target_rule: Literal["highest", "nearest", "highest-free"] = "highest-free"
+    target_rule: Literal["highest", "nearest", "highest-free"] = "highest"
     """Alg. 1: the target is the mask whose plane-inlier centroid is highest along world z ("highest", the
-    paper) or nearest to the camera ("nearest", the authors' released code); "highest-free": the highest
-    among masks with at most 10 % of their border under a higher neighbour (not pinned under others)."""
+    paper, the default) or nearest to the camera ("nearest", the authors' released code); "highest-free":
+    the highest among masks with at most 10 % of their border under a higher neighbour (not pinned under
+    others; better on deep heaps, see docs/perception.md)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004
@@ -92,11 +93,12 @@ class GraspConfig:
     """delta: a point is a candidate only when its normal's elevation above the horizontal exceeds delta."""
     candidate_stride_px: int = 4
     """Candidates are evaluated on a grid of this pixel stride over each mask."""
-    curved_support: bool = True
-    """Also count cup-disc samples on a smoothly curved surface (a ball, a fruit, a can): a sample whose
+    curved_support: bool = False
+    """True: also count cup-disc samples on a smoothly curved surface (a ball, a fruit, a can): a sample whose
     normal is within phi of its radial neighbour's toward the centre (a chain of small turns, no crease),
-    within 2 phi of the centre's, and at most r/3 below the centre's tangent plane. False: Alg. 2's
-    plain test against the centre's normal only."""
+    within 2 phi of the centre's, and at most r/3 below the centre's tangent plane (finds points on small
+    balls and fruit, see docs/perception.md). False, the default: Alg. 2's test against the centre's
+    normal."""
 
 
 @dataclass

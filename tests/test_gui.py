@@ -331,3 +331,27 @@ def test_a_redraw_does_not_undo_an_edit_on_its_way_and_a_refused_edit_is_undone(
     v = panel(server, "viewer")
     v.mode.value = "automatic"
     assert v.last_reply.code == 403 and c.mode == "manual" and v.mode.value == "manual"
+
+
+def test_a_failed_pick_point_is_not_offered_again(server):
+    # The controller applies its failure memory to every result (as the bench does): after a failure at
+    # the chosen point, the next ranking rejects the candidates there as failed_before.
+    from pipeline.result import REASONS
+
+    c = server.controller
+    snap = c.submit("snapshot", None).data
+    target = snap.result.object(snap.result.target)
+    failed_point = target.candidates.points[target.best].astype(float)
+    c.failure_memory.record(failed_point, False, "leak")
+    try:
+        assert c.submit("reclassify", None).ok
+        obj = c.submit("snapshot", None).data.result.object(target.id)
+        near = np.linalg.norm(obj.candidates.points - failed_point, axis=1) < 0.01
+        # Valid candidates there are now failed_before; those rejected for another reason keep it.
+        assert np.any(obj.candidates.reason[near] == REASONS.index("failed_before"))
+        assert not np.any(obj.candidates.reason[near] == 0)
+        if obj.best is not None:
+            assert np.linalg.norm(obj.candidates.points[obj.best] - failed_point) >= 0.01
+    finally:
+        c.failure_memory.clear()
+        c.submit("reclassify", None)
