@@ -157,7 +157,9 @@ class FakeUR:
             time.sleep(0.02)
 
     # ----- line-based services --------------------------------------------------------------------
-    def _lines(self, conn: socket.socket) -> Any:
+    def _lines(self, conn: socket.socket, honour_hang: bool = True) -> Any:
+        """The stripped text lines a client sends, until it hangs up; while the emulator is told to hang,
+        lines wait (except on the control channel, which must stay able to clear the hang)."""
         buf = b""
         while True:
             data = conn.recv(4096)
@@ -166,7 +168,8 @@ class FakeUR:
             buf += data
             while b"\n" in buf:
                 line, buf = buf.split(b"\n", 1)
-                self.wait_while_hung()
+                if honour_hang:
+                    self.wait_while_hung()
                 yield line.decode(errors="replace").strip()
 
     def _dashboard(self, conn: socket.socket) -> None:
@@ -301,15 +304,8 @@ class FakeUR:
 
     # ----- the control channel --------------------------------------------------------------------
     def _control(self, conn: socket.socket) -> None:
-        buf = b""
-        while True:
-            data = conn.recv(4096)
-            if not data:
-                return
-            buf += data
-            while b"\n" in buf:
-                line, buf = buf.split(b"\n", 1)
-                conn.sendall(self.control(line.decode(errors="replace").strip()).encode() + b"\n")
+        for line in self._lines(conn, honour_hang=False):
+            conn.sendall(self.control(line).encode() + b"\n")
 
     def control(self, line: str) -> str:
         """One control-channel command; the reply is one line, `ok ...` or `error ...`."""
