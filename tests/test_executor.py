@@ -110,15 +110,20 @@ def _offer(ex: Executor, frame_id: int = 1, point=POINT) -> PickPlan:
     return plan
 
 
+def _run_pick(ex: Executor, plan: PickPlan) -> str:
+    """Approve `plan`, wait until the executor is idle again, and return the state it ended in."""
+    assert ex.approve(plan.id, "alice").accepted
+    assert ex.wait_idle(30.0)
+    return ex.state
+
+
 def test_whole_pick_cycle_through_ur_rtde(cell):
     import rtde_receive
 
     ur, ex = cell
     plan = _offer(ex)
     assert ex.state == "planned" and ex.offered is plan
-    assert ex.approve(plan.id, "alice").accepted
-    assert ex.wait_idle(30.0)
-    assert ex.state == "done", _history(ex, ur)
+    assert _run_pick(ex, plan) == "done", _history(ex, ur)
 
     evs = ex.events()
     states = [e.state for e in evs]
@@ -176,9 +181,7 @@ def test_emulator_killed_mid_move_faults_within_2s_and_reconnects(cell):
     _wait_for(lambda: ex.arm.state().link == "up", 15, "the link to come back")
     assert ex.acknowledge("alice").accepted and ex.state == "idle"
     plan2 = _offer(ex, frame_id=2)
-    assert ex.approve(plan2.id, "alice").accepted
-    assert ex.wait_idle(30.0)
-    assert ex.state == "done", _history(ex, ur)
+    assert _run_pick(ex, plan2) == "done", _history(ex, ur)
 
 
 def test_hung_controller_does_not_freeze_the_application(cell):
@@ -246,9 +249,7 @@ def test_protective_stop_faults_until_a_person_unlocks(cell):
     assert ex.state == "idle"
     ur.control("speed 10")
     plan2 = _offer(ex, frame_id=2)
-    assert ex.approve(plan2.id, "alice").accepted
-    assert ex.wait_idle(30.0)
-    assert ex.state == "done", _history(ex, ur)
+    assert _run_pick(ex, plan2) == "done", _history(ex, ur)
 
 
 def test_part_lost_during_transfer_is_a_failed_pick(cell):
@@ -271,9 +272,7 @@ def test_grip_not_confirmed_backs_off_and_fails(cell):
     ur, ex = cell
     ur.control("clear-objects")
     plan = _offer(ex)
-    assert ex.approve(plan.id, "alice").accepted
-    assert ex.wait_idle(30.0)
-    assert ex.state == "failed"
+    assert _run_pick(ex, plan) == "failed"
     assert ex.events()[-1].reason.startswith("grip_not_confirmed:")
     moves = ur.query("moves")
     assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL"]
@@ -324,9 +323,7 @@ def test_emergency_stop_is_a_fault_until_released(cell):
     ur.control("clear")  # a person released the button (the emulator powers the arm back on)
     _wait_for(lambda: ex.acknowledge("alice").accepted, 5, "the acknowledgement after the release")
     plan = _wait_for_plan(ex, frame_id=4)
-    assert ex.approve(plan.id, "alice").accepted
-    assert ex.wait_idle(30.0)
-    assert ex.state == "done", _history(ex, ur)
+    assert _run_pick(ex, plan) == "done", _history(ex, ur)
 
 
 def _wait_for_plan(ex: Executor, frame_id: int) -> PickPlan:
