@@ -348,9 +348,9 @@ class Bench:
             "attempts": attempts,
             "successes": successes,
             "removed": removed,
-            "pr": round(successes / attempts, 4) if attempts else 0.0,
-            "or": round(removed / objects, 4) if objects else 0.0,
-            "sr": round(n_s / n_o, 4) if n_o else 0.0,
+            "pr": _rate(successes, attempts),
+            "or": _rate(removed, objects),
+            "sr": _rate(n_s, n_o),
             "segmented": n_s,
             "visible": n_o,
             "labels_right": labels_right,
@@ -363,6 +363,11 @@ class Bench:
 
     def close(self) -> None:
         self._tmp.cleanup()
+
+
+def _rate(n: float, d: float) -> float:
+    """n / d rounded to 4 places; 0 when there is nothing to divide by."""
+    return round(n / d, 4) if d else 0.0
 
 
 def summarise(level: str, sets: list[dict[str, Any]]) -> dict[str, Any]:
@@ -384,10 +389,10 @@ def summarise(level: str, sets: list[dict[str, Any]]) -> dict[str, Any]:
         "successes": successes,
         "objects": objects,
         "removed": removed,
-        "pr": round(successes / attempts, 4) if attempts else 0.0,
-        "or": round(removed / objects, 4) if objects else 0.0,
-        "sr": round(seg / vis, 4) if vis else 0.0,
-        "label_accuracy": round(sum(s["labels_right"] for s in sets) / successes, 4) if successes else 0.0,
+        "pr": _rate(successes, attempts),
+        "or": _rate(removed, objects),
+        "sr": _rate(seg, vis),
+        "label_accuracy": _rate(sum(s["labels_right"] for s in sets), successes),
         "picks_per_hour": round(successes / cycle * 3600.0, 1) if cycle > 0 else 0.0,
         "perception_ms_median": round(float(np.median(perc)), 1) if perc else 0.0,
         "failures": dict(failures),
