@@ -4,11 +4,12 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+LOCK := requirements.lock
 APT_PACKAGES := libusb-1.0-0 libosmesa6 chromium
 export MUJOCO_GL := osmesa
 export PYOPENGL_PLATFORM := osmesa
 
-.PHONY: demo test lint format system-deps venv bench-perception clean
+.PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean
 
 # Debian packages: open3d imports libusb, MuJoCo renders offscreen through OSMesa, the browser tests drive Chromium.
 system-deps:
@@ -21,12 +22,34 @@ system-deps:
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
 
-# The stamp is rebuilt when pyproject.toml changes.
-$(VENV)/.installed: pyproject.toml | $(BIN)/python
-	$(BIN)/pip install -q -e '.[dev]'
+# Every package comes from the lock at its exact version and hash (pip, the dev tools and torch included);
+# the project itself is installed on top, editable, without dependencies. The stamp is rebuilt when the lock
+# or pyproject.toml changes.
+$(VENV)/.installed: $(LOCK) pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q --require-hashes --no-deps -r $(LOCK)
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
 	touch $@
+
+# Refresh the lock from pyproject.toml's ranges, keeping every pin that still fits. Upgrade one package:
+# `make lock UPGRADE=viser` (after widening its range in pyproject.toml where needed); everything: UPGRADE=:all:.
+lock: $(BIN)/python
+	@[ -x $(BIN)/uv ] || $(BIN)/pip install -q "$$(grep -m1 '^uv==' $(LOCK) | cut -d' ' -f1)"
+	$(BIN)/uv pip compile pyproject.toml --extra dev --generate-hashes --python $(BIN)/python \
+	  --python-version 3.11 --python-platform x86_64-manylinux_2_36 --custom-compile-command "make lock" \
+	  $(if $(filter :all:,$(UPGRADE)),--upgrade,$(if $(UPGRADE),--upgrade-package $(UPGRADE))) -o $(LOCK)
+
+# The floors of pyproject.toml's ranges, installed together (uv's lowest-direct resolution) in .venv-floors,
+# with the unit tests run against them (not part of `make test`: it takes about 10 minutes).
+check-floors: system-deps
+	[ -x .venv-floors/bin/python ] || $(PYTHON) -m venv .venv-floors
+	@[ -x $(BIN)/uv ] || { echo "run make test first (it installs uv)"; exit 2; }
+	$(BIN)/uv pip compile pyproject.toml --extra dev --python .venv-floors/bin/python --resolution lowest-direct \
+	  --no-header -q -o .venv-floors/floors.txt
+	.venv-floors/bin/pip install -q --no-deps -r .venv-floors/floors.txt
+	.venv-floors/bin/pip install -q --no-deps --no-build-isolation -e .
+	.venv-floors/bin/python -m pytest -q -m "not browser" \
+	  --deselect tests/test_lock.py::test_the_installed_environment_matches_the_lock
 
 venv: system-deps $(VENV)/.installed
 
@@ -48,4 +71,4 @@ bench-perception: venv
 	$(BIN)/seg2grasp bench-perception
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-floors .pytest_cache .ruff_cache
