@@ -140,10 +140,9 @@ def load_frame(path: str | Path) -> Frame:
         gt_masks = gt_masks.astype(np.uint16)
     gt_objects = None
     if (d / "objects.json").is_file():
-        try:
-            gt_objects = json.loads((d / "objects.json").read_text())
-        except json.JSONDecodeError as e:
-            raise FrameError(f"{d / 'objects.json'}: not valid JSON: {e}") from None
+        gt_objects = _read_json(d / "objects.json")
+        if not isinstance(gt_objects, dict):
+            raise FrameError(f"{d / 'objects.json'}: expected a JSON object (id -> properties)")
     depth = depth_raw.astype(np.float32) / 1000.0
     return Frame(color, depth, intrinsics, pose, gt_masks, gt_objects, {"path": str(d)})
 
@@ -201,11 +200,24 @@ def save_frame(frame: Frame, path: str | Path) -> Path:
     return dest
 
 
-def _read_camera(p: Path, shape: tuple[int, int]) -> tuple[Intrinsics, npt.NDArray[np.float64] | None]:
+RIGID_TOL = 1e-3
+"""T_world_camera's rotation must be orthonormal within this (per entry of R R^T - I), with det +1."""
+
+
+def _read_json(p: Path) -> Any:
+    """A JSON file's value. Raises FrameError for bytes that are not UTF-8 JSON."""
     try:
-        cam = json.loads(p.read_text())
+        return json.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise FrameError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     except json.JSONDecodeError as e:
         raise FrameError(f"{p}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise FrameError(f"{p}: JSON nested too deeply") from None
+
+
+def _read_camera(p: Path, shape: tuple[int, int]) -> tuple[Intrinsics, npt.NDArray[np.float64] | None]:
+    cam = _read_json(p)
     if not isinstance(cam, dict):
         raise FrameError(f"{p}: expected a JSON object")
     missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in cam]
@@ -233,4 +245,14 @@ def _read_camera(p: Path, shape: tuple[int, int]) -> tuple[Intrinsics, npt.NDArr
             raise FrameError(f"{p}: T_world_camera must be a 4x4 matrix of numbers") from None
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
             raise FrameError(f"{p}: T_world_camera must be a finite 4x4 matrix, got shape {pose.shape}")
+        r = pose[:3, :3]
+        if (
+            np.abs(r @ r.T - np.eye(3)).max() > RIGID_TOL
+            or np.linalg.det(r) <= 0
+            or np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6
+        ):
+            raise FrameError(
+                f"{p}: T_world_camera must be a rigid transform (orthonormal rotation with determinant +1, "
+                "last row 0 0 0 1)"
+            )
     return k, pose

@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 from fakeur_fixture import FakeURProcess, start_fake_ur
+from hypothesis import settings
 
 
 @pytest.fixture
@@ -22,3 +23,9 @@ def fake_ur() -> Iterator[Callable[..., FakeURProcess]]:
             return stack.enter_context(start_fake_ur(**kwargs))  # type: ignore[arg-type]
 
         yield start
+
+
+# Property tests (hypothesis) run derandomised, with no example database on disk and no per-example deadline
+# (a loaded 2-core machine is slow), so that CI sees the same examples on every run.
+settings.register_profile("ci", derandomize=True, database=None, deadline=None, print_blob=True)
+settings.load_profile("ci")
