@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "pipeline.commands.bench_perception",
         "time every pipeline stage on a 20-object frame",
     ),
+    "export-ply": ("app.commands.export_ply", "write a frame's or a recording's point cloud as PLY"),
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
