@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass
 from typing import Literal
 
-from pipeline.config import User
+from core.config import User
 
 Role = Literal["viewer", "operator", "integrator"]
 ROLES: tuple[Role, ...] = ("viewer", "operator", "integrator")

@@ -12,9 +12,10 @@ import importlib
 import os
 import sys
 
-from pipeline.errors import UserError
+from core.errors import UserError
 
 COMMANDS: dict[str, tuple[str, str]] = {
+    "default-config": ("app.commands.default_config", "print the documented default cell file (cell.toml)"),
     "detect": ("pipeline.commands.detect", "run the perception pipeline on a frame directory"),
     "bench-perception": (
         "pipeline.commands.bench_perception",

@@ -36,8 +36,8 @@ import numpy as np
 from app.auth import Principal, Role, allowed
 from app.events import EventBus
 from app.recording import Recorder, RecordingCamera, list_recordings
-from pipeline.config import Category, CellConfig, GraspConfig
-from pipeline.frame import Frame
+from core.config import Category, CellConfig, GraspConfig
+from core.frame import Frame
 from pipeline.memory import FailureMemory
 from pipeline.result import REASONS, PipelineResult, Weights, choose_target
 from robot.interfaces import Camera

@@ -34,7 +34,7 @@ from app.auth import Principal, allowed
 from app.controller import COMMAND_ROLES, MODES, Controller, Reply, Snapshot
 from app.recording import RecordingCamera
 from app.scene import COLOR_MODES, Scene, describe, overlay_image
-from pipeline.config import CellConfig
+from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
 CONFIRMED = {

@@ -2,7 +2,7 @@
 
 Layout of one recording directory (`<app.recordings_dir>/<YYYYmmdd-HHMMSS>/`):
 
-- `frames/<frame id, 6 digits>/`: a frame directory written atomically by `pipeline.frame.save_frame`
+- `frames/<frame id, 6 digits>/`: a frame directory written atomically by `core.frame.save_frame`
   (a temporary sibling, then one rename), so a process killed at any moment leaves no partial frame.
 - `log.jsonl`: one JSON object per line, flushed as it is written: `{"t": unix time, "kind": ..., ...}`
   with kind `start`, `frame` (after its directory is in place), `detections` (the `detect --json`
@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import UserError
-from pipeline.frame import Frame, load_frame, save_frame
+from core.errors import UserError
+from core.frame import Frame, load_frame, save_frame
 from robot.interfaces import Camera, InProcessDevice, requires_connection
 
 LOG_NAME = "log.jsonl"

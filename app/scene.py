@@ -32,7 +32,7 @@ import numpy as np
 import numpy.typing as npt
 import viser
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from pipeline.result import REASONS, ObjectResult, PipelineResult
 from robot import kinematics
 

@@ -30,8 +30,8 @@ from app.controller import Controller
 from app.gui import Dashboard
 from app.recording import RecordingCamera
 from app.web import make_app
-from pipeline.config import CellConfig
-from pipeline.errors import UserError
+from core.config import CellConfig
+from core.errors import UserError
 from robot.interfaces import Camera, DeviceError
 
 

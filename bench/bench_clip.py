@@ -20,9 +20,9 @@ import numpy as np
 import open_clip
 import torch
 
+from core.config import CellConfig, ClassificationConfig
+from core.frame import Frame, Intrinsics
 from pipeline.classify import make_classifier
-from pipeline.config import CellConfig, ClassificationConfig
-from pipeline.frame import Frame, Intrinsics
 
 
 def main() -> None:

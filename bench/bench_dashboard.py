@@ -28,7 +28,7 @@ import viser  # noqa: E402
 import websockets.sync.client  # noqa: E402
 
 from app.server import DashboardServer, build_cell  # noqa: E402
-from pipeline.config import load_config  # noqa: E402
+from core.config import load_config  # noqa: E402
 
 
 def pct(xs: list[float], q: float) -> float:

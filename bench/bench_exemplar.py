@@ -21,9 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from core.config import CellConfig
 from pipeline.classify import UNKNOWN, make_classifier
 from pipeline.classify.exemplar import ExemplarClassifier
-from pipeline.config import CellConfig
 from pipeline.synthetic import synthetic_scene
 
 

@@ -20,8 +20,8 @@ import numpy as np
 import torch
 from transformers import Mask2FormerConfig, Mask2FormerForUniversalSegmentation, SwinConfig
 
-from pipeline.config import CellConfig, SegmentationConfig
-from pipeline.frame import Frame, Intrinsics
+from core.config import CellConfig, SegmentationConfig
+from core.frame import Frame, Intrinsics
 from pipeline.segment import make_segmenter
 
 

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import open3d as o3d
 
-from pipeline.config import FilteringConfig
+from core.config import FilteringConfig
 from pipeline.filtering import filter_masks
 from pipeline.synthetic import synthetic_scene
 

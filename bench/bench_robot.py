@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from fakeur_fixture import start_fake_ur  # noqa: E402
 from kinematic_arm import single_object_result  # noqa: E402
 
-from pipeline.config import CellConfig  # noqa: E402
+from core.config import CellConfig  # noqa: E402
 from robot.executor import Executor  # noqa: E402
 from robot.planning import PickPlan, plan_pick  # noqa: E402
 from robot.robotiq import RobotiqAirPick  # noqa: E402

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pipeline.config import GraspConfig, WorkspaceConfig
+from core.config import GraspConfig, WorkspaceConfig
 from pipeline.grasping import DISC_SAMPLES
 
 

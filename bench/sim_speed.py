@@ -16,7 +16,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import statistics
 import time
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from sim.cell import SimCell
 
 

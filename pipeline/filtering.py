@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import FilteringConfig
-from pipeline.frame import Intrinsics
+from core.config import FilteringConfig
+from core.frame import Intrinsics
 
 _SCORE_POINTS = 512
 """Points of a mask that score the RANSAC hypotheses (all of them when the mask is smaller)."""

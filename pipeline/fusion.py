@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import WorkspaceConfig
-from pipeline.frame import Frame
+from core.config import WorkspaceConfig
+from core.frame import Frame
 
 
 def valid_depth(depth: npt.NDArray[np.floating]) -> npt.NDArray[np.bool_]:

@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import GraspConfig, WorkspaceConfig
-from pipeline.frame import Intrinsics
+from core.config import GraspConfig, WorkspaceConfig
+from core.frame import Intrinsics
 from pipeline.result import REASONS, Candidates, Weights
 
 

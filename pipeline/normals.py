@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.frame import Intrinsics
+from core.frame import Intrinsics
 
 
 def smooth_depth(

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from core.config import CellConfig, GraspConfig
+from core.errors import FrameError
+from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
-from pipeline.config import CellConfig, GraspConfig
-from pipeline.errors import FrameError
 from pipeline.filtering import filter_masks, occluded_fractions
-from pipeline.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud

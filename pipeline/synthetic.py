@@ -7,7 +7,7 @@ bin's inner walls are at x = +-`BIN_HALF[0]`, y = +-`BIN_HALF[1]`, just outside 
 Depth noise grows with the square of the distance, like a time-of-flight camera's:
 sigma(z) = noise_m * (z / 0.5 m)^2.
 
-Returned frames are `pipeline.frame.Frame` with `T_world_camera`, `gt_masks` (ids 1..N, 0 = bin) and
+Returned frames are `core.frame.Frame` with `T_world_camera`, `gt_masks` (ids 1..N, 0 = bin) and
 `gt_objects` ({"<id>": {"category", "shape", ...}}).
 """
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.frame import Frame, Intrinsics
+from core.frame import Frame, Intrinsics
 
 BIN_HALF = (0.30, 0.20)
 """Half extents of the bin's inner floor along world x and y, metres."""

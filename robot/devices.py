@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from pipeline.config import CellConfig
-from pipeline.errors import ConfigError
+from core.config import CellConfig
+from core.errors import ConfigError
 from robot.interfaces import Arm, VacuumGripper
 
 

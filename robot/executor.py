@@ -33,7 +33,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from pipeline.result import PipelineResult
 from robot.interfaces import Arm, DeviceError, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick

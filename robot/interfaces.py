@@ -23,7 +23,7 @@ from typing import Any, Literal, ParamSpec, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.frame import Frame
+from core.frame import Frame
 
 P = ParamSpec("P")
 R = TypeVar("R")

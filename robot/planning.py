@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from pipeline.result import PipelineResult
 from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose

@@ -39,8 +39,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from core.config import CellConfig
 from pipeline.classify import Classifier
-from pipeline.config import CellConfig
 from pipeline.fusion import prepare
 from pipeline.memory import FailureMemory
 from pipeline.result import PipelineResult

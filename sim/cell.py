@@ -32,8 +32,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 
-from pipeline.config import CellConfig, WorkspaceConfig
-from pipeline.frame import Frame, Intrinsics
+from core.config import CellConfig, WorkspaceConfig
+from core.frame import Frame, Intrinsics
 from robot import kinematics
 from robot.interfaces import (
     Arm,

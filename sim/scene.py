@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from robot import kinematics
 from sim.objects import ObjectSpec, Part, ycb_hull
 

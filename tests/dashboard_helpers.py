@@ -13,7 +13,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 from app.auth import hash_password  # noqa: E402
 from app.server import DashboardServer, build_cell  # noqa: E402
-from pipeline.config import CellConfig, User, load_config  # noqa: E402
+from core.config import CellConfig, User, load_config  # noqa: E402
 
 PASSWORDS = {"vera": "viewer-pass", "otto": "operator-pass", "ingrid": "integrator-pass"}
 ROLES = {"vera": "viewer", "otto": "operator", "ingrid": "integrator"}

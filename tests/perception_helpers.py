@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from pipeline.config import CellConfig
-from pipeline.frame import Frame
+from core.config import CellConfig
+from core.frame import Frame
 from pipeline.synthetic import Box, Cylinder, Sphere, default_intrinsics, look_down_pose, render
 
 SMALL = default_intrinsics(320, 288)

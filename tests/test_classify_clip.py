@@ -11,11 +11,11 @@ import open_clip
 import pytest
 import torch
 
+from core.config import Category, CellConfig, ClassificationConfig, VocabularyConfig
+from core.errors import UserError
+from core.frame import Frame, Intrinsics
 from pipeline.classify import UNKNOWN, make_classifier
 from pipeline.classify.clip import ClipClassifier, CombinedClassifier, mask_clip_input
-from pipeline.config import Category, CellConfig, ClassificationConfig, VocabularyConfig
-from pipeline.errors import UserError
-from pipeline.frame import Frame, Intrinsics
 
 TINY = {
     "embed_dim": 32,

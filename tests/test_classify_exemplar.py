@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.config import Category, CellConfig, ClassificationConfig, VocabularyConfig
+from core.errors import UserError
+from core.frame import Frame
 from pipeline.classify import UNKNOWN, make_classifier
 from pipeline.classify.exemplar import ExemplarClassifier
-from pipeline.config import Category, CellConfig, ClassificationConfig, VocabularyConfig
-from pipeline.errors import UserError
-from pipeline.frame import Frame
 from pipeline.synthetic import Box, Cylinder, Sphere, default_intrinsics, render
 
 H, W = 144, 160

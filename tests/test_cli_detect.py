@@ -15,7 +15,7 @@ import pytest
 from perception_helpers import box, scene, standing_cylinder
 
 from app.cli import main
-from pipeline.frame import save_frame
+from core.frame import save_frame
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import CellConfig, load_config, render_default_toml
-from pipeline.errors import ConfigError
+from core.config import CellConfig, load_config, render_default_toml
+from core.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 

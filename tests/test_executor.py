@@ -14,7 +14,7 @@ import pytest
 from fakeur_fixture import start_fake_ur
 from kinematic_arm import InstantGripper, KinematicArm, single_object_result
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from robot.devices import make_arm, make_gripper
 from robot.executor import Executor
 from robot.planning import PickPlan, Refusal

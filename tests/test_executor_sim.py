@@ -9,7 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import pytest  # noqa: E402
 from kinematic_arm import single_object_result  # noqa: E402
 
-from pipeline.config import CellConfig  # noqa: E402
+from core.config import CellConfig  # noqa: E402
 from robot.devices import make_arm, make_gripper  # noqa: E402
 from robot.executor import Executor  # noqa: E402
 from robot.planning import PickPlan  # noqa: E402

@@ -7,7 +7,7 @@ import open3d as o3d
 import pytest
 
 from app.cli import main
-from pipeline.frame import Frame, Intrinsics, load_frame, save_frame
+from core.frame import Frame, Intrinsics, load_frame, save_frame
 
 
 def posed_frame(seed: int, w: int = 16, h: int = 12) -> Frame:

@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import FrameError
-from pipeline.frame import Frame, Intrinsics, load_frame, load_masks, save_frame, save_masks
+from core.errors import FrameError
+from core.frame import Frame, Intrinsics, load_frame, load_masks, save_frame, save_masks
 
 
 def make_frame(w: int = 8, h: int = 6) -> Frame:

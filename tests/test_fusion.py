@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.config import WorkspaceConfig
-from pipeline.frame import Frame, Intrinsics
+from core.config import WorkspaceConfig
+from core.frame import Frame, Intrinsics
 from pipeline.fusion import fused_input, inverted_depth, prepare, valid_depth, workspace_mask
 
 

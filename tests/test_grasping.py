@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from perception_helpers import box, config, lying_cylinder, scene, tilted_box
 
-from pipeline.config import GraspConfig
+from core.config import GraspConfig
 from pipeline.result import REASONS, Weights
 from pipeline.run import Pipeline
 

@@ -15,9 +15,9 @@ from transformers import (
     SwinConfig,
 )
 
-from pipeline.config import load_config
-from pipeline.errors import UserError
-from pipeline.frame import Frame, Intrinsics
+from core.config import load_config
+from core.errors import UserError
+from core.frame import Frame, Intrinsics
 from pipeline.segment import make_segmenter
 from pipeline.segment.mask2former import Mask2FormerSegmenter
 

@@ -15,7 +15,7 @@ import pytest
 from fakeur_fixture import start_fake_ur
 from kinematic_arm import single_object_result
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from robot.executor import BUSY, Decision, Executor
 from robot.planning import PickPlan
 from robot.robotiq import RobotiqAirPick

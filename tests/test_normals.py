@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.frame import Intrinsics
+from core.frame import Intrinsics
 from pipeline.fusion import valid_depth
 from pipeline.normals import estimate_normals, rotate_normals
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from perception_helpers import box, config, lying_cylinder, scene, sphere, standing_cylinder
 
+from core.config import CellConfig, GraspConfig
+from core.errors import FrameError
 from pipeline.classify.exemplar import ExemplarClassifier
-from pipeline.config import CellConfig, GraspConfig
-from pipeline.errors import FrameError
 from pipeline.result import Weights
 from pipeline.run import Pipeline
 

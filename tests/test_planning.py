@@ -10,7 +10,7 @@ import pytest
 from kinematic_arm import KinematicArm, single_object_result
 from scipy.spatial.transform import Rotation
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from robot import kinematics
 from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
 

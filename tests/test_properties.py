@@ -20,9 +20,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from kinematic_arm import KinematicArm, single_object_result
 
-from pipeline.config import CellConfig
-from pipeline.errors import FrameError
-from pipeline.frame import Frame, Intrinsics, load_frame, save_frame
+from core.config import CellConfig
+from core.errors import FrameError
+from core.frame import Frame, Intrinsics, load_frame, save_frame
 from robot import kinematics
 from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg
 

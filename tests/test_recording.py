@@ -16,7 +16,7 @@ import pytest
 
 from app.cli import main
 from app.recording import RecordingCamera, frame_dirs, list_recordings, read_log
-from pipeline.frame import load_frame
+from core.frame import load_frame
 from pipeline.synthetic import synthetic_scene
 
 W, H = 160, 144
@@ -82,7 +82,7 @@ def test_a_recording_killed_mid_way_replays_every_frame_written_before(tmp_path:
 @pytest.mark.slow
 def test_rerun_reports_where_the_choice_differs(tmp_path: Path, capsys):
     from app.recording import Recorder
-    from pipeline.config import load_config
+    from core.config import load_config
     from pipeline.run import Pipeline
 
     cfg = load_config(None)

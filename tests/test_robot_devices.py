@@ -10,8 +10,8 @@ import time
 import pytest
 from fakeur_fixture import _free_host, start_fake_ur
 
-from pipeline.config import CellConfig
-from pipeline.errors import ConfigError
+from core.config import CellConfig
+from core.errors import ConfigError
 from robot.devices import make_arm, make_gripper
 from robot.interfaces import DeviceError, NotConnectedError
 from robot.robotiq import RobotiqAirPick

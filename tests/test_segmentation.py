@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from pipeline.fusion import prepare
 from pipeline.segment import make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter

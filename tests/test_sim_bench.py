@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from pipeline.config import CellConfig
+from core.config import CellConfig
 from sim.bench import clamp_tilt, cycle_time_s, segmentation_counts
 from sim.suction import BreakRule
 

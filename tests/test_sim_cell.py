@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from pipeline.config import CellConfig
-from pipeline.frame import load_frame
+from core.config import CellConfig
+from core.frame import load_frame
 from robot.interfaces import NotConnectedError
 from sim.cell import SimCell
 from sim.levels import LEVEL_DEFS, make_heap

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from app.recording import FRAMES_DIR, frame_dirs
-from pipeline.errors import UserError
-from pipeline.frame import Frame, load_frame
+from core.errors import UserError
+from core.frame import Frame, load_frame
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from app.commands import serve
 from app.recording import frame_dirs
-from pipeline.errors import UserError
+from core.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

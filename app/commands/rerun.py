@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 
 from app.recording import frame_dirs, read_log
-from pipeline.config import load_config
-from pipeline.errors import UserError
-from pipeline.frame import load_frame
+from core.config import load_config
+from core.errors import UserError
+from core.frame import load_frame
 from pipeline.result import Weights
 
 

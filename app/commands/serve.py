@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 
+from core.config import CellConfig, load_config
 from pipeline.classify import Classifier
-from pipeline.config import CellConfig, load_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

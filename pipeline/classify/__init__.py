@@ -17,9 +17,9 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import Category, CellConfig
-from pipeline.errors import UserError
-from pipeline.frame import Frame
+from core.config import Category, CellConfig
+from core.errors import UserError
+from core.frame import Frame
 
 UNKNOWN = "unknown"
 

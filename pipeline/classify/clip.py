@@ -40,11 +40,11 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from core.config import Category, ClassificationConfig
+from core.errors import UserError, one_line
+from core.frame import Frame
 from pipeline.classify import Label
 from pipeline.classify.exemplar import ExemplarClassifier, labels_from_probabilities
-from pipeline.config import Category, ClassificationConfig
-from pipeline.errors import UserError, one_line
-from pipeline.frame import Frame
 
 DEFAULT_PROMPT = "a photo of a {}."
 CROP_MARGIN = 0.1

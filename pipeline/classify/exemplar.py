@@ -51,10 +51,10 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from core.config import Category, ClassificationConfig
+from core.errors import UserError
+from core.frame import Frame
 from pipeline.classify import UNKNOWN, Label
-from pipeline.config import Category, ClassificationConfig
-from pipeline.errors import UserError
-from pipeline.frame import Frame
 
 STORE_VERSION = 1
 HUE_BINS = 16

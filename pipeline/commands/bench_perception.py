@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.config import load_config
-from pipeline.errors import UserError
+from core.config import load_config
+from core.errors import UserError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -16,9 +16,9 @@ import argparse
 import json
 import math
 
-from pipeline.config import load_config
-from pipeline.errors import UserError
-from pipeline.frame import load_frame, load_masks, save_masks
+from core.config import load_config
+from core.errors import UserError
+from core.frame import load_frame, load_masks, save_masks
 from pipeline.result import PipelineResult, Weights
 
 

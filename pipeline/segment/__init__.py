@@ -12,8 +12,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import CellConfig
-from pipeline.frame import Frame
+from core.config import CellConfig
+from core.frame import Frame
 
 
 class Segmenter(Protocol):

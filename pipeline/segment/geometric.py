@@ -34,9 +34,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import FilteringConfig, SegmentationConfig, WorkspaceConfig
+from core.config import FilteringConfig, SegmentationConfig, WorkspaceConfig
+from core.frame import Frame
 from pipeline.filtering import largest_plane
-from pipeline.frame import Frame
 from pipeline.fusion import inverted_depth
 from pipeline.normals import estimate_normals, scale_for
 

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.config import SegmentationConfig
-from pipeline.errors import UserError, one_line
-from pipeline.frame import Frame
+from core.config import SegmentationConfig
+from core.errors import UserError, one_line
+from core.frame import Frame
 
 
 class Mask2FormerSegmenter:

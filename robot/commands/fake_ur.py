@@ -22,7 +22,7 @@ import socket
 import sys
 import threading
 
-from pipeline.errors import UserError
+from core.errors import UserError
 
 
 def _object(text: str) -> tuple[float, float, float, float]:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import UserError
+from core.errors import UserError
 from sim.commands.common import add_cell_arguments, cell_config
 
 STUDY_OBJECTS = 25

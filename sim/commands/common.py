@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from pipeline.config import CellConfig, load_config
-from pipeline.errors import UserError
+from core.config import CellConfig, load_config
+from core.errors import UserError
 from sim.levels import LEVELS
 from sim.scene import BINS
 

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pipeline.frame import save_frame
+    from core.frame import save_frame
     from sim.cell import SimCell
 
     cfg = cell_config(args)

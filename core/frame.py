@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.errors import FrameError
+from core.errors import FrameError
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,46 @@
+"""The typed cell configuration, split by layer; the public API of `core.config`.
+
+- `core.config.perception`: `WorkspaceConfig`, `SegmentationConfig`, `FilteringConfig`, `GraspConfig`,
+  `Category`, `ClassificationConfig`, `VocabularyConfig` (read by `pipeline/`).
+- `core.config.robot`: `RobotConfig`, `GripperConfig`, `CameraConfig`, `ExecutorConfig` (read by `robot/`
+  and the simulated cell).
+- `core.config.app`: `AppConfig`, `User` (read by `app/`).
+- `core.config.cell`: `CellConfig` (all of them), `load_config`, `validate`, `to_dict`,
+  `render_default_toml`.
+"""
+
+from core.config.app import AppConfig, User
+from core.config.cell import CellConfig, load_config, render_default_toml, to_dict, validate
+from core.config.perception import (
+    Category,
+    ClassificationConfig,
+    FilteringConfig,
+    GraspConfig,
+    SegmentationConfig,
+    Vec3,
+    VocabularyConfig,
+    WorkspaceConfig,
+)
+from core.config.robot import CameraConfig, ExecutorConfig, GripperConfig, RobotConfig
+
+__all__ = [
+    "AppConfig",
+    "CameraConfig",
+    "Category",
+    "CellConfig",
+    "ClassificationConfig",
+    "ExecutorConfig",
+    "FilteringConfig",
+    "GraspConfig",
+    "GripperConfig",
+    "RobotConfig",
+    "SegmentationConfig",
+    "User",
+    "Vec3",
+    "VocabularyConfig",
+    "WorkspaceConfig",
+    "load_config",
+    "render_default_toml",
+    "to_dict",
+    "validate",
+]

@@ -1,0 +1,248 @@
+"""The cell configuration: one TOML file read by every command.
+
+The typed dataclasses of the three layer modules are the single definition of every field and its default:
+`core.config.perception` (workspace, segmentation, filtering, grasp, classification, vocabulary),
+`core.config.robot` (robot, gripper, camera, executor) and `core.config.app` (app). `CellConfig` assembles
+them; `cell.toml` at the repository root documents each field with a comment and holds exactly these
+defaults (`seg2grasp default-config > cell.toml` writes it; a test keeps the two equal).
+`load_config(path)` starts from the defaults and overrides what the file names; an unknown key, a wrong
+type or an out-of-range value gives one `ConfigError` line naming the key.
+
+Defaults reproduce the paper: score weights 0.5 / 0.2 / 0.3 (w_theta / w_d / w_g, the authors' released
+defaults), highest-centroid target rule (Alg. 1), the weight-free geometric segmenter and the exemplar
+classifier (no weights can be downloaded on a fresh machine).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from core.config import app as app_config
+from core.config import perception, robot
+from core.config.app import AppConfig
+from core.config.perception import (
+    ClassificationConfig,
+    FilteringConfig,
+    GraspConfig,
+    SegmentationConfig,
+    VocabularyConfig,
+    WorkspaceConfig,
+)
+from core.config.robot import CameraConfig, ExecutorConfig, GripperConfig, RobotConfig
+from core.errors import ConfigError
+
+
+@dataclass
+class CellConfig:
+    """The whole cell."""
+
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
+    filtering: FilteringConfig = field(default_factory=FilteringConfig)
+    grasp: GraspConfig = field(default_factory=GraspConfig)
+    classification: ClassificationConfig = field(default_factory=ClassificationConfig)
+    vocabulary: VocabularyConfig = field(default_factory=VocabularyConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    app: AppConfig = field(default_factory=AppConfig)
+    source: str | None = None
+    """The file this configuration was read from (None: the built-in defaults)."""
+
+
+def load_config(path: str | Path | None = None) -> CellConfig:
+    """Read a cell file over the defaults; `None` gives the defaults. Raises ConfigError (one line)."""
+    if path is None:
+        return CellConfig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"configuration file not found: {p}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    data.pop("source", None)
+    cfg = _build(CellConfig, data, prefix="")
+    cfg.source = str(p)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: CellConfig) -> None:
+    """Range checks that types alone do not catch. Raises ConfigError naming the field."""
+    g = cfg.grasp
+    weights = (g.weight_angle, g.weight_distance, g.weight_count)
+    if any(not math.isfinite(w) or w < 0 for w in weights) or sum(weights) <= 0:
+        raise ConfigError("grasp weights must be finite, non-negative and not all zero")
+    for name in ("cup_radius_m",):
+        if not getattr(g, name) > 0:
+            raise ConfigError(f"grasp.{name} must be positive")
+    if not 0 < g.phi_deg <= 90:
+        raise ConfigError("grasp.phi_deg must lie in (0, 90]")
+    if not 0 <= g.delta_deg < 90:
+        raise ConfigError("grasp.delta_deg must lie in [0, 90)")
+    if not 0 <= g.psi <= 37:
+        raise ConfigError("grasp.psi must lie in [0, 37] (the cup disc has 37 samples)")
+    if g.candidate_stride_px < 1:
+        raise ConfigError("grasp.candidate_stride_px must be at least 1")
+    if not all(a < b for a, b in zip(cfg.workspace.min, cfg.workspace.max, strict=True)):
+        raise ConfigError("workspace.min must be below workspace.max on every axis")
+    names = [c.name for c in cfg.vocabulary.categories]
+    if len(set(names)) != len(names):
+        raise ConfigError("vocabulary.categories: category names must be unique")
+    if not 0.0 <= cfg.classification.min_confidence <= 1.0:
+        raise ConfigError("classification.min_confidence must lie in [0, 1]")
+    if not 0.0 <= cfg.classification.exemplar_weight <= 1.0:
+        raise ConfigError("classification.exemplar_weight must lie in [0, 1]")
+    if cfg.classification.top_k < 1:
+        raise ConfigError("classification.top_k must be at least 1")
+
+
+def to_dict(cfg: Any) -> Any:
+    """A configuration (or part of one) as plain TOML-compatible data."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg) if f.name != "source"}
+    if isinstance(cfg, (list, tuple)):
+        return [to_dict(v) for v in cfg]
+    return cfg
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'configuration'}: expected a table")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"unknown configuration key: {prefix}{key}")
+    kwargs = {key: _convert(hints[key], value, f"{prefix}{key}") for key, value in data.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"{prefix.rstrip('.')}: {e}") from None
+
+
+def _convert(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key + ".")
+    if origin is Literal:
+        if value not in args:
+            raise ConfigError(f"{key}: {value!r} is not one of {', '.join(map(repr, args))}")
+        return value
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return None
+        return _convert(next(a for a in args if a is not type(None)), value, key)
+    if origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{key}: expected a list")
+        return [_convert(args[0], v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if origin is tuple:
+        if not isinstance(value, list) or len(value) != len(args):
+            raise ConfigError(f"{key}: expected a list of {len(args)} numbers")
+        return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    return value
+
+
+def _field_docs() -> dict[str, dict[str, str]]:
+    """Docstrings under each dataclass field of this module, by class name then field name."""
+    import ast
+    import inspect
+
+    docs: dict[str, dict[str, str]] = {}
+    nodes = [n for m in (perception, robot, app_config) for n in ast.parse(inspect.getsource(m)).body]
+    for node in nodes:
+        if isinstance(node, ast.ClassDef):
+            d = docs.setdefault(node.name, {})
+            body = node.body
+            for a, b in zip(body, body[1:], strict=False):
+                if (
+                    isinstance(a, ast.AnnAssign)
+                    and isinstance(a.target, ast.Name)
+                    and isinstance(b, ast.Expr)
+                    and isinstance(b.value, ast.Constant)
+                    and isinstance(b.value.value, str)
+                ):
+                    d[a.target.id] = " ".join(b.value.value.split())
+    return docs
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def render_default_toml() -> str:
+    """The documented default cell file (`cell.toml`), generated from the dataclasses and their docstrings."""
+    import textwrap
+
+    docs = _field_docs()
+    cfg = CellConfig()
+    out = [
+        "# Seg2Grasp cell configuration. Every command reads it (--config FILE); a missing key takes the",
+        "# default shown here. Generated by `seg2grasp default-config > cell.toml`: these are the defaults.",
+        "# World frame: z up, origin at the centre of the bin floor; metres, degrees where a name says _deg.",
+    ]
+
+    def comment(text: str) -> list[str]:
+        return ["# " + line for line in textwrap.wrap(text, 106)]
+
+    def table(header: str, obj: Any) -> None:
+        out.append("")
+        out.append(header)
+        cls_docs = docs.get(type(obj).__name__, {})
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if f.name == "source" or (
+                isinstance(value, list) and value and dataclasses.is_dataclass(value[0])
+            ):
+                continue
+            out.extend(comment(cls_docs.get(f.name, "")))
+            out.append(f"{f.name} = {_toml_value(to_dict(value))}")
+
+    for f in dataclasses.fields(cfg):
+        section = getattr(cfg, f.name)
+        if not dataclasses.is_dataclass(section):
+            continue
+        out.append("")
+        out.extend(comment(f"[{f.name}] " + (type(section).__doc__ or "").strip().split("\n")[0]))
+        table(f"[{f.name}]", section)
+        sec_docs = docs.get(type(section).__name__, {})
+        for sf in dataclasses.fields(section):
+            items = getattr(section, sf.name)
+            if isinstance(items, list) and items and dataclasses.is_dataclass(items[0]):
+                out.extend(comment(sec_docs.get(sf.name, "")))
+                for item in items:
+                    table(f"[[{f.name}.{sf.name}]]", item)
+    return "\n".join(out) + "\n"

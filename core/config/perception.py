@@ -1,0 +1,157 @@
+"""Configuration of the perception layer (`pipeline/`): the workspace box, segmentation, mask filtering
+(Alg. 1), suction grasping (Alg. 2, Eq. 2), classification and the category vocabulary.
+
+Part of the typed cell configuration (`core.config`); every field's docstring is its documentation in
+`cell.toml`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass
+class WorkspaceConfig:
+    """The bin volume in the world frame (z up, origin at the centre of the bin floor)."""
+
+    min: Vec3 = (-0.29, -0.19, -0.01)
+    """Lower corner of the workspace box, metres."""
+    max: Vec3 = (0.29, 0.19, 0.30)
+    """Upper corner of the workspace box, metres."""
+    wall_margin_m: float = 0.005
+    """A candidate's cup disc must stay at least this far inside the box's side faces."""
+
+
+@dataclass
+class SegmentationConfig:
+    """Class-agnostic instance segmentation (paper: Mask Proposal)."""
+
+    backend: Literal["geometric", "mask2former"] = "geometric"
+    """Which segmenter proposes the class-agnostic instance masks."""
+    min_area_px: int = 120
+    """Masks smaller than this many pixels are dropped."""
+    depth_jump_m: float = 0.008
+    """geometric: a depth step larger than this (scaled with depth) between neighbours is an edge."""
+    concave_angle_deg: float = 25.0
+    """geometric: a concave crease whose normals differ by more than this is an edge."""
+    mask2former_checkpoint: str = ""
+    """mask2former: local directory of a saved Mask2FormerForUniversalSegmentation (config + weights)."""
+    mask2former_score_threshold: float = 0.5
+    """mask2former: queries whose mask score is below this are dropped."""
+    device: str = "cpu"
+    """Torch device for the learned models ("cpu", "cuda")."""
+
+
+@dataclass
+class FilteringConfig:
+    """Mask filtering, Alg. 1: RANSAC largest plane per mask and the target T."""
+
+    target_rule: Literal["highest", "nearest", "highest-free"] = "highest"
+    """Alg. 1: the target is the mask whose plane-inlier centroid is highest along world z ("highest", the
+    paper, the default) or nearest to the camera ("nearest", the authors' released code); "highest-free":
+    the highest among masks with at most 10 % of their border under a higher neighbour (not pinned under
+    others; better on deep heaps, see docs/perception.md)."""
+    ransac_iterations: int = 64
+    """RANSAC iterations per mask."""
+    ransac_tolerance_m: float = 0.004
+    """RANSAC inlier tolerance epsilon, metres."""
+
+
+@dataclass
+class GraspConfig:
+    """Suction grasping, Alg. 2 and Eq. 2."""
+
+    weight_angle: float = 0.5
+    """w_theta: weight of the surface-angle term S_theta (normalised with the other two to sum to 1)."""
+    weight_distance: float = 0.2
+    """w_d: weight of the distance-to-centroid term S_d."""
+    weight_count: float = 0.3
+    """w_g: weight of the graspable-point-count term S_g."""
+    cup_radius_m: float = 0.015
+    """r_suction: radius of the suction cup's lip, metres."""
+    phi_deg: float = 25.0
+    """phi: a point in the cup disc counts as graspable when its normal is within phi of the centre's."""
+    psi: int = 30
+    """psi: minimum number of graspable points among the cup disc's 37 samples (30 = about 80 % of it)."""
+    delta_deg: float = 40.0
+    """delta: a point is a candidate only when its normal's elevation above the horizontal exceeds delta."""
+    candidate_stride_px: int = 4
+    """Candidates are evaluated on a grid of this pixel stride over each mask."""
+    curved_support: bool = False
+    """True: also count cup-disc samples on a smoothly curved surface (a ball, a fruit, a can): a sample whose
+    normal is within phi of its radial neighbour's toward the centre (a chain of small turns, no crease),
+    within 2 phi of the centre's, and at most r/3 below the centre's tangent plane (finds points on small
+    balls and fruit, see docs/perception.md). False, the default: Alg. 2's test against the centre's
+    normal."""
+
+
+@dataclass
+class Category:
+    """One category of the vocabulary."""
+
+    name: str
+    """Category name, also the label shown in the dashboard."""
+    prompts: list[str] = field(default_factory=list)
+    """CLIP prompt templates; "{}" is replaced by the name. Empty: "a photo of a {}."."""
+    place: Vec3 = (0.0, -0.45, 0.15)
+    """Where picked objects of this category are released, world frame, metres."""
+
+
+def _default_categories() -> list[Category]:
+    return [
+        Category("box", ["a photo of a {}.", "a cardboard {}."], (0.45, -0.35, 0.15)),
+        Category("can", ["a photo of a {}.", "a metal {}."], (0.45, -0.55, 0.15)),
+        Category("ball", ["a photo of a {}."], (-0.45, -0.35, 0.15)),
+        Category("bottle", ["a photo of a {}."], (-0.45, -0.55, 0.15)),
+        Category("fruit", ["a photo of a {}.", "a piece of {}."], (0.45, -0.15, 0.15)),
+        Category("toy", ["a photo of a {}.", "a plastic {}."], (-0.45, -0.15, 0.15)),
+    ]
+
+
+@dataclass
+class ClassificationConfig:
+    """Open-vocabulary classification (paper: Object Classification)."""
+
+    backend: Literal["exemplar", "clip", "clip+exemplar"] = "exemplar"
+    """exemplar: categories taught by example (no weights); clip: open_clip; clip+exemplar: both combined."""
+    clip_model: str = "ViT-B-32"
+    """open_clip model name, or a local model-config JSON file (registered with open_clip before loading)."""
+    clip_checkpoint: str = ""
+    """Local path of the open_clip checkpoint (never downloaded)."""
+    exemplar_weight: float = 0.5
+    """clip+exemplar: weight alpha of the exemplar's probabilities; its "none of the taught" mass goes to
+    CLIP (p = (1 - alpha) p_clip + alpha (p_exemplar + novel_mass p_clip))."""
+    device: str = "cpu"
+    """Torch device for the CLIP model ("cpu", "cuda")."""
+    min_confidence: float = 0.5
+    """Below this best score an object is labelled "unknown"."""
+    exemplar_file: str = "exemplars.json"
+    """Where taught examples are stored, relative to the configuration file's directory."""
+    top_k: int = 3
+    """How many labels with probabilities are reported per object."""
+    threads: int = 2
+    """Classification runs in a thread pool of this size, in parallel with grasping."""
+
+
+@dataclass
+class VocabularyConfig:
+    """The category vocabulary."""
+
+    categories: list[Category] = field(default_factory=_default_categories)
+    """The category vocabulary: names, prompts and place locations."""
+    sort_unknown: bool = True
+    """Objects labelled "unknown" are picked and released at `unknown_place` (the unsorted tote);
+    false: they are refused with the reason no_place."""
+    unknown_place: Vec3 = (0.45, -0.75, 0.15)
+    """Where objects labelled "unknown" are released, world frame, metres."""
+
+    def place_of(self, label: str) -> Vec3 | None:
+        """The release location for a label: its category's, the unsorted tote's for "unknown" (when
+        `sort_unknown`), else None."""
+        category = next((c for c in self.categories if c.name == label), None)
+        if category is not None:
+            return category.place
+        return self.unknown_place if self.sort_unknown else None
