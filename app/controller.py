@@ -46,6 +46,7 @@ Mode = Literal["manual", "automatic", "exception"]
 MODES: tuple[Mode, ...] = ("manual", "automatic", "exception")
 BUSY_STATES = {"approved", "moving", "gripping", "lifting", "transferring", "releasing"}
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,40}$")
+_WEIGHT_KEYS = (("w_theta", "angle"), ("w_d", "distance"), ("w_g", "count"))
 
 # Role needed by each command (checked in `submit`, in the caller's thread, for the GUI and the API alike).
 COMMAND_ROLES: dict[str, Role] = {
@@ -193,7 +194,7 @@ class Controller:
         self.result: PipelineResult | None = None
         self.masks: np.ndarray | None = None
         g = cfg.grasp
-        self.weights = Weights.normalised(g.weight_angle, g.weight_distance, g.weight_count)
+        self.weights = Weights.normalised(g.w_theta, g.w_d, g.w_g)
         self.grasp = dataclasses.replace(g)
         self.override: int | None = None
         self.skipped: set[int] = set()
@@ -567,7 +568,7 @@ class Controller:
             else None
         )
         doc["refusal"] = self.refusal
-        doc["weights"] = dataclasses.asdict(self.weights)
+        doc["weights"] = self.weights.to_json()
         self.detections_doc = doc
 
     def _publish_status(self) -> None:
@@ -625,14 +626,13 @@ class Controller:
         self._publish("status")
         return Reply(200, "frozen" if frozen else "live")
 
-    def _cmd_weights(self, who: str, angle: Any, distance: Any, count: Any) -> Reply:
-        vals = [_number(v, n) for v, n in ((angle, "angle"), (distance, "distance"), (count, "count"))]
+    def _cmd_weights(self, who: str, w_theta: Any, w_d: Any, w_g: Any) -> Reply:
         try:
-            self.weights = Weights.normalised(*vals)
+            self.weights = Weights.normalised(w_theta, w_d, w_g)
         except ValueError as e:
             raise Invalid(str(e)) from None
         self._rerank()
-        return Reply(200, "re-ranked", dataclasses.asdict(self.weights))
+        return Reply(200, "re-ranked", self.weights.to_json())
 
     def _rerank(self) -> None:
         t0 = time.perf_counter()
@@ -681,7 +681,7 @@ class Controller:
 
     def _cmd_reset_tuning(self, who: str) -> Reply:
         g = self.cfg.grasp
-        self.weights = Weights.normalised(g.weight_angle, g.weight_distance, g.weight_count)
+        self.weights = Weights.normalised(g.w_theta, g.w_d, g.w_g)
         self.grasp = dataclasses.replace(g)
         self._regrasp()
         return Reply(200, "defaults restored")
@@ -689,7 +689,7 @@ class Controller:
     def _cmd_profile_save(self, who: str, name: Any) -> Reply:
         name = _profile_name(name)
         self.profiles[name] = {
-            "weights": dataclasses.asdict(self.weights),
+            "weights": self.weights.to_json(),
             "grasp": _grasp_params(self.grasp),
         }
         self._write_profiles()
@@ -701,7 +701,9 @@ class Controller:
         p = self.profiles.get(name)
         if p is None:
             raise Invalid(f"no profile named {name!r}", 404)
-        self.weights = Weights.normalised(**p["weights"])
+        w = p["weights"]
+        # Profiles saved before the weights took the paper's names hold angle / distance / count.
+        self.weights = Weights.normalised(*(w[k] if k in w else w[o] for k, o in _WEIGHT_KEYS))
         self.grasp = dataclasses.replace(self.grasp, **p["grasp"])
         self._regrasp()
         return Reply(200, f"profile {name} loaded", p)

@@ -282,9 +282,9 @@ class Panel:
         with tabs.add_tab("Tune"):
             dis = not can("weights")
             w = dash.controller.weights
-            self.w_theta = gui.add_slider("w_theta", 0.0, 1.0, 0.01, round(w.angle, 2), disabled=dis)
-            self.w_d = gui.add_slider("w_d", 0.0, 1.0, 0.01, round(w.distance, 2), disabled=dis)
-            self.w_g = gui.add_slider("w_g", 0.0, 1.0, 0.01, round(w.count, 2), disabled=dis)
+            self.w_theta = gui.add_slider("w_theta", 0.0, 1.0, 0.01, round(w.w_theta, 2), disabled=dis)
+            self.w_d = gui.add_slider("w_d", 0.0, 1.0, 0.01, round(w.w_d, 2), disabled=dis)
+            self.w_g = gui.add_slider("w_g", 0.0, 1.0, 0.01, round(w.w_g, 2), disabled=dis)
             self.cup = gui.add_slider("cup radius (m)", 0.005, 0.05, 0.001, g.cup_radius_m, disabled=dis)
             self.phi = gui.add_slider("phi (deg)", 1.0, 45.0, 0.5, g.phi_deg, disabled=dis)
             self.delta = gui.add_slider("delta (deg)", 0.0, 89.0, 0.5, g.delta_deg, disabled=dis)
@@ -418,19 +418,8 @@ class Panel:
 
     def _weight_changed(self, i: int) -> None:
         """Keep the three weights normalised: the moved one stays, the others share the rest."""
-        handles = (self.w_theta, self.w_d, self.w_g)
-        vals = [float(h.value) for h in handles]
-        v = min(max(vals[i], 0.0), 1.0)
-        cur = self.controller.weights.as_array()
-        others = [j for j in range(3) if j != i]
-        rest = sum(cur[j] for j in others)
-        new = [0.0, 0.0, 0.0]
-        new[i] = v
-        for j in others:
-            new[j] = (1.0 - v) * (cur[j] / rest if rest > 1e-9 else 0.5)
-        if sum(new) <= 0:
-            new = [1.0, 0.0, 0.0]
-        self.act("weights", angle=new[0], distance=new[1], count=new[2])
+        v = float((self.w_theta, self.w_d, self.w_g)[i].value)
+        self.act("weights", **self.controller.weights.with_weight(i, v).to_json())
 
     def _grasp_changed(self) -> None:
         self.act(
@@ -616,7 +605,7 @@ class Panel:
         near3 = lambda a, b: abs(float(a) - float(b)) <= 1e-3  # noqa: E731
         near9 = lambda a, b: abs(float(a) - float(b)) <= 1e-9  # noqa: E731
         equal = lambda a, b: a == b  # noqa: E731
-        for h, v in ((self.w_theta, w.angle), (self.w_d, w.distance), (self.w_g, w.count)):
+        for h, v in ((self.w_theta, w.w_theta), (self.w_d, w.w_d), (self.w_g, w.w_g)):
             self._show(h, round(v, 3), near3)
         g = snap.grasp
         for h, v in (

@@ -29,7 +29,7 @@ from fastapi import Depends, FastAPI, Request, Response, WebSocket, WebSocketDis
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, RedirectResponse, StreamingResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.auth import Auth, Principal
@@ -51,11 +51,38 @@ class LoginBody(_Strict):
 
 
 class WeightsBody(_Strict):
-    """Score weights (w_theta, w_d, w_g); normalised by the server. Negative, non-finite or all zero: 422."""
+    """Eq. 2's weights `{"w_theta", "w_d", "w_g"}`, normalised by the server (each in [0, 1000]; negative,
+    non-finite, too large or all zero: 422). The former names `{"angle", "distance", "count"}` are still
+    accepted, with a deprecation notice in the reply."""
 
-    angle: float = Field(allow_inf_nan=False)
-    distance: float = Field(allow_inf_nan=False)
-    count: float = Field(allow_inf_nan=False)
+    w_theta: float | None = Field(default=None, allow_inf_nan=False)
+    w_d: float | None = Field(default=None, allow_inf_nan=False)
+    w_g: float | None = Field(default=None, allow_inf_nan=False)
+    angle: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
+    distance: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
+    count: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
+
+    @model_validator(mode="after")
+    def _one_set_of_names(self) -> WeightsBody:
+        new = (self.w_theta, self.w_d, self.w_g)
+        old = (self.angle, self.distance, self.count)
+        if all(v is not None for v in new) and all(v is None for v in old):
+            return self
+        if all(v is not None for v in old) and all(v is None for v in new):
+            return self
+        raise ValueError("give the three weights w_theta, w_d and w_g")
+
+    @property
+    def deprecated_names(self) -> bool:
+        return self.w_theta is None
+
+    def values(self) -> tuple[float, float, float]:
+        w = (
+            (self.angle, self.distance, self.count)
+            if self.deprecated_names
+            else (self.w_theta, self.w_d, self.w_g)
+        )
+        return w  # type: ignore[return-value]
 
 
 class GraspBody(_Strict):
@@ -232,8 +259,15 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
 
     @app.put("/api/weights", tags=["tuning"])
     async def put_weights(body: WeightsBody, who: Principal = Depends(caller)) -> JSONResponse:
-        """Set the score weights; re-ranks the current frame without a new capture."""
-        return await submit("weights", who, angle=body.angle, distance=body.distance, count=body.count)
+        """Set Eq. 2's weights w_theta, w_d, w_g; re-ranks the current frame without a new capture."""
+        w_theta, w_d, w_g = body.values()
+        reply = await run_in_threadpool(controller.submit, "weights", who, w_theta=w_theta, w_d=w_d, w_g=w_g)
+        if body.deprecated_names and reply.ok:
+            reply.message += " (angle / distance / count are deprecated names: send w_theta, w_d, w_g)"
+            resp = _reply(reply)
+            resp.headers["Deprecation"] = "true"
+            return resp
+        return _reply(reply)
 
     @app.put("/api/grasp", tags=["tuning"])
     async def put_grasp(body: GraspBody, who: Principal = Depends(caller)) -> JSONResponse:

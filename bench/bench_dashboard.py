@@ -98,7 +98,7 @@ def main() -> None:
         rerank_ms = []
         for i in range(args.reranks):
             w = (0.5, 0.2, 0.3) if i % 2 else (0.2, 0.3, 0.5)
-            assert c.submit("weights", None, angle=w[0], distance=w[1], count=w[2]).ok
+            assert c.submit("weights", None, w_theta=w[0], w_d=w[1], w_g=w[2]).ok
             rerank_ms.append(c.latency_ms["rerank_to_scene"])
         stop.set()
         t.join(timeout=5)

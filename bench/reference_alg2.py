@@ -64,7 +64,7 @@ def reference_grasp(
     r = cfg.cup_radius_m
     cos_phi = math.cos(math.radians(cfg.phi_deg))
     sin_delta = math.sin(math.radians(cfg.delta_deg))
-    w = np.array([cfg.weight_angle, cfg.weight_distance, cfg.weight_count], float)
+    w = np.array([cfg.w_theta, cfg.w_d, cfg.w_g], float)
     w /= w.sum()
     kept: list[tuple[float, np.ndarray, np.ndarray, float, float]] = []
     distances = []

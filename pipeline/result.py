@@ -33,29 +33,60 @@ REASONS: tuple[Reason, ...] = (
 """
 
 
+TERMS: tuple[str, str, str] = ("S_theta", "S_d", "S_g")
+"""Eq. 2's score terms, in the order of `Candidates.terms`' columns: surface angle, distance to the
+centroid, share of graspable points in the cup disc. Their weights are w_theta, w_d, w_g."""
+WEIGHT_NAMES: tuple[str, str, str] = ("w_theta", "w_d", "w_g")
+MAX_WEIGHT = 1000.0
+"""Weights are relative (normalised to sum to 1); a larger raw value is refused rather than overflowing."""
+
+
 @dataclass(frozen=True)
 class Weights:
-    """Score weights (w_theta, w_d, w_g), normalised to sum to 1."""
+    """Eq. 2's weights (w_theta, w_d, w_g) of (S_theta, S_d, S_g), normalised to sum to 1."""
 
-    angle: float = 0.5
-    distance: float = 0.2
-    count: float = 0.3
+    w_theta: float = 0.5
+    w_d: float = 0.2
+    w_g: float = 0.3
 
     @staticmethod
-    def normalised(angle: float, distance: float, count: float) -> Weights:
-        """Normalise non-negative finite weights to sum to 1. Raises ValueError naming the problem."""
-        w = (angle, distance, count)
-        if any(not math.isfinite(x) for x in w):
-            raise ValueError("weights must be finite numbers")
-        if any(x < 0 for x in w):
-            raise ValueError("weights must not be negative")
-        s = sum(w)
+    def normalised(w_theta: float, w_d: float, w_g: float) -> Weights:
+        """Normalise non-negative finite weights (each at most MAX_WEIGHT) to sum to 1. Raises ValueError
+        naming the problem."""
+        w = (w_theta, w_d, w_g)
+        for name, x in zip(WEIGHT_NAMES, w, strict=True):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise ValueError(f"{name} must be a number, got {x!r}")
+            if not math.isfinite(x):
+                raise ValueError(f"{name} must be a finite number")
+            if x < 0:
+                raise ValueError(f"{name} must not be negative")
+            if x > MAX_WEIGHT:
+                raise ValueError(f"{name} must be at most {MAX_WEIGHT:g} (weights are relative)")
+        s = float(sum(w))
         if s <= 0:
-            raise ValueError("weights must not all be zero")
-        return Weights(angle / s, distance / s, count / s)
+            raise ValueError("the weights must not all be zero")
+        return Weights(w_theta / s, w_d / s, w_g / s)
+
+    def with_weight(self, i: int, value: float) -> Weights:
+        """The weights after an operator sets weight `i` (0 w_theta, 1 w_d, 2 w_g) to `value` in [0, 1]: that
+        one keeps its value, the other two share the rest in their current proportion (equally when both
+        are 0); normalised."""
+        v = min(max(float(value), 0.0), 1.0)
+        cur = self.as_array()
+        others = [j for j in range(3) if j != i]
+        rest = float(sum(cur[j] for j in others))
+        new = [0.0, 0.0, 0.0]
+        new[i] = v
+        for j in others:
+            new[j] = (1.0 - v) * (cur[j] / rest if rest > 1e-9 else 0.5)
+        return Weights.normalised(*new)
 
     def as_array(self) -> npt.NDArray[np.float64]:
-        return np.array([self.angle, self.distance, self.count])
+        return np.array([self.w_theta, self.w_d, self.w_g])
+
+    def to_json(self) -> dict[str, float]:
+        return {n: round(float(x), 6) for n, x in zip(WEIGHT_NAMES, self.as_array(), strict=True)}
 
 
 @dataclass
@@ -69,7 +100,7 @@ class Candidates:
     pixels: npt.NDArray[np.int32]
     """Image position (row, col) of each candidate, (N, 2)."""
     terms: npt.NDArray[np.float32]
-    """Normalised score terms (S_theta, S_d, S_g) in [0, 1], (N, 3)."""
+    """Normalised score terms (S_theta, S_d, S_g) in [0, 1], (N, 3) (column order: `TERMS`)."""
     reason: npt.NDArray[np.int8]
     """Rejection code per candidate, (N,), an index into REASONS; 0 = valid."""
 
@@ -138,10 +169,11 @@ class ObjectResult:
             "point": [round(float(x), 5) for x in c.points[self.best]],
             "normal": [round(float(x), 5) for x in c.normals[self.best]],
             "score": round(float(t @ weights.as_array()), 5),
+            # S_theta, S_d, S_g; "angle", "distance", "count" are the same values under the names of the
+            # original `detect --json` contract, kept so that its readers go on working.
             "terms": {
-                "angle": round(float(t[0]), 5),
-                "distance": round(float(t[1]), 5),
-                "count": round(float(t[2]), 5),
+                **{n: round(float(x), 5) for n, x in zip(TERMS, t, strict=True)},
+                **{n: round(float(x), 5) for n, x in zip(("angle", "distance", "count"), t, strict=True)},
             },
         }
 

@@ -272,7 +272,7 @@ def _gather(futures: list[Future[tuple[list[Label], float]]], n: int) -> tuple[l
 
 
 def _weights(g: GraspConfig) -> Weights:
-    return Weights.normalised(g.weight_angle, g.weight_distance, g.weight_count)
+    return Weights.normalised(g.w_theta, g.w_d, g.w_g)
 
 
 def _result_transform(frame: Frame) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

@@ -42,7 +42,7 @@ def test_login_and_roles(server):
     for method, path, body in [
         ("GET", "/api/status", None),
         ("GET", "/api/detections/latest", None),
-        ("PUT", "/api/weights", {"angle": 1, "distance": 1, "count": 1}),
+        ("PUT", "/api/weights", {"w_theta": 1, "w_d": 1, "w_g": 1}),
         ("POST", "/api/picks/x/approve", None),
         ("POST", "/api/robot/stop", None),
         ("GET", "/api/vocabulary", None),
@@ -62,18 +62,26 @@ def test_login_and_roles(server):
     det = viewer.get("/api/detections/latest").json()
     assert det["frame_id"] == st["frame_id"] and set(det["plan"]) == {"id", "object_id", "expires_at"}
     assert {"coordinates", "target", "objects", "timings_ms"} <= set(det)
-    assert viewer.put("/api/weights", json={"angle": 1, "distance": 1, "count": 1}).status_code == 403
+    assert viewer.put("/api/weights", json={"w_theta": 1, "w_d": 1, "w_g": 1}).status_code == 403
     assert viewer.post(f"/api/picks/{det['plan']['id']}/approve").status_code == 403
     assert viewer.post("/api/robot/stop").status_code == 403
     assert viewer.post("/api/target", json={"object_id": None}).status_code == 403
 
     operator = client(server, "otto")
-    assert operator.put("/api/weights", json={"angle": 1, "distance": 1, "count": 1}).status_code == 403
+    assert operator.put("/api/weights", json={"w_theta": 1, "w_d": 1, "w_g": 1}).status_code == 403
     assert operator.post("/api/target", json={"object_id": None}).status_code == 200
 
     integrator = client(server, "ingrid")
-    r = integrator.put("/api/weights", json={"angle": 2, "distance": 1, "count": 1})
-    assert r.status_code == 200 and r.json()["data"]["angle"] == pytest.approx(0.5)
+    r = integrator.put("/api/weights", json={"w_theta": 2, "w_d": 1, "w_g": 1})
+    assert r.status_code == 200 and r.json()["data"] == pytest.approx(
+        {"w_theta": 0.5, "w_d": 0.25, "w_g": 0.25}
+    )
+    assert "Deprecation" not in r.headers
+    # The names of the first API are still accepted, with a deprecation notice.
+    r = integrator.put("/api/weights", json={"angle": 1, "distance": 2, "count": 1})
+    assert r.status_code == 200 and r.json()["data"]["w_d"] == pytest.approx(0.5)
+    assert r.headers["Deprecation"] == "true" and "deprecated" in r.json()["message"]
+    assert integrator.get("/api/detections/latest").json()["weights"]["w_d"] == pytest.approx(0.5)
     bearer = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"})
     assert bearer.get("/api/whoami").json() == {"name": "token", "role": "integrator"}
     assert httpx.get(f"{server.url}/api/status", headers={"Authorization": "Bearer nope"}).status_code == 401
@@ -83,6 +91,10 @@ def test_login_and_roles(server):
 
 
 BAD = [
+    ("PUT", "/api/weights", {"w_theta": -1, "w_d": 1, "w_g": 1}),
+    ("PUT", "/api/weights", {"w_theta": 1e308, "w_d": 1e308, "w_g": 1}),
+    ("PUT", "/api/weights", {"w_theta": 1, "w_d": 1, "w_g": 1, "angle": 1}),
+    ("PUT", "/api/weights", {"w_theta": 1, "w_d": 1, "count": 1}),
     ("PUT", "/api/weights", {"angle": -1, "distance": 1, "count": 1}),
     ("PUT", "/api/weights", {"angle": 0, "distance": 0, "count": 0}),
     ("PUT", "/api/weights", {"angle": "a lot", "distance": 1, "count": 1}),

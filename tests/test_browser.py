@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from dashboard_helpers import PASSWORDS, TOKEN, make_server, teach_ground_truth, wait_for
 
-from pipeline.result import Weights
 from robot.planning import PickPlan, plan_pick
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -66,11 +65,9 @@ def slider_value_that_moves_the_chosen_point(server) -> float:
     """A w_theta for which the re-ranked frame has another chosen point (checked on a copy)."""
     snap = server.controller.submit("snapshot", None).data
     now = chosen_point(snap.result)
-    w = snap.weights
     for v in (0.0, 1.0, 0.1, 0.9, 0.3, 0.7):
-        rest = w.distance + w.count
         trial = copy.deepcopy(snap.result)
-        trial.rerank(Weights.normalised(v, (1 - v) * w.distance / rest, (1 - v) * w.count / rest))
+        trial.rerank(snap.weights.with_weight(0, v))  # what the w_theta slider asks for
         if chosen_point(trial) != now:
             return v
     pytest.fail("no w_theta moves the chosen point in this scene")
@@ -102,7 +99,7 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
     box = labelled_input(page, "w_theta")
     box.fill(str(value))
     box.press("Enter")
-    wait_for(lambda: abs(server.controller.weights.angle - value) < 0.01, 20, "the weight change")
+    wait_for(lambda: abs(server.controller.weights.w_theta - value) < 0.01, 20, "the weight change")
     page.wait_for_function(
         "([n, b]) => { const r = window.__viserMutable.nodeRefFromName[n]; if (!r) return false;"
         " const v = r.position.clone(); r.getWorldPosition(v);"

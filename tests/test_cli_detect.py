@@ -47,7 +47,10 @@ def test_json_document(frame_dir, capsys):
         assert len(o["centroid"]) == 3 and o["area_px"] > 100 and o["plane_area_m2"] > 0
         s = o["suction"]
         assert set(s) == {"point", "normal", "score", "terms"}
-        assert set(s["terms"]) == {"angle", "distance", "count"}
+        # The paper's names, and the same values under the names of the first detect --json contract.
+        assert set(s["terms"]) == {"S_theta", "S_d", "S_g", "angle", "distance", "count"}
+        t = s["terms"]
+        assert (t["S_theta"], t["S_d"], t["S_g"]) == (t["angle"], t["distance"], t["count"])
         assert abs(np.linalg.norm(s["normal"]) - 1) < 1e-3 and s["normal"][2] > 0.9
         assert o["rejected"] is None
     target = next(o for o in doc["objects"] if o["id"] == doc["target"])
@@ -109,9 +112,10 @@ def test_readable_table(frame_dir, capsys):
     ("extra", "message"),
     [
         (["--weights", "1,2"], "--weights: expected three comma-separated numbers"),
-        (["--weights", "1,-1,0"], "--weights: weights must not be negative"),
-        (["--weights", "0,0,0"], "--weights: weights must not all be zero"),
-        (["--weights", "nan,1,1"], "--weights: weights must be finite"),
+        (["--weights", "1,-1,0"], "--weights: w_d must not be negative"),
+        (["--weights", "0,0,0"], "--weights: the weights must not all be zero"),
+        (["--weights", "nan,1,1"], "--weights: w_theta must be a finite number"),
+        (["--weights", "1e308,1e308,1"], "--weights: w_theta must be at most 1000"),
     ],
 )
 def test_bad_weights(frame_dir, capsys, extra, message):

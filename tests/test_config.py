@@ -28,9 +28,9 @@ def test_every_field_is_commented():
 
 def test_partial_file_overrides_only_what_it_names(tmp_path):
     p = tmp_path / "cell.toml"
-    p.write_text("[grasp]\ncup_radius_m = 0.02\nweight_angle = 1\n")
+    p.write_text("[grasp]\ncup_radius_m = 0.02\nw_theta = 1\n")
     cfg = load_config(p)
-    assert cfg.grasp.cup_radius_m == 0.02 and cfg.grasp.weight_angle == 1.0
+    assert cfg.grasp.cup_radius_m == 0.02 and cfg.grasp.w_theta == 1.0
     assert cfg.grasp.psi == CellConfig().grasp.psi
     assert cfg.segmentation == CellConfig().segmentation
 
@@ -43,7 +43,8 @@ def test_partial_file_overrides_only_what_it_names(tmp_path):
         ('[grasp]\ncup_radius_m = "big"\n', "grasp.cup_radius_m: expected a finite number"),
         ("[grasp]\npsi = 2.5\n", "grasp.psi: expected an integer"),
         ("[grasp]\npsi = 99\n", "grasp.psi must lie in"),
-        ("[grasp]\nweight_angle = -1\n", "grasp weights must be finite, non-negative"),
+        ("[grasp]\nw_theta = -1\n", "grasp weights must be finite, non-negative"),
+        ("[grasp]\nw_theta = 1\nweight_angle = 1\n", "are the same field: keep w_theta"),
         ("[grasp]\ncup_radius_m = 0\n", "grasp.cup_radius_m must be positive"),
         ("[grasp]\ndelta_deg = 90\n", "grasp.delta_deg must lie in"),
         ('[segmentation]\nbackend = "magic"\n', "segmentation.backend: 'magic' is not one of"),
@@ -64,3 +65,12 @@ def test_bad_files(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="configuration file not found"):
         load_config(tmp_path / "nope.toml")
+
+
+def test_the_former_weight_names_are_read_with_a_warning(tmp_path, capsys):
+    p = tmp_path / "old.toml"
+    p.write_text("[grasp]\nweight_angle = 2\nweight_distance = 1\nweight_count = 1\n")
+    cfg = load_config(p)
+    assert (cfg.grasp.w_theta, cfg.grasp.w_d, cfg.grasp.w_g) == (2.0, 1.0, 1.0)
+    err = capsys.readouterr().err
+    assert "grasp.weight_angle is deprecated, read as grasp.w_theta" in err

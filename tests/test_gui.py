@@ -47,13 +47,11 @@ def test_weight_slider_reranks_the_frozen_frame_and_stays_normalised(server):
     p.w_theta.value = 1.0  # all weight on S_theta
     assert p.last_reply is not None and p.last_reply.code == 200, p.last_reply
     w = server.controller.weights
-    assert (
-        w.angle == pytest.approx(1.0) and w.distance == pytest.approx(0.0) and w.count == pytest.approx(0.0)
-    )
+    assert w.w_theta == pytest.approx(1.0) and w.w_d == pytest.approx(0.0) and w.w_g == pytest.approx(0.0)
     angle_only = best_points(server)
     p.w_g.value = 1.0  # all weight on S_g
     w = server.controller.weights
-    assert w.count == pytest.approx(1.0) and w.angle + w.distance == pytest.approx(0.0)
+    assert w.w_g == pytest.approx(1.0) and w.w_theta + w.w_d == pytest.approx(0.0)
     count_only = best_points(server)
     assert server.controller.frame_id == frame_before, "re-ranking must not capture a new frame"
     assert angle_only.keys() == count_only.keys()
@@ -62,12 +60,10 @@ def test_weight_slider_reranks_the_frozen_frame_and_stays_normalised(server):
     assert (p.w_theta.value, p.w_d.value, p.w_g.value) == pytest.approx((0.0, 0.0, 1.0), abs=1e-3)
     p.w_d.value = 0.5  # the moved weight stays; the others share the rest in proportion
     w = server.controller.weights
-    assert (w.angle, w.distance, w.count) == pytest.approx((0.0, 0.5, 0.5))
-    assert p.last_reply.data["angle"] + p.last_reply.data["distance"] + p.last_reply.data[
-        "count"
-    ] == pytest.approx(1)
+    assert (w.w_theta, w.w_d, w.w_g) == pytest.approx((0.0, 0.5, 0.5))
+    assert sum(p.last_reply.data[k] for k in ("w_theta", "w_d", "w_g")) == pytest.approx(1)
     server.controller.submit("reset_tuning", None)
-    assert server.controller.weights.angle == pytest.approx(0.5)
+    assert server.controller.weights.w_theta == pytest.approx(0.5)
 
 
 def test_a_viewers_callbacks_are_refused(server):
@@ -103,8 +99,8 @@ def test_suction_parameters_regrasp_without_a_capture(server):
 
 def test_bad_values_from_a_browser_are_refused_by_the_server(server):
     p = panel(server, "integrator")
-    assert server.controller.submit("weights", p.who, angle=-1.0, distance=0.5, count=0.5).code == 422
-    assert server.controller.submit("weights", p.who, angle=0.0, distance=0.0, count=0.0).code == 422
+    assert server.controller.submit("weights", p.who, w_theta=-1.0, w_d=0.5, w_g=0.5).code == 422
+    assert server.controller.submit("weights", p.who, w_theta=0.0, w_d=0.0, w_g=0.0).code == 422
     assert server.controller.submit("grasp", p.who, psi=0).code == 422
     p.mode.value = "fast"  # a dropdown accepts a value outside its options: the server does not
     assert p.last_reply.code == 422 and server.controller.mode == "manual"

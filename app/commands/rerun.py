@@ -21,6 +21,7 @@ from app.recording import frame_dirs, read_log
 from core.config import load_config
 from core.errors import UserError
 from core.frame import load_frame
+from pipeline.commands.detect import parse_weights
 from pipeline.result import Weights
 
 
@@ -35,19 +36,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="suction points closer than this agree (recorded depth is quantised to millimetres)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
-
-
-def parse_weights(text: str) -> Weights:
-    try:
-        parts = [float(x) for x in text.split(",")]
-    except ValueError:
-        raise UserError(f"--weights: expected three numbers like 0.5,0.2,0.3, got {text!r}") from None
-    if len(parts) != 3:
-        raise UserError(f"--weights: expected three numbers, got {len(parts)}")
-    try:
-        return Weights.normalised(*parts)
-    except ValueError as e:
-        raise UserError(f"--weights: {e}") from None
 
 
 def _point(doc: dict[str, Any], object_id: int | None) -> np.ndarray | None:

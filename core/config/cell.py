@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import tomllib
 import types
 import typing
@@ -70,16 +71,43 @@ def load_config(path: str | Path | None = None) -> CellConfig:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     data.pop("source", None)
+    _rename_deprecated(data, p)
     cfg = _build(CellConfig, data, prefix="")
     cfg.source = str(p)
     validate(cfg)
     return cfg
 
 
+DEPRECATED_KEYS: dict[str, dict[str, str]] = {
+    "grasp": {"weight_angle": "w_theta", "weight_distance": "w_d", "weight_count": "w_g"},
+}
+"""Old key -> new key per section: read, with a warning on stderr each time a file with one is loaded."""
+
+
+def _rename_deprecated(data: dict[str, Any], path: Path) -> None:
+    """Move deprecated keys of a parsed cell file to their new names, with a warning about each."""
+    for section, renames in DEPRECATED_KEYS.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            continue
+        for old, new in renames.items():
+            if old not in table:
+                continue
+            if new in table:
+                raise ConfigError(
+                    f"{path}: {section}.{old} and {section}.{new} are the same field: keep {new}"
+                )
+            table[new] = table.pop(old)
+            print(
+                f"warning: {path}: {section}.{old} is deprecated, read as {section}.{new}; rename it",
+                file=sys.stderr,
+            )
+
+
 def validate(cfg: CellConfig) -> None:
     """Range checks that types alone do not catch. Raises ConfigError naming the field."""
     g = cfg.grasp
-    weights = (g.weight_angle, g.weight_distance, g.weight_count)
+    weights = (g.w_theta, g.w_d, g.w_g)
     if any(not math.isfinite(w) or w < 0 for w in weights) or sum(weights) <= 0:
         raise ConfigError("grasp weights must be finite, non-negative and not all zero")
     for name in ("cup_radius_m",):

@@ -64,12 +64,14 @@ class FilteringConfig:
 class GraspConfig:
     """Suction grasping, Alg. 2 and Eq. 2."""
 
-    weight_angle: float = 0.5
-    """w_theta: weight of the surface-angle term S_theta (normalised with the other two to sum to 1)."""
-    weight_distance: float = 0.2
-    """w_d: weight of the distance-to-centroid term S_d."""
-    weight_count: float = 0.3
-    """w_g: weight of the graspable-point-count term S_g."""
+    w_theta: float = 0.5
+    """Eq. 2's weight of the surface-angle term S_theta (the three are normalised to sum to 1; the authors'
+    released defaults 0.5 / 0.2 / 0.3). Formerly weight_angle (still read, with a deprecation warning)."""
+    w_d: float = 0.2
+    """Eq. 2's weight of the distance-to-centroid term S_d. Formerly weight_distance."""
+    w_g: float = 0.3
+    """Eq. 2's weight of the graspable-point term S_g (the share of the cup disc's samples that are
+    graspable). Formerly weight_count."""
     cup_radius_m: float = 0.015
     """r_suction: radius of the suction cup's lip, metres."""
     phi_deg: float = 25.0

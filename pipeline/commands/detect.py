@@ -62,10 +62,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.weights is not None:
         w = parse_weights(args.weights)
-        cfg.grasp.weight_angle, cfg.grasp.weight_distance, cfg.grasp.weight_count = (
-            w.angle,
-            w.distance,
-            w.count,
+        cfg.grasp.w_theta, cfg.grasp.w_d, cfg.grasp.w_g = (
+            w.w_theta,
+            w.w_d,
+            w.w_g,
         )
     if args.segmenter:
         cfg.segmentation.backend = args.segmenter
