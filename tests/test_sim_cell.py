@@ -274,3 +274,16 @@ def test_reset_builds_a_new_seeded_heap_in_another_bin(cfg: CellConfig) -> None:
         assert {int(k) for k in frame.gt_objects or {}} <= set(remaining)
     finally:
         cell.close()
+
+
+def test_a_learned_model_can_load_after_the_simulator() -> None:
+    """torch's triton must be loaded before MuJoCo (sim/__init__.py): the other order crashes the process."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sim.cell; import torch._dynamo; "
+        "from transformers import Mask2FormerConfig, Mask2FormerForUniversalSegmentation; print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-500:]
