@@ -6,7 +6,7 @@ Threads and who owns what:
   (`start` runs it on a background thread instead: tests and benchmarks);
 - uvicorn's loop: HTTP handlers and the websocket pass-through; blocking calls go to Starlette's workers;
 - viser's own thread and loop (127.0.0.1, an ephemeral port) plus its 32-thread callback pool;
-- the controller thread: the only owner of the cell's state (`app.controller`);
+- the controller thread: the only owner of the cell's state (`app.control.controller`);
 - the executor thread: the only code that moves the arm (`robot.executor`);
 - the twin thread: redraws the UR5e twin from joint states (`app.gui`);
 - the pipeline's classification pool.
@@ -26,7 +26,7 @@ from typing import Any
 import uvicorn
 
 from app.auth import Auth
-from app.controller import Controller
+from app.control.controller import Controller
 from app.gui import Dashboard
 from app.recording import RecordingCamera
 from app.web import make_app
@@ -123,6 +123,9 @@ class DashboardServer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             self.sock.bind((host, port))
+            # Listening now (not when uvicorn starts): a browser or script that follows the printed login
+            # link at once waits in the backlog instead of being refused.
+            self.sock.listen(128)
         except OSError as e:
             self.sock.close()
             raise UserError(f"cannot listen on {host}:{port}: {e.strerror}") from None
