@@ -20,7 +20,7 @@ class EventBus:
         self._seq = 0
         self._cond = threading.Condition()
 
-    def publish(self, kind: str, **data: Any) -> dict[str, Any]:
+    def publish(self, kind: str, /, **data: Any) -> dict[str, Any]:
         with self._cond:
             self._seq += 1
             ev = {"seq": self._seq, "t": round(time.time(), 4), "kind": kind, **data}

@@ -62,7 +62,7 @@ class Recorder:
     def name(self) -> str:
         return self.dir.name
 
-    def log(self, kind: str, **fields: Any) -> None:
+    def log(self, kind: str, /, **fields: Any) -> None:
         """Append one line and flush it to the operating system at once."""
         line = json.dumps({"t": round(time.time(), 4), "kind": kind, **fields}, default=_plain)
         self._log.write(line + "\n")
@@ -136,6 +136,11 @@ class RecordingCamera(InProcessDevice, Camera):
         self.index = 0
         self.auto_advance = True
         self._lock = threading.Lock()
+
+    def position(self) -> str:
+        """Where the replay stands, e.g. "20261216-101500 frame 3 of 12" (the frame the next capture gives
+        when stepping; the one after the last captured when auto-advancing)."""
+        return f"{self.path.name} frame {self.index + 1} of {len(self.frames)}"
 
     def step(self, n: int) -> int:
         """Move the cursor by `n` frames (clamped); returns the new index."""

@@ -33,7 +33,8 @@ import numpy.typing as npt
 import viser
 
 from core.config import CellConfig
-from pipeline.result import REASONS, ObjectResult, PipelineResult
+from pipeline.ranking import RankedObject, Ranking
+from pipeline.result import REASONS, PipelineResult
 from robot import kinematics
 
 ColorMode = Literal["image", "instance", "S_theta", "S_d", "S_g"]
@@ -176,7 +177,7 @@ class Scene:
         t0 = time.perf_counter()
         with self._lock, self.server.atomic():
             self.snapshot = snap
-            if snap.frame is not None and snap.result is not None:
+            if snap.frame is not None and snap.ranking is not None:
                 if self.cloud_key != (snap.frame_id, self.color_mode):
                     self._draw_cloud(snap)
                 if snap.changed == "frame":
@@ -190,7 +191,7 @@ class Scene:
         self.last_render_ms = (time.perf_counter() - t0) * 1e3
 
     def _draw_cloud(self, snap: Any) -> None:
-        frame, result = snap.frame, snap.result
+        frame, result = snap.frame, snap.ranking.result
         pts = result.points if result.points is not None else frame.points_world()
         self.cloud = voxel_downsample(pts, frame.valid, self.cfg.app.cloud_voxel_m)
         r, c = self.cloud.pixels[:, 0], self.cloud.pixels[:, 1]
@@ -204,7 +205,7 @@ class Scene:
             for o in result.objects:
                 ids[o.mask] = o.id
         self.cloud_labels = ids[r, c]
-        colors = self._colors(frame, result, ids, r, c)
+        colors = self._colors(frame, snap.ranking, ids, r, c)
         p16 = self.cloud.points.astype(np.float16)
         self.server.scene.add_point_cloud(
             "/cloud", p16, colors, point_size=self.cfg.app.cloud_voxel_m * 1.2, point_shape="square"
@@ -213,7 +214,7 @@ class Scene:
         self.cloud_key = (snap.frame_id, self.color_mode)
 
     def _colors(
-        self, frame: Any, result: PipelineResult, ids: np.ndarray, r: np.ndarray, c: np.ndarray
+        self, frame: Any, ranking: Ranking, ids: np.ndarray, r: np.ndarray, c: np.ndarray
     ) -> npt.NDArray[np.uint8]:
         mode = self.color_mode
         if mode == "image":
@@ -233,9 +234,9 @@ class Scene:
         reach = 3.0 * max(1, self.cfg.grasp.candidate_stride_px)
         lab = ids[r, c]
         vals = np.full(len(r), np.nan, np.float32)
-        for o in result.objects:
+        for o in ranking.objects:
             cand = o.candidates
-            ok = cand.reason == 0 if len(cand) else np.zeros(0, bool)
+            ok = o.reason == 0 if len(cand) else np.zeros(0, bool)
             sel = np.nonzero(lab == o.id)[0]
             if not ok.any() or not len(sel):
                 continue
@@ -267,15 +268,15 @@ class Scene:
     def _draw_candidates(self, snap: Any) -> None:
         w = snap.weights
         valid_p, valid_s, rej_p, rej_c = [], [], [], []
-        for o in snap.result.objects:
+        for o in snap.ranking.objects:
             cand = o.candidates
             if not len(cand):
                 continue
-            ok = cand.reason == 0
+            ok = o.reason == 0
             valid_p.append(cand.points[ok])
             valid_s.append(cand.terms[ok].astype(np.float64) @ w.as_array())
             rej_p.append(cand.points[~ok])
-            rej_c.append(cand.reason[~ok])
+            rej_c.append(o.reason[~ok])
         self._batched("/candidates/valid", valid_p, lambda s: score_colors(s), valid_s)
         self._batched(
             "/candidates/rejected",
@@ -307,13 +308,12 @@ class Scene:
         )
 
     def _draw_choice(self, snap: Any) -> None:
-        target = snap.result.object(snap.target) if snap.target is not None else None
-        if target is None or target.best is None:
+        target = snap.ranking.object(snap.target)
+        if target is None or not target.pickable:
             for n in ("/chosen/point", "/chosen/normal", "/chosen/cup"):
                 self._hide(n)
             return
-        p = target.candidates.points[target.best].astype(np.float64)
-        nrm = target.candidates.normals[target.best].astype(np.float64)
+        p, nrm = target.point()
         h = self._handles
         h["/chosen/point"] = self.server.scene.add_icosphere(
             "/chosen/point", radius=0.005, color=(255, 30, 30), position=tuple(p)
@@ -332,13 +332,14 @@ class Scene:
         )
 
     def _draw_labels(self, snap: Any) -> None:
-        for o in snap.result.objects:
-            text = object_label(o, o.id == snap.target, o.id in snap.skipped)
+        for o in snap.ranking.objects:
+            text = object_label(o, o.id == snap.target)
+            pos = o.object.centroid + np.array([0, 0, 0.03])
             self._handles[f"/labels/{o.id}"] = self.server.scene.add_label(
-                f"/labels/{o.id}", text, position=tuple(float(x) for x in o.centroid + np.array([0, 0, 0.03]))
+                f"/labels/{o.id}", text, position=tuple(float(x) for x in pos)
             )
         # Labels of objects from an earlier frame are removed.
-        keep = {f"/labels/{o.id}" for o in snap.result.objects}
+        keep = {f"/labels/{o.id}" for o in snap.ranking.objects}
         for name in [n for n in self._handles if n.startswith("/labels/") and n not in keep]:
             self._hide(name)
 
@@ -471,39 +472,39 @@ def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[flo
     return tuple(float(v) for v in pos), look  # type: ignore[return-value]
 
 
-def object_label(o: ObjectResult, is_target: bool, skipped: bool = False) -> str:
+def object_label(o: RankedObject, is_target: bool) -> str:
     """The text above an object: label and confidence, target / skipped / rejected marks."""
     text = f"{o.id}: {o.label} {o.label_confidence:.2f}"
     if is_target:
         text = "TARGET " + text
-    if skipped:
+    if o.skipped:
         text += " (skipped)"
-    if o.best is None:
+    if not o.pickable:
         text += " - not pickable"
     return text
 
 
-def describe(result: PipelineResult, weights: Any, object_id: int, point: npt.ArrayLike | None) -> str:
+def describe(ranking: Ranking, object_id: int, point: npt.ArrayLike | None) -> str:
     """Markdown saying what is at a clicked object/point: the nearest candidate's score and its three
     weighted terms, or why that candidate or the object was rejected."""
-    o = result.object(object_id)
+    o = ranking.object(object_id)
     if o is None:
         return "Background (no object)."
     lines = [f"**Object {o.id}**: {o.label} ({o.label_confidence:.2f})"]
-    if o.top_k:
-        lines.append("top-k: " + ", ".join(f"{n} {p:.2f}" for n, p in o.top_k))
+    if o.object.top_k:
+        lines.append("top-k: " + ", ".join(f"{n} {p:.2f}" for n, p in o.object.top_k))
     if o.rejected:
         lines.append(f"Not pickable: {o.rejected}")
     cand = o.candidates
+    wv = ranking.weights.as_array()
     if len(cand) and point is not None:
         i = int(np.argmin(np.linalg.norm(cand.points - np.asarray(point, np.float32), axis=1)))
-        reason = REASONS[int(cand.reason[i])]
+        reason = REASONS[int(o.reason[i])]
         t = cand.terms[i].astype(float)
-        wv = weights.as_array()
         if reason:
             lines.append(f"Nearest candidate #{i}: rejected, **{reason}**")
             # Rejected and valid candidates lie side by side on an edge: also name the nearest valid one.
-            ok = np.nonzero(cand.reason == 0)[0]
+            ok = np.nonzero(o.reason == 0)[0]
             if len(ok):
                 dist = np.linalg.norm(cand.points[ok] - np.asarray(point, np.float32), axis=1)
                 j = int(ok[int(np.argmin(dist))])
@@ -513,8 +514,8 @@ def describe(result: PipelineResult, weights: Any, object_id: int, point: npt.Ar
                 )
         else:
             lines.append(f"Nearest candidate #{i}: " + _score_text(t, wv))
-    if o.best is not None:
-        lines.append(f"Best: {o.suction_json(weights)['score']:.3f}")
+    if o.pickable:
+        lines.append(f"Best: {o.score(ranking.weights):.3f}")
     return "  \n".join(lines)
 
 

@@ -19,6 +19,7 @@ import asyncio
 import contextlib
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.auth import Auth, Principal
-from app.controller import Controller, Reply
+from app.control import commands as cmds
+from app.control.commands import Command, Invalid, Reply
+from app.control.controller import Controller
 from app.gui import Dashboard
 
 COOKIE = "seg2grasp_session"
@@ -58,9 +61,9 @@ class WeightsBody(_Strict):
     w_theta: float | None = Field(default=None, allow_inf_nan=False)
     w_d: float | None = Field(default=None, allow_inf_nan=False)
     w_g: float | None = Field(default=None, allow_inf_nan=False)
-    angle: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
-    distance: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
-    count: float | None = Field(default=None, allow_inf_nan=False, deprecated=True)
+    angle: float | None = Field(default=None, allow_inf_nan=False, json_schema_extra={"deprecated": True})
+    distance: float | None = Field(default=None, allow_inf_nan=False, json_schema_extra={"deprecated": True})
+    count: float | None = Field(default=None, allow_inf_nan=False, json_schema_extra={"deprecated": True})
 
     @model_validator(mode="after")
     def _one_set_of_names(self) -> WeightsBody:
@@ -169,8 +172,13 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
             raise StarletteHTTPException(401, "not signed in: POST /api/login or send Authorization: Bearer")
         return who
 
-    async def submit(command: str, who: Principal, **args: Any) -> JSONResponse:
-        return _reply(await run_in_threadpool(controller.submit, command, who, **args))
+    async def submit(build: Callable[[], Command], who: Principal) -> JSONResponse:
+        """Build a command (its checks answer 422 with the field named) and run it as `who`."""
+        try:
+            cmd = build()
+        except Invalid as e:
+            return JSONResponse({"detail": str(e)}, status_code=e.code)
+        return _reply(await run_in_threadpool(controller.submit, cmd, who))
 
     # pages
 
@@ -260,94 +268,92 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
     @app.put("/api/weights", tags=["tuning"])
     async def put_weights(body: WeightsBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Set Eq. 2's weights w_theta, w_d, w_g; re-ranks the current frame without a new capture."""
-        w_theta, w_d, w_g = body.values()
-        reply = await run_in_threadpool(controller.submit, "weights", who, w_theta=w_theta, w_d=w_d, w_g=w_g)
-        if body.deprecated_names and reply.ok:
-            reply.message += " (angle / distance / count are deprecated names: send w_theta, w_d, w_g)"
-            resp = _reply(reply)
-            resp.headers["Deprecation"] = "true"
-            return resp
-        return _reply(reply)
+        resp = await submit(lambda: cmds.SetWeights(*body.values()), who)
+        if body.deprecated_names and resp.status_code == 200:
+            doc = json.loads(resp.body)
+            doc["message"] += " (angle / distance / count are deprecated names: send w_theta, w_d, w_g)"
+            resp = JSONResponse(doc, headers={"Deprecation": "true"})
+        return resp
 
     @app.put("/api/grasp", tags=["tuning"])
     async def put_grasp(body: GraspBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Set cup radius, phi, delta, psi; re-grasps the frozen current frame."""
-        return await submit("grasp", who, **body.model_dump())
+        return await submit(lambda: cmds.SetGrasp(**body.model_dump()), who)
 
     @app.get("/api/vocabulary", tags=["vocabulary"])
     async def get_vocabulary(who: Principal = Depends(caller)) -> JSONResponse:
-        return JSONResponse(controller.vocabulary_json())
+        return JSONResponse(controller.vocabulary.vocabulary_json())
 
     @app.put("/api/vocabulary", tags=["vocabulary"])
     async def put_vocabulary(body: VocabularyBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Replace the vocabulary: names, prompts and place locations."""
         cats = [c.model_dump() for c in body.categories]
-        return await submit("vocabulary", who, categories=cats, renames=body.renames)
+        return await submit(lambda: cmds.SetVocabulary(cats, body.renames), who)
 
     # picking (operator)
 
     @app.post("/api/target", tags=["picking"])
     async def post_target(body: TargetBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Override the target (an object id of the latest frame), or null for automatic."""
-        return await submit("target", who, object_id=body.object_id)
+        return await submit(lambda: cmds.SetTarget(body.object_id), who)
 
     @app.put("/api/mode", tags=["picking"])
     async def put_mode(body: ModeBody, who: Principal = Depends(caller)) -> JSONResponse:
         """manual, automatic or exception (approve-by-exception)."""
-        return await submit("mode", who, mode=body.mode)
+        return await submit(lambda: cmds.SetMode(body.mode), who)  # type: ignore[arg-type]
 
     @app.post("/api/capture", tags=["picking"])
     async def capture(who: Principal = Depends(caller)) -> JSONResponse:
         """Capture and process a new frame now."""
-        return await submit("capture", who)
+        return await submit(cmds.Capture, who)
 
     @app.post("/api/picks/{plan_id}/approve", tags=["picking"], status_code=202)
     async def approve(plan_id: str, who: Principal = Depends(caller)) -> JSONResponse:
         """Approve the offered plan: 202, or 409 when it is stale, expired, already used or unknown."""
-        return await submit("approve", who, plan_id=plan_id)
+        return await submit(lambda: cmds.Approve(plan_id), who)
 
     @app.post("/api/picks/{plan_id}/reject", tags=["picking"])
     async def reject(plan_id: str, who: Principal = Depends(caller)) -> JSONResponse:
         """Skip the offered plan's object; the next target is offered."""
-        return await submit("reject", who, plan_id=plan_id)
+        return await submit(lambda: cmds.Reject(plan_id), who)
 
     @app.post("/api/robot/stop", tags=["robot"])
     async def stop(who: Principal = Depends(caller)) -> JSONResponse:
         """Interrupt any motion at once."""
-        return await submit("stop", who)
+        return await submit(cmds.Stop, who)
 
     @app.post("/api/robot/acknowledge", tags=["robot"])
     async def acknowledge(who: Principal = Depends(caller)) -> JSONResponse:
         """Clear a fault or a stop after a person looked (never unlocks a protective stop)."""
-        return await submit("acknowledge", who)
+        return await submit(cmds.Acknowledge, who)
 
     # recordings (operator)
 
     @app.get("/api/recordings", tags=["recordings"])
     async def recordings(who: Principal = Depends(caller)) -> JSONResponse:
-        return JSONResponse({"recordings": await run_in_threadpool(controller.recordings)})
+        return JSONResponse({"recordings": await run_in_threadpool(controller.recordings.list)})
 
     @app.post("/api/recordings/start", tags=["recordings"])
     async def rec_start(who: Principal = Depends(caller)) -> JSONResponse:
-        return await submit("record_start", who)
+        return await submit(cmds.StartRecording, who)
 
     @app.post("/api/recordings/stop", tags=["recordings"])
     async def rec_stop(who: Principal = Depends(caller)) -> JSONResponse:
-        return await submit("record_stop", who)
+        return await submit(cmds.StopRecording, who)
 
     @app.post("/api/replay", tags=["recordings"])
     async def replay(body: ReplayBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Serve a recording as the camera (step through it with /api/replay/step)."""
-        return await submit("replay", who, name=body.name)
+        return await submit(lambda: cmds.Replay(body.name), who)
 
     @app.post("/api/replay/step", tags=["recordings"])
     async def replay_step(body: StepBody, who: Principal = Depends(caller)) -> JSONResponse:
-        return await submit("step", who, n=body.n)
+        return await submit(lambda: cmds.Step(body.n), who)
 
     @app.post("/api/replay/stop", tags=["recordings"])
     async def replay_stop(who: Principal = Depends(caller)) -> JSONResponse:
         """Back to the cell's camera."""
-        return await submit("live_camera", who)
+        return await submit(cmds.LiveCamera, who)
 
     # the viser pass-through
 

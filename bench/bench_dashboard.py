@@ -27,6 +27,7 @@ import httpx  # noqa: E402
 import viser  # noqa: E402
 import websockets.sync.client  # noqa: E402
 
+from app.control import commands as cmds
 from app.server import DashboardServer, build_cell  # noqa: E402
 from core.config import load_config  # noqa: E402
 
@@ -83,7 +84,7 @@ def main() -> None:
         frame_ms, capture_ms, pipeline_ms, scene_ms, wire = [], [], [], [], []
         for _ in range(args.frames):
             b0 = received[0]
-            reply = c.submit("capture", None, timeout=60)
+            reply = c.submit(cmds.Capture(), None, timeout=60)
             assert reply.ok, reply
             lat = dict(c.latency_ms)
             frame_ms.append(lat["frame_to_scene"])
@@ -98,7 +99,7 @@ def main() -> None:
         rerank_ms = []
         for i in range(args.reranks):
             w = (0.5, 0.2, 0.3) if i % 2 else (0.2, 0.3, 0.5)
-            assert c.submit("weights", None, w_theta=w[0], w_d=w[1], w_g=w[2]).ok
+            assert c.submit(cmds.SetWeights(*w), None).ok
             rerank_ms.append(c.latency_ms["rerank_to_scene"])
         stop.set()
         t.join(timeout=5)

@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from fakeur_fixture import start_fake_ur  # noqa: E402
-from kinematic_arm import single_object_result  # noqa: E402
+from kinematic_arm import single_object_ranking  # noqa: E402
 
 from core.config import CellConfig  # noqa: E402
 from robot.executor import Executor  # noqa: E402
@@ -62,7 +62,7 @@ def main() -> None:
         p = (rng.uniform(-0.25, 0.25), rng.uniform(-0.15, 0.15), rng.uniform(0.0, 0.2))
         n = rng.normal([0, 0, 1], [0.2, 0.2, 0.0])
         t = time.perf_counter()
-        r = plan_pick(single_object_result(p, n), 1, 1, cfg, np.array(cfg.robot.home_q), time.time)
+        r = plan_pick(single_object_ranking(p, n), 1, 1, cfg, np.array(cfg.robot.home_q), time.time)
         times.append(time.perf_counter() - t)
         if not isinstance(r, PickPlan):
             refused.update(reason.split(":")[0] for reason in r.reasons)
@@ -90,14 +90,14 @@ def main() -> None:
             for _ in range(10):
                 frame += 1
                 t = time.perf_counter()
-                plan = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame)
+                plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
                 offers.append(time.perf_counter() - t)
                 assert isinstance(plan, PickPlan), plan
             print(f"Executor.offer (plan + check_plan through the worker): {_ms(offers)}")
             for _ in range(args.picks):
                 ur.control("object {} {} {} {}".format(*obj))
                 frame += 1
-                plan = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame)
+                plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
                 assert isinstance(plan, PickPlan), plan
                 t = time.perf_counter()
                 assert ex.approve(plan.id, "bench").accepted
@@ -109,7 +109,7 @@ def main() -> None:
                     f"({len(plan.waypoints)} moves), final TCP error {1e3 * err:.3f} mm"
                 )
             frame += 1
-            plan = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame)
+            plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
             assert isinstance(plan, PickPlan) and ex.approve(plan.id, "bench").accepted
             _wait(lambda: ex.state == "moving", 10)
             time.sleep(0.3)
@@ -119,7 +119,7 @@ def main() -> None:
             print(f"stop -> stopped: {1e3 * (time.perf_counter() - t):.0f} ms")
             ex.acknowledge("bench")
             frame += 1
-            plan = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame)
+            plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
             assert isinstance(plan, PickPlan) and ex.approve(plan.id, "bench").accepted
             _wait(lambda: ex.state == "moving", 10)
             time.sleep(0.3)

@@ -17,7 +17,9 @@ _EXPORTS = {
     "ObjectResult": "pipeline.result",
     "PipelineResult": "pipeline.result",
     "Weights": "pipeline.result",
-    "choose_target": "pipeline.result",
+    "Ranking": "pipeline.ranking",
+    "RankedObject": "pipeline.ranking",
+    "rank": "pipeline.ranking",
     "Pipeline": "pipeline.run",
     "synthetic_scene": "pipeline.synthetic",
 }

@@ -41,7 +41,7 @@ import numpy.typing as npt
 
 from core.config import GraspConfig, WorkspaceConfig
 from core.frame import Intrinsics
-from pipeline.result import REASONS, Candidates, Weights
+from pipeline.result import REASONS, Candidates
 
 
 def _disc_pattern() -> npt.NDArray[np.float64]:
@@ -309,20 +309,3 @@ def _cup_support(
     n_plane = np.where((count >= 3)[:, None], n_plane, n_p.astype(np.float64))
     rot = scene.T_camera_result[:3, :3]
     return count, n_plane @ rot  # camera -> result: R^T n, row-wise n @ R
-
-
-def rejection_summary(candidates: Candidates) -> str:
-    """Why an object offers no suction point, e.g. "no candidate: cup_off_surface (34), near_wall (3)"."""
-    if len(candidates) == 0:
-        return "no candidate: no valid surface normal on the mask"
-    codes, counts = np.unique(candidates.reason, return_counts=True)
-    parts = sorted(
-        ((int(n), REASONS[int(c)]) for c, n in zip(codes, counts, strict=True) if c != 0), reverse=True
-    )
-    return "no candidate: " + ", ".join(f"{name} ({n})" for n, name in parts)
-
-
-def best_and_reason(candidates: Candidates, weights: Weights) -> tuple[int | None, str | None]:
-    """(SP_opt, NV_opt)'s index under `weights`, or None with the readable rejection reason."""
-    best = candidates.best(weights)
-    return (best, None) if best is not None else (None, rejection_summary(candidates))

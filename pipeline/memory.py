@@ -2,8 +2,9 @@
 
 A real suction cell that fails a pick does not send the cup back to the same point on the next frame:
 the part is usually still there, in the same pose, and fails the same way (wedged under a neighbour, a
-face too tilted for the arm, a seal that leaks). `FailureMemory` remembers where recent picks failed and,
-applied to the next frame's `PipelineResult`:
+face too tilted for the arm, a seal that leaks). `FailureMemory` remembers where recent picks failed and
+tells the ranking (`pipeline.ranking.rank`) which candidates of the next frame's `PipelineResult` to reject
+(`reasons`):
 
 1. rejects every suction candidate within `radius_m` of a remembered failure (reason `failed_before`),
    so the object's next-best point elsewhere on it is tried instead;
@@ -16,16 +17,20 @@ A failure is forgotten after `ttl_attempts` later attempts (the heap changes as 
 The memory lives in world coordinates (result coordinates of frames with a pose), so it survives the
 segmenter renumbering objects between frames.
 
+Only a grasp's own outcome belongs here (a seal that did not form, a part that slipped or dropped): a
+stop, a fault of the arm or a lost link says nothing about the point, and is not recorded.
+
 Usage (the bench's pick loop, `sim/bench.py`; a dashboard's controller does the same)::
 
     memory = FailureMemory()
-    result = pipeline.run(frame)
-    memory.apply(result)           # in place, before reading result.target
-    ...pick result.target's best point...
+    ranking = rank(pipeline.run(frame), weights, memory)
+    ...pick ranking.target's best point...
     memory.record(point, success)  # after every attempt
 
-Thread: one memory per pick loop; call `record` and `apply` from the loop's thread (the result it
-mutates belongs to that thread, as for `PipelineResult.rerank`).
+`to_json` / `from_json` carry the memory into a recording, so `seg2grasp rerun` ranks each recorded frame
+with the memory the cell had then.
+
+Thread: one memory per pick loop; call `record` from the loop's thread; `reasons` only reads it.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from pipeline.result import REASONS, PipelineResult, choose_target
+from pipeline.result import REASONS, PipelineResult
 
 FAILED_BEFORE = REASONS.index("failed_before")
 
@@ -113,15 +118,15 @@ class FailureMemory:
                 out[int(ids[k])] = out.get(int(ids[k]), 0) + 1
         return out
 
-    def apply(self, result: PipelineResult) -> PipelineResult:
-        """Reject candidates near remembered failures and skip objects that failed `max_failures` times,
-        then re-choose every object's best point and the target, in place; returns `result`."""
+    def reasons(self, result: PipelineResult) -> dict[int, npt.NDArray[np.int8]]:
+        """Per object id, its candidates' rejection codes with the memory's rejections added (new arrays;
+        `result` is not changed): candidates near a remembered failure, and every candidate of an object
+        that failed `max_failures` times, become `failed_before`; see the module docstring for the rule
+        that never leaves the cell without a pickable object because of the memory. Empty without
+        failures."""
         if not self.failures:
-            return result
-        from pipeline.grasping import rejection_summary
-
-        w = result.weights
-        original = {o.id: o.candidates.reason.copy() for o in result.objects}
+            return {}
+        original = {o.id: o.candidates.reason for o in result.objects}
         near: dict[int, npt.NDArray[np.bool_]] = {}
         for o in result.objects:
             c = o.candidates
@@ -143,14 +148,32 @@ class FailureMemory:
         any_before = pickable(False, False)
         use_skip = bool(skip) and pickable(True, True)
         use_near = use_skip or pickable(False, True) or not any_before
+        out: dict[int, npt.NDArray[np.int8]] = {}
         for o in result.objects:
             reason = original[o.id].copy()
             if use_near:
                 reason[near[o.id]] = FAILED_BEFORE
             if use_skip and o.id in skip:
                 reason[reason == 0] = FAILED_BEFORE
-            o.candidates.reason = reason
-            o.best = o.candidates.best(w)
-            o.rejected = None if o.best is not None else rejection_summary(o.candidates)
-        result.target = choose_target(result.objects, result.target_rule, result.camera_position, result.up)
-        return result
+            out[o.id] = reason
+        return out
+
+    def to_json(self) -> dict[str, object]:
+        """The memory as plain data (a recording's `memory` line)."""
+        return {
+            "attempts": self.attempts,
+            "failures": [
+                {"point": [float(x) for x in f.point], "attempt": f.attempt, "reason": f.reason}
+                for f in self.failures
+            ],
+        }
+
+    @staticmethod
+    def from_json(doc: dict[str, object], **params: float) -> FailureMemory:
+        """A memory from `to_json`'s document (radius and limits from `params`, else the defaults)."""
+        mem = FailureMemory(**params)  # type: ignore[arg-type]
+        mem.attempts = int(doc.get("attempts", 0))  # type: ignore[call-overload]
+        for f in doc.get("failures", []):  # type: ignore[union-attr]
+            point = np.asarray(f["point"], np.float64)
+            mem.failures.append(Failure(point, int(f["attempt"]), str(f["reason"])))
+        return mem

@@ -1,7 +1,15 @@
-"""Typed results of the perception pipeline, and their JSON form (the `detect --json` contract).
+"""Typed results of the perception pipeline: what one frame holds, immutable once made.
+
+`PipelineResult` is perception's output for one frame (`pipeline.run.Pipeline.run`): the masks, every
+object's Alg. 1 plane, Alg. 2's suction candidates with their three score terms, and the labels. It holds
+nothing that depends on the score weights or on the cell's history: choosing SP_opt per object and the
+target T under given weights, a failure memory and an operator's override is the ranking's job
+(`pipeline.ranking.rank`), which returns a new `Ranking` and never changes the result. The arrays of a
+result are read-only (numpy's writeable flag is off), so a reader on another thread always sees one
+consistent frame.
 
 Suction candidates of one object are one packed set of arrays (`Candidates`), so re-ranking after an
-operator moves a weight is a vectorised dot product (`PipelineResult.rerank`), with no new capture.
+operator moves a weight is a vectorised dot product, with no new capture.
 """
 
 from __future__ import annotations
@@ -12,6 +20,10 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+
+from core.config import GraspConfig
+
+TargetRule = Literal["highest", "nearest", "highest-free"]
 
 Reason = Literal["", "too_steep", "cup_off_surface", "near_wall", "outside_workspace", "failed_before"]
 REASONS: tuple[Reason, ...] = (
@@ -29,7 +41,7 @@ REASONS: tuple[Reason, ...] = (
 - near_wall: the cup disc would touch the bin wall (leave the workspace box's side faces minus the margin).
 - outside_workspace: the point itself lies outside the workspace box.
 - failed_before: a recent pick failed near this point or too often on this object (`pipeline.memory`; set
-  only by a `FailureMemory.apply`, never by Alg. 2).
+  only by the ranking, `pipeline.ranking.rank`, never by Alg. 2).
 """
 
 
@@ -68,6 +80,11 @@ class Weights:
             raise ValueError("the weights must not all be zero")
         return Weights(w_theta / s, w_d / s, w_g / s)
 
+    @staticmethod
+    def from_config(grasp: GraspConfig) -> Weights:
+        """The cell file's weights (`[grasp]` w_theta, w_d, w_g), normalised."""
+        return Weights.normalised(grasp.w_theta, grasp.w_d, grasp.w_g)
+
     def with_weight(self, i: int, value: float) -> Weights:
         """The weights after an operator sets weight `i` (0 w_theta, 1 w_d, 2 w_g) to `value` in [0, 1]: that
         one keeps its value, the other two share the rest in their current proportion (equally when both
@@ -89,7 +106,7 @@ class Weights:
         return {n: round(float(x), 6) for n, x in zip(WEIGHT_NAMES, self.as_array(), strict=True)}
 
 
-@dataclass
+@dataclass(frozen=True)
 class Candidates:
     """Every suction candidate evaluated on one object (N of them), packed."""
 
@@ -102,7 +119,11 @@ class Candidates:
     terms: npt.NDArray[np.float32]
     """Normalised score terms (S_theta, S_d, S_g) in [0, 1], (N, 3) (column order: `TERMS`)."""
     reason: npt.NDArray[np.int8]
-    """Rejection code per candidate, (N,), an index into REASONS; 0 = valid."""
+    """Alg. 2's rejection code per candidate, (N,), an index into REASONS; 0 = valid."""
+
+    def __post_init__(self) -> None:
+        for a in (self.points, self.normals, self.pixels, self.terms, self.reason):
+            a.setflags(write=False)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -117,19 +138,21 @@ class Candidates:
             np.zeros((0,), np.int8),
         )
 
-    def scores(self, weights: Weights) -> npt.NDArray[np.float64]:
-        """FinalScore (Eq. 2) of every candidate, (N,); rejected candidates get -inf."""
+    def scores(self, weights: Weights, reason: npt.NDArray[np.int8] | None = None) -> npt.NDArray[np.float64]:
+        """FinalScore (Eq. 2) of every candidate, (N,); rejected candidates (by `reason`, default Alg. 2's)
+        get -inf."""
         s = self.terms.astype(np.float64) @ weights.as_array()
-        return np.where(self.reason == 0, s, -np.inf)
+        return np.where((self.reason if reason is None else reason) == 0, s, -np.inf)
 
-    def best(self, weights: Weights) -> int | None:
-        """Index of the best valid candidate, or None."""
-        if len(self) == 0 or not np.any(self.reason == 0):
+    def best(self, weights: Weights, reason: npt.NDArray[np.int8] | None = None) -> int | None:
+        """Index of the best valid candidate (by `reason`, default Alg. 2's), or None."""
+        r = self.reason if reason is None else reason
+        if len(self) == 0 or not np.any(r == 0):
             return None
-        return int(np.argmax(self.scores(weights)))
+        return int(np.argmax(self.scores(weights, r)))
 
 
-@dataclass
+@dataclass(frozen=True)
 class ObjectResult:
     """One segmented object: its mask, Alg. 1's plane, Alg. 2's candidates and its label."""
 
@@ -144,50 +167,36 @@ class ObjectResult:
     plane_area_m2: float
     """Area of the largest plane's inliers, square metres (A_T for the target)."""
     candidates: Candidates = field(default_factory=Candidates.empty)
-    best: int | None = None
-    """Index into candidates of (SP_opt, NV_opt) under the current weights, or None."""
-    rejected: str | None = None
-    """Why the object offers no suction point (None when it does)."""
+    unusable: str | None = None
+    """Why perception found no surface to evaluate at all (too few depth readings), else None."""
     label: str = "unknown"
     label_confidence: float = 0.0
-    top_k: list[tuple[str, float]] = field(default_factory=list)
+    top_k: tuple[tuple[str, float], ...] = ()
     """Best labels with their probabilities."""
     occluded: float = 0.0
     """Fraction of the mask's border next to a higher object (`pipeline.filtering.occluded_fractions`):
     0 for a free part, large for one lying under others (the "highest-free" target rule avoids those)."""
 
+    def __post_init__(self) -> None:
+        for a in (self.mask, self.centroid, self.plane_normal):
+            a.setflags(write=False)
+
     @property
     def area_px(self) -> int:
         return int(self.mask.sum())
 
-    def suction_json(self, weights: Weights) -> dict[str, Any] | None:
-        if self.best is None:
-            return None
-        c = self.candidates
-        t = c.terms[self.best].astype(float)
-        return {
-            "point": [round(float(x), 5) for x in c.points[self.best]],
-            "normal": [round(float(x), 5) for x in c.normals[self.best]],
-            "score": round(float(t @ weights.as_array()), 5),
-            # S_theta, S_d, S_g; "angle", "distance", "count" are the same values under the names of the
-            # original `detect --json` contract, kept so that its readers go on working.
-            "terms": {
-                **{n: round(float(x), 5) for n, x in zip(TERMS, t, strict=True)},
-                **{n: round(float(x), 5) for n, x in zip(("angle", "distance", "count"), t, strict=True)},
-            },
-        }
 
-
-@dataclass
+@dataclass(frozen=True)
 class PipelineResult:
-    """Everything the pipeline found in one frame."""
+    """Everything the pipeline found in one frame (perception only: see the module docstring)."""
 
     coordinates: Literal["world", "camera"]
-    objects: list[ObjectResult]
-    target: int | None
-    """Id of the target object T (Alg. 1 among objects that offer a suction point), or None."""
-    weights: Weights
-    target_rule: Literal["highest", "nearest", "highest-free"] = "highest"
+    objects: tuple[ObjectResult, ...]
+    source: str = ""
+    """Where the frame came from (`Frame.meta["source"]`: "sim", "replay", a camera backend; "" unknown).
+    A plan on a replayed frame is never executed (`robot.executor.Executor.offer`)."""
+    target_rule: TargetRule = "highest"
+    """Alg. 1's rule for choosing T (`filtering.target_rule`); the ranking applies it."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
@@ -207,58 +216,12 @@ class PipelineResult:
     grasp_scene: Any = None
     """The cached inputs of Alg. 2 (`pipeline.grasping.GraspScene`), which `Pipeline.regrasp` reuses."""
 
+    def __post_init__(self) -> None:
+        for a in (self.camera_position, self.up, self.masks, self.points, self.normals, self.normal_ok):
+            if a is not None:
+                a.setflags(write=False)
+        if self.workspace_mask is not None:
+            self.workspace_mask.setflags(write=False)
+
     def object(self, object_id: int) -> ObjectResult | None:
         return next((o for o in self.objects if o.id == object_id), None)
-
-    def rerank(self, weights: Weights) -> None:
-        """Re-rank every object's candidates and re-choose the target under new weights, in place."""
-        self.weights = weights
-        for o in self.objects:
-            o.best = o.candidates.best(weights)
-        self.target = choose_target(self.objects, self.target_rule, self.camera_position, self.up)
-
-    def to_json(self) -> dict[str, Any]:
-        """The `detect --json` document."""
-        return {
-            "coordinates": self.coordinates,
-            "target": self.target,
-            "objects": [
-                {
-                    "id": o.id,
-                    "area_px": o.area_px,
-                    "centroid": [round(float(x), 5) for x in o.centroid],
-                    "plane_area_m2": round(float(o.plane_area_m2), 6),
-                    "label": o.label,
-                    "label_confidence": round(float(o.label_confidence), 4),
-                    "suction": o.suction_json(self.weights),
-                    "rejected": o.rejected,
-                }
-                for o in self.objects
-            ],
-            "timings_ms": {k: round(float(v), 2) for k, v in self.timings_ms.items()},
-        }
-
-
-FREE_OCCLUSION = 0.1
-"""The "highest-free" rule's limit on `ObjectResult.occluded`."""
-
-
-def choose_target(
-    objects: list[ObjectResult],
-    rule: Literal["highest", "nearest", "highest-free"],
-    camera_position: npt.NDArray[np.float64],
-    up: npt.NDArray[np.float64],
-) -> int | None:
-    """Alg. 1's target T among objects that offer a suction point: the highest centroid along `up`
-    ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code), or the
-    highest among those with at most `FREE_OCCLUSION` of their border under a higher neighbour
-    ("highest-free": not a part pinned under others; the highest of all when none is free)."""
-    pickable = [o for o in objects if o.best is not None]
-    if not pickable:
-        return None
-    if rule == "highest-free":
-        free = [o for o in pickable if o.occluded <= FREE_OCCLUSION]
-        return max(free or pickable, key=lambda o: float(o.centroid @ up)).id
-    if rule == "highest":
-        return max(pickable, key=lambda o: float(o.centroid @ up)).id
-    return min(pickable, key=lambda o: float(np.linalg.norm(o.centroid - camera_position))).id

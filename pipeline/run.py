@@ -2,8 +2,10 @@
 
 Stages (one module each): input preparation (`pipeline.fusion`: valid depth, Eq. 1, workspace mask),
 segmentation (`pipeline.segment`), mask filtering (`pipeline.filtering`, Alg. 1), suction grasping
-(`pipeline.normals` + `pipeline.grasping`, Alg. 2 and Eq. 2) and classification (`pipeline.classify`),
-which runs in a thread pool in parallel with filtering and grasping, as the paper says.
+(`pipeline.normals` + `pipeline.grasping`, Alg. 2's candidates and Eq. 2's terms) and classification
+(`pipeline.classify`), which runs in a thread pool in parallel with filtering and grasping, as the paper
+says. The result is then ranked (`pipeline.ranking.rank`: SP_opt per object and the target T under the
+weights); a weight change re-ranks the same result without running the pipeline again.
 
 Timings (milliseconds, wall clock): "segmentation" includes input preparation and the image-space
 normals (computed once, shared by the geometric segmenter and Alg. 2); "grasping" is Alg. 2 and Eq. 2
@@ -32,9 +34,9 @@ from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
 from pipeline.filtering import filter_masks, occluded_fractions
 from pipeline.fusion import prepare
-from pipeline.grasping import GraspScene, best_and_reason, grasp_objects
+from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
-from pipeline.result import ObjectResult, PipelineResult, Weights, choose_target
+from pipeline.result import Candidates, ObjectResult, PipelineResult
 from pipeline.segment import Segmenter, make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter
 
@@ -76,7 +78,8 @@ class Pipeline:
         self.close()
 
     def run(self, frame: Frame, masks: npt.NDArray[np.integer] | None = None) -> PipelineResult:
-        """Frame -> masks, Alg. 1 planes, Alg. 2 candidates, target T, labels and stage timings.
+        """Frame -> masks, Alg. 1 planes, Alg. 2 candidates with their terms, labels and stage timings (the
+        choice of SP_opt and of the target T is `pipeline.ranking.rank`'s).
 
         `masks`: instance ids (H, W), 0 = background, to use instead of the segmenter; object ids are then
         the mask ids. Raises FrameError when their shape differs from the frame's.
@@ -101,7 +104,7 @@ class Pipeline:
                     f"masks are {masks.shape[1]}x{masks.shape[0]} but the frame is "
                     f"{frame.shape[1]}x{frame.shape[0]} (W x H)"
                 )
-            labels = np.asarray(masks, np.uint16)
+            labels = np.array(masks, np.uint16)  # a copy: the result's arrays are read-only
         ids = [int(i) for i in np.unique(labels) if i != 0]
         object_masks = {i: labels == i for i in ids}
         t_seg = time.perf_counter()
@@ -123,48 +126,37 @@ class Pipeline:
             up=_up(frame),
             workspace_applies=prep.workspace_applies,
         )
-        objects: list[ObjectResult] = []
-        for i in ids:
-            plane = planes.get(i)
-            if plane is None:
-                objects.append(
-                    ObjectResult(
-                        id=i,
-                        mask=object_masks[i],
-                        centroid=np.zeros(3),
-                        plane_normal=np.zeros(3),
-                        plane_area_m2=0.0,
-                        rejected="fewer than 3 depth readings on the mask",
-                    )
-                )
-                continue
+        occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
+        geometry = {i: planes[i] for i in ids if planes.get(i) is not None}
+        centroids = {i: rot @ p.centroid + trans for i, p in geometry.items()}
+        candidates = _candidates(scene, centroids, cfg.grasp, cfg)
+        t_grasp = time.perf_counter()
+
+        labels_out, t_classify = _gather(futures, len(ids))
+        objects = []
+        for i, lab in zip(ids, labels_out, strict=True):
+            plane = geometry.get(i)
             objects.append(
                 ObjectResult(
                     id=i,
                     mask=object_masks[i],
-                    centroid=rot @ plane.centroid + trans,
-                    plane_normal=rot @ plane.normal,
-                    plane_area_m2=plane.area_m2,
+                    centroid=centroids[i] if plane is not None else np.zeros(3),
+                    plane_normal=rot @ plane.normal if plane is not None else np.zeros(3),
+                    plane_area_m2=plane.area_m2 if plane is not None else 0.0,
+                    candidates=candidates.get(i, Candidates.empty()),
+                    unusable=None if plane is not None else "fewer than 3 depth readings on the mask",
+                    label=lab.label,
+                    label_confidence=float(lab.confidence),
+                    top_k=tuple(lab.top_k),
+                    occluded=occluded.get(i, 0.0),
                 )
             )
-        occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
-        for o in objects:
-            o.occluded = occluded.get(o.id, 0.0)
-        weights = _weights(cfg.grasp)
-        _grasp(scene, objects, cfg.grasp, cfg, weights)
-        t_grasp = time.perf_counter()
-
-        labels_out, t_classify = _gather(futures, len(ids))
-        for o, lab in zip(objects, labels_out, strict=True):
-            o.label, o.label_confidence, o.top_k = lab.label, float(lab.confidence), list(lab.top_k)
         t_end = time.perf_counter()
 
-        camera_position = trans.copy()
-        result = PipelineResult(
+        return PipelineResult(
             coordinates="world" if frame.T_world_camera is not None else "camera",
-            objects=objects,
-            target=None,
-            weights=weights,
+            objects=tuple(objects),
+            source=str(frame.meta.get("source", "")),
             target_rule=cfg.filtering.target_rule,
             timings_ms={
                 "segmentation": (t_seg - t0) * 1e3,
@@ -173,7 +165,7 @@ class Pipeline:
                 "classification": t_classify * 1e3,
                 "total": (t_end - t0) * 1e3,
             },
-            camera_position=camera_position,
+            camera_position=trans.copy(),
             up=scene.up,
             masks=labels,
             points=prep.points,
@@ -182,12 +174,10 @@ class Pipeline:
             workspace_mask=prep.workspace,
             grasp_scene=scene,
         )
-        result.target = choose_target(objects, result.target_rule, result.camera_position, result.up)
-        return result
 
     def regrasp(self, frame: Frame, result: PipelineResult, grasp_cfg: GraspConfig) -> PipelineResult:
-        """Alg. 2 again on the frozen frame with new grasp parameters (cup radius, phi, psi, delta, weights,
-        stride), reusing the result's cloud, normals, masks, Alg. 1 planes and labels. Returns a new result
+        """Alg. 2 again on the frozen frame with new grasp parameters (cup radius, phi, psi, delta, stride),
+        reusing the result's cloud, normals, masks, Alg. 1 planes and labels. Returns a new result
         (the given one is not changed); its "grasping" and "total" timings are the regrasp's own.
 
         `frame` must be the frame `result` came from (its intrinsics and pose project the cup disc).
@@ -217,18 +207,16 @@ class Pipeline:
                 up=result.up,
                 workspace_applies=result.coordinates == "world",
             )
-        objects = [dataclasses.replace(o) for o in result.objects]
-        weights = _weights(grasp_cfg)
-        _grasp(scene, objects, grasp_cfg, self.cfg, weights)
-        ms = (time.perf_counter() - t0) * 1e3
-        out = dataclasses.replace(
-            result,
-            objects=objects,
-            weights=weights,
-            timings_ms={**result.timings_ms, "grasping": ms, "total": ms},
+        centroids = {o.id: o.centroid for o in result.objects if o.plane_area_m2 > 0}
+        candidates = _candidates(scene, centroids, grasp_cfg, self.cfg)
+        objects = tuple(
+            dataclasses.replace(o, candidates=candidates[o.id]) if o.id in candidates else o
+            for o in result.objects
         )
-        out.target = choose_target(objects, out.target_rule, out.camera_position, out.up)
-        return out
+        ms = (time.perf_counter() - t0) * 1e3
+        return dataclasses.replace(
+            result, objects=objects, timings_ms={**result.timings_ms, "grasping": ms, "total": ms}
+        )
 
     def _classify_async(
         self, frame: Frame, masks: list[npt.NDArray[np.bool_]], points: npt.NDArray[np.float32]
@@ -246,17 +234,11 @@ class Pipeline:
         return [self._pool.submit(work, c) for c in chunks if len(c)]
 
 
-def _grasp(
-    scene: GraspScene, objects: list[ObjectResult], grasp_cfg: GraspConfig, cfg: CellConfig, weights: Weights
-) -> None:
-    """Fill every object's candidates, best and rejection reason, in place."""
-    graspable = {o.id: o.centroid for o in objects if o.plane_area_m2 > 0}
-    candidates = grasp_objects(scene, graspable, grasp_cfg, cfg.workspace) if graspable else {}
-    for o in objects:
-        if o.id not in candidates:
-            continue
-        o.candidates = candidates[o.id]
-        o.best, o.rejected = best_and_reason(o.candidates, weights)
+def _candidates(
+    scene: GraspScene, centroids: dict[int, npt.NDArray[np.float64]], grasp_cfg: GraspConfig, cfg: CellConfig
+) -> dict[int, Candidates]:
+    """Alg. 2's candidates of every object with a plane (id -> centroid C_i in result coordinates)."""
+    return grasp_objects(scene, centroids, grasp_cfg, cfg.workspace) if centroids else {}
 
 
 def _gather(futures: list[Future[tuple[list[Label], float]]], n: int) -> tuple[list[Label], float]:
@@ -269,10 +251,6 @@ def _gather(futures: list[Future[tuple[list[Label], float]]], n: int) -> tuple[l
     if len(labels) != n:
         raise RuntimeError(f"the classifier returned {len(labels)} labels for {n} masks")
     return labels, seconds
-
-
-def _weights(g: GraspConfig) -> Weights:
-    return Weights.normalised(g.w_theta, g.w_d, g.w_g)
 
 
 def _result_transform(frame: Frame) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:

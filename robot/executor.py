@@ -1,4 +1,4 @@
-"""The pick executor: the only code that moves the arm.
+"""The pick executor: the only code that moves the arm, and the single owner of the state of a pick.
 
 States (see docs/robot.md for the transition table): idle, planned, approved, moving (depart, above,
 approach, final approach), gripping, lifting, transferring (transfer and the descent to the place
@@ -17,6 +17,13 @@ An approval names a plan id, is used once, and is refused when the plan is not t
 than the newest frame (`new_frame`), or has passed `expires_at` (`executor.approval_ttl_s`). The approved
 plan is re-checked (`check_plan`) just before motion. Each move's deadline is its planned duration x 1.5
 + 1 s; past it the executor stops the arm and faults.
+
+What the rest of the application reads, it reads from here (nobody mirrors it): `status()` (the state,
+the offered and the current plan, whether a pick is executing, the last outcome), the typed events
+(`Event`; a pick's end carries its `Outcome`), and `preview()` (what planning would give for an object,
+without offering anything). An offered plan that nobody decides on within `executor.approval_ttl_s` is
+withdrawn by the executor thread itself (event reason `expired: ...`), so the application can offer a
+fresh one.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from typing import Any, Literal
 import numpy as np
 
 from core.config import CellConfig
-from pipeline.result import PipelineResult
+from pipeline.ranking import Ranking
 from robot.interfaces import Arm, DeviceError, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
@@ -75,6 +82,79 @@ MAX_EVENTS = 10_000
 
 
 @dataclass(frozen=True)
+class Decision:
+    """The answer to approve / reject / acknowledge."""
+
+    accepted: bool
+    reason: str
+
+
+OutcomeKind = Literal["success", "grasp", "refused", "failed", "stopped", "fault"]
+GRASP_REASONS = ("grip_not_confirmed", "part_lost")
+"""Failure reasons that say something about the suction point (the seal did not form, the part slipped or
+dropped): kind "grasp". A release that was not confirmed, a refusal, a stop or a fault says nothing about
+it."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How one approved pick ended."""
+
+    plan_id: str
+    object_id: int
+    frame_id: int
+    label: str
+    score: float
+    point_world: tuple[float, float, float]
+    kind: OutcomeKind
+    reason: str
+    """"success", or the failure reason in words (`grip_not_confirmed: ...`, `part_lost: ...`)."""
+    started: float
+    """The executor's clock at approval."""
+    finished: float
+
+    @property
+    def success(self) -> bool:
+        return self.kind == "success"
+
+    @property
+    def duration_s(self) -> float:
+        return self.finished - self.started
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "plan_id": self.plan_id,
+            "object_id": self.object_id,
+            "frame_id": self.frame_id,
+            "label": self.label,
+            "score": round(self.score, 5),
+            "point": [round(x, 5) for x in self.point_world],
+            "outcome": self.kind,
+            "success": self.success,
+            "reason": self.reason,
+            "started": self.started,
+            "finished": self.finished,
+            "duration_s": round(self.duration_s, 3),
+        }
+
+
+@dataclass(frozen=True)
+class ExecutorStatus:
+    """A consistent snapshot of the executor (`Executor.status()`)."""
+
+    state: State
+    busy: bool
+    """A pick is executing (or approved and about to)."""
+    offered: PickPlan | None
+    """The plan waiting for an approval."""
+    current: PickPlan | None
+    """The plan being executed, or the last one executed."""
+    latest_frame: int | None
+    stop_requested: bool
+    last_outcome: Outcome | None
+
+
+@dataclass(frozen=True)
 class Event:
     """One transition (or progress step) of the executor."""
 
@@ -88,6 +168,8 @@ class Event:
     who: str
     """Who caused it: an operator's name, "executor", "arm"."""
     data: dict[str, Any] = field(default_factory=dict)
+    outcome: Outcome | None = None
+    """Set on the event that ends an approved pick (done, failed, fault, stopped)."""
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -98,15 +180,8 @@ class Event:
             "plan_id": self.plan_id,
             "who": self.who,
             "data": self.data,
+            "outcome": self.outcome.to_json() if self.outcome is not None else None,
         }
-
-
-@dataclass(frozen=True)
-class Decision:
-    """The answer to approve / reject / acknowledge."""
-
-    accepted: bool
-    reason: str
 
 
 class _Abort(Exception):
@@ -138,6 +213,13 @@ class Executor:
         self._current: PickPlan | None = None
         self._offered_ids: set[str] = set()
         self._used_ids: set[str] = set()
+        """Plans that can no longer be approved: approved, rejected, replaced, superseded or expired."""
+        self._decided_ids: set[str] = set()
+        """Plans an approval or a rejection used."""
+        self._plan_frames: dict[str, int] = {}
+        """Frame of every offered plan (the last MAX_EVENTS), to say which scene a stale plan was for."""
+        self._approved_at: dict[str, float] = {}
+        self._last_outcome: Outcome | None = None
         self._latest_frame: int | None = None
         self._events: list[Event] = []
         self._seq = itertools.count(1)
@@ -185,18 +267,21 @@ class Executor:
     # ----------------------------------------------------------------- queries (any thread)
 
     @property
-    def state(self) -> str:
+    def state(self) -> State:
         return self._state
 
-    @property
-    def offered(self) -> PickPlan | None:
-        """The plan waiting for approval, or None."""
-        return self._offered
-
-    @property
-    def current(self) -> PickPlan | None:
-        """The plan being executed (or last executed), or None."""
-        return self._current
+    def status(self) -> ExecutorStatus:
+        """State, plans and the last outcome, read together under the lock."""
+        with self._lock:
+            return ExecutorStatus(
+                state=self._state,
+                busy=self._state in BUSY,
+                offered=self._offered,
+                current=self._current,
+                latest_frame=self._latest_frame,
+                stop_requested=self._stop_request.is_set(),
+                last_outcome=self._last_outcome,
+            )
 
     def events(self, since: int = 0) -> list[Event]:
         """Every event with `seq > since`, oldest first."""
@@ -217,7 +302,21 @@ class Executor:
 
     # ----------------------------------------------------------------- operator API (any thread)
 
-    def offer(self, result: PipelineResult, object_id: int, frame_id: int) -> PickPlan | Refusal:
+    def preview(self, ranking: Ranking, object_id: int, frame_id: int) -> PickPlan | Refusal:
+        """What planning gives for `object_id` from the arm's joints now (both checks), without offering it:
+        an inspection for the GUI. Nothing changes and no event is emitted. Any thread."""
+        try:
+            q_now = np.asarray(self.arm.state().q, float)
+            plan = plan_pick(ranking, object_id, frame_id, self.cfg, q_now, self.clock)
+            if isinstance(plan, PickPlan):
+                reasons = check_plan(plan, self.arm, self.cfg)
+                if reasons:
+                    plan = Refusal(reasons, object_id, frame_id, plan_id=plan.id)
+        except DeviceError as e:
+            plan = Refusal([f"device: {e}"], object_id, frame_id)
+        return plan
+
+    def offer(self, ranking: Ranking, object_id: int, frame_id: int) -> PickPlan | Refusal:
         """Plan the pick of `object_id` in frame `frame_id` and check it against the arm now.
 
         A plan that passes becomes the offered plan (replacing an older one); otherwise a Refusal with
@@ -235,15 +334,12 @@ class Executor:
                     object_id,
                     frame_id,
                 )
-        try:
-            q_now = np.asarray(self.arm.state().q, float)
-            plan = plan_pick(result, object_id, frame_id, self.cfg, q_now, self.clock)
-            if isinstance(plan, PickPlan):
-                reasons = check_plan(plan, self.arm, self.cfg)
-                if reasons:
-                    plan = Refusal(reasons, object_id, frame_id, plan_id=plan.id)
-        except DeviceError as e:
-            plan = Refusal([f"device: {e}"], object_id, frame_id)
+        if ranking.result.source == "replay":
+            # A recording shows the bin as it was, not as it is: what is planned on it is never executed.
+            return Refusal(
+                ["dry_run: the frame is replayed from a recording; preview it instead"], object_id, frame_id
+            )
+        plan = self.preview(ranking, object_id, frame_id)
         with self._lock:
             if isinstance(plan, Refusal):
                 self._emit(self._state, "refused: " + plan.reason, plan.plan_id, "executor", plan.to_json())
@@ -262,6 +358,9 @@ class Executor:
                 self._used_ids.add(old.id)
             self._offered = plan
             self._offered_ids.add(plan.id)
+            self._plan_frames[plan.id] = plan.frame_id
+            if len(self._plan_frames) > MAX_EVENTS:
+                del self._plan_frames[next(iter(self._plan_frames))]
             reason = "offered" if old is None else f"offered (replaces {old.id})"
             self._set("planned", reason, plan.id, "executor", {"plan": plan.to_json()})
             return plan
@@ -290,8 +389,10 @@ class Executor:
             plan = self._offered
             assert plan is not None
             self._used_ids.add(plan_id)
+            self._decided_ids.add(plan_id)
             self._offered = None
             self._current = plan
+            self._approved_at[plan_id] = self.clock()
             self._idle.clear()
             self._set("approved", "approved", plan_id, who)
             self._commands.put(("execute", plan))
@@ -306,6 +407,7 @@ class Executor:
                 return Decision(False, reason)
             self._offered = None
             self._used_ids.add(plan_id)
+            self._decided_ids.add(plan_id)
             self._set("idle", "rejected", plan_id, who)
             return Decision(True, "rejected")
 
@@ -346,15 +448,21 @@ class Executor:
 
     def _approval_problem(self, plan_id: str) -> str:
         """Why `plan_id` cannot be approved now ('' when it can). Caller holds the lock."""
+        if plan_id in self._decided_ids:
+            return f"reused: plan {plan_id} was already approved or rejected"
+        made_for = self._plan_frames.get(plan_id)
+        if made_for is not None and self._latest_frame is not None and made_for < self._latest_frame:
+            return (
+                f"stale: plan {plan_id} was made for frame {made_for}, the scene is now frame "
+                f"{self._latest_frame}"
+            )
         if plan_id in self._used_ids:
-            return f"reused: plan {plan_id} was already approved, rejected or replaced"
+            return f"reused: plan {plan_id} was replaced by a newer plan"
         if plan_id not in self._offered_ids:
             return f"foreign: no plan {plan_id} was offered"
         plan = self._offered
         if plan is None or plan.id != plan_id:
             return f"not_offered: plan {plan_id} is not the offered plan"
-        if self._latest_frame is not None and plan.frame_id < self._latest_frame:
-            return f"stale: frame {self._latest_frame} replaced the plan's scene"
         if self.clock() > plan.expires_at:
             return f"expired: plan {plan_id} expired"
         if self._state != "planned":
@@ -364,10 +472,16 @@ class Executor:
         return ""
 
     def _emit(
-        self, state: str, reason: str, plan_id: str | None, who: str, data: dict | None = None
+        self,
+        state: str,
+        reason: str,
+        plan_id: str | None,
+        who: str,
+        data: dict | None = None,
+        outcome: Outcome | None = None,
     ) -> Event:
         with self._lock:
-            ev = Event(next(self._seq), self.clock(), state, reason, plan_id, who, data or {})
+            ev = Event(next(self._seq), self.clock(), state, reason, plan_id, who, data or {}, outcome)
             self._events.append(ev)
             if len(self._events) > MAX_EVENTS:
                 del self._events[: len(self._events) - MAX_EVENTS]
@@ -377,11 +491,17 @@ class Executor:
         return ev
 
     def _set(
-        self, state: State, reason: str, plan_id: str | None, who: str, data: dict | None = None
+        self,
+        state: State,
+        reason: str,
+        plan_id: str | None,
+        who: str,
+        data: dict | None = None,
+        outcome: Outcome | None = None,
     ) -> None:
         with self._lock:
             self._state = state
-            self._emit(state, reason, plan_id, who, data)
+            self._emit(state, reason, plan_id, who, data, outcome)
 
     def _deliver(self) -> None:
         """Hand queued events to the subscribers (executor thread, or the caller before start())."""
@@ -425,7 +545,14 @@ class Executor:
         self._deliver()
 
     def _watch_idle(self) -> None:
-        """Between picks: report a protective / emergency stop or a lost link as a fault."""
+        """Between picks: withdraw an offered plan that expired; report a protective / emergency stop or a
+        lost link as a fault."""
+        with self._lock:
+            plan = self._offered
+            if plan is not None and self._state == "planned" and self.clock() > plan.expires_at:
+                self._offered = None
+                self._used_ids.add(plan.id)
+                self._set("idle", f"expired: plan {plan.id} was not approved in time", plan.id, "executor")
         if self._state in ("fault",):
             return
         try:
@@ -471,7 +598,8 @@ class Executor:
                     self._release(plan)
             tcp = np.asarray(self.arm.state().tcp_pose, float)
             err = float(np.linalg.norm(tcp[:3] - plan.waypoints[-1].pose[:3]))
-            self._set("done", "success", plan.id, "executor", {"outcome": "success", "final_error_m": err})
+            outcome = self._outcome(plan, "success", "success")
+            self._set("done", "success", plan.id, "executor", {"final_error_m": err}, outcome)
         except _Abort as a:
             self._abort(plan, a)
         except DeviceError as e:
@@ -487,7 +615,33 @@ class Executor:
                 log.exception("executor: arm.stop() failed")
         with self._lock:
             state = "stopped" if self._stop_request.is_set() and a.state != "fault" else a.state
-            self._set(state, a.reason, plan.id, "executor", {"outcome": "failure", "reason": a.reason})
+            if state == "failed":
+                kind: OutcomeKind = "grasp" if a.reason.startswith(GRASP_REASONS) else "failed"
+                if a.reason.startswith("refused at execution"):
+                    kind = "refused"
+            else:
+                kind = state  # type: ignore[assignment]
+            outcome = self._outcome(plan, kind, a.reason)
+            self._set(state, a.reason, plan.id, "executor", {"reason": a.reason}, outcome)
+
+    def _outcome(self, plan: PickPlan, kind: OutcomeKind, reason: str) -> Outcome:
+        """The outcome of `plan`, remembered as the last one (executor thread)."""
+        now = self.clock()
+        out = Outcome(
+            plan_id=plan.id,
+            object_id=plan.object_id,
+            frame_id=plan.frame_id,
+            label=plan.category,
+            score=plan.score,
+            point_world=tuple(float(x) for x in plan.point_world),  # type: ignore[arg-type]
+            kind=kind,
+            reason=reason,
+            started=self._approved_at.pop(plan.id, now),
+            finished=now,
+        )
+        with self._lock:
+            self._last_outcome = out
+        return out
 
     def _safety_reason(self) -> str:
         """After a device error: the safety event behind it, if the arm reports one within 0.1 s."""

@@ -1,13 +1,14 @@
 """Pick planning: from the pipeline's (SP_opt, NV_opt) to a checked sequence of UR5e waypoints.
 
-`plan_pick` turns one object of a `PipelineResult` (world frame) into a `PickPlan`: a straight lift to the
-carry height when the arm starts lower, a joint-space move at the carry height to above the approach pose,
-a linear descent to the approach pose `approach_offset_m` out along the surface normal NV_opt, a contact
-pose with the tool axis against the normal (its tilt from vertical limited to `robot.max_tilt_deg`), a
-slow final approach at `robot.approach_speed`, a lift (at least `robot.lift_m`, and up to
-`robot.carry_height_m` so that the part hanging below the cup clears the bin walls), a joint-space
-transfer at that height to above the `place` location of the object's category (joint-space moves that sag
-below the carry height are refused), a linear descent to it, the release and a retreat. Every waypoint
+`plan_pick` turns one object of a ranked frame (`pipeline.ranking.Ranking`, world frame) into a
+`PickPlan`: a straight lift to the carry height when the arm starts lower, a joint-space move at the carry
+height to above the approach pose, a linear descent to the approach pose `approach_offset_m` out along the
+surface normal NV_opt, a contact pose with the tool axis against the normal (its tilt from vertical limited
+to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`, a lift (at least
+`robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup clears the bin
+walls), a joint-space transfer at that height to above the `place` location of the object's category
+(joint-space moves that sag below the carry height are refused), a linear descent to it, the release and a
+retreat. Every waypoint
 carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along the linear
 segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the live arm
 (before the plan is offered and again just before motion) and returns readable refusal reasons.
@@ -31,7 +32,7 @@ import numpy.typing as npt
 from scipy.spatial.transform import Rotation, Slerp
 
 from core.config import CellConfig
-from pipeline.result import PipelineResult
+from pipeline.ranking import Ranking
 from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose
 
@@ -108,7 +109,7 @@ class PickPlan:
     tilt_deg: float
     """Tilt of the tool axis from vertical at contact (at most robot.max_tilt_deg)."""
     score: float
-    """FinalScore (Eq. 2) of the chosen candidate under the result's weights."""
+    """FinalScore (Eq. 2) of the chosen candidate under the ranking's weights."""
     waypoints: list[Waypoint] = field(default_factory=list)
     q_start: Joints | None = None
     """The arm's joints the plan starts from, (6,); `check_plan` refuses when the arm has moved since."""
@@ -236,12 +237,21 @@ def elbow_up(q: Joints) -> bool:
     return bool(elbow[2] > shoulder[2] + t * d[2] and elbow[2] > 0.0)
 
 
+def _nearest_turns(sols: npt.NDArray[np.float64], q_near: Joints) -> npt.NDArray[np.float64]:
+    """Each joint of each solution (K, 6) moved by whole turns to the angle nearest `q_near` that stays
+    within the joint limits (a wrist wound near -2 pi is not unwound past its limit)."""
+    turns = 2 * math.pi * np.arange(-2, 3)
+    options = sols[:, :, None] + turns  # (K, 6, 5)
+    dist = np.abs(options - np.asarray(q_near, float)[None, :, None])
+    dist[np.abs(options) > kinematics.JOINT_LIMIT] = np.inf
+    return np.take_along_axis(options, np.argmin(dist, axis=2)[:, :, None], axis=2)[:, :, 0]
+
+
 def _ik_elbow_up(pose: Pose, q_near: Joints, tool: kinematics.Mat4, label: str) -> Joints:
     """For a joint-space move: the elbow-up solution nearest `q_near` (each joint on its nearest turn)."""
     flange = kinematics.pose_to_matrix(pose) @ np.linalg.inv(tool)
-    sols = kinematics.inverse_all(flange)
     qn = np.asarray(q_near, float)
-    sols = sols + np.round((qn - sols) / (2 * math.pi)) * 2 * math.pi
+    sols = _nearest_turns(kinematics.inverse_all(flange), qn)
     sols[:, 2] = (sols[:, 2] + math.pi) % (2 * math.pi) - math.pi  # the elbow turns +-180 deg only
     ok = [s for s in sols if elbow_up(s) and np.all(np.abs(s) <= kinematics.JOINT_LIMIT)]
     if not ok:
@@ -268,7 +278,7 @@ def _linear_ik(start: Pose, end: Pose, q_start: Joints, tool: kinematics.Mat4, l
 
 
 def plan_pick(
-    result: PipelineResult,
+    ranking: Ranking,
     object_id: int,
     frame_id: int,
     cfg: CellConfig,
@@ -280,16 +290,15 @@ def plan_pick(
     def refuse(*reasons: str) -> Refusal:
         return Refusal(list(reasons), object_id, frame_id)
 
-    if result.coordinates != "world":
+    if ranking.coordinates != "world":
         return refuse("not_world: the result is in camera coordinates (the camera has no calibrated pose)")
-    obj = result.object(object_id)
+    obj = ranking.object(object_id)
     if obj is None:
         return refuse(f"unknown_object: frame {frame_id} has no object {object_id}")
     if obj.best is None:
         return refuse(f"no_suction_point: {obj.rejected or 'no valid candidate'}")
     rc = cfg.robot
-    point = obj.candidates.points[obj.best].astype(float)
-    normal = obj.candidates.normals[obj.best].astype(float)
+    point, normal = obj.point()
     norm = float(np.linalg.norm(normal))
     if not np.all(np.isfinite(point)) or not math.isfinite(norm) or norm < 1e-6:
         return refuse("bad_candidate: suction point or normal is not finite")
@@ -379,7 +388,7 @@ def plan_pick(
         point_world=point,
         normal_world=normal,
         tilt_deg=used_tilt,
-        score=float(obj.candidates.scores(result.weights)[obj.best]),
+        score=float(obj.score(ranking.weights) or 0.0),
         waypoints=waypoints,
         q_start=q0,
     )

@@ -43,7 +43,8 @@ from core.config import CellConfig
 from pipeline.classify import Classifier
 from pipeline.fusion import prepare
 from pipeline.memory import FailureMemory
-from pipeline.result import PipelineResult
+from pipeline.ranking import Ranking, rank
+from pipeline.result import PipelineResult, Weights
 
 Planner = Literal["seg2grasp", "highest-point", "mask-centroid"]
 PLANNERS: tuple[Planner, ...] = ("seg2grasp", "highest-point", "mask-centroid")
@@ -84,27 +85,26 @@ def _label_at(result: PipelineResult, pixel: tuple[int, int]) -> str:
 
 
 def choose(
-    result: PipelineResult,
+    ranking: Ranking,
     planner: Planner,
     cfg: CellConfig | None = None,
     memory: FailureMemory | None = None,
 ) -> Choice | None:
-    """The planner's suction point on one perceived frame (world coordinates), or None.
+    """The planner's suction point on one ranked frame (world coordinates), or None.
 
-    The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
-    workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do. With a
-    `memory`, seg2grasp's result is steered by `FailureMemory.apply` and the baselines skip points within
-    its radius of a remembered failure (the same memory for every planner)."""
+    seg2grasp takes the ranking's target and its SP_opt / NV_opt (rank the frame with the memory to steer
+    it). The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
+    workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do, and with a
+    `memory` they skip points within its radius of a remembered failure (the same memory for every
+    planner)."""
     if planner == "seg2grasp":
-        if memory is not None:
-            memory.apply(result)
-        if result.target is None:
+        o = ranking.object(ranking.target)
+        if o is None:
             return None
-        o = result.object(result.target)
-        assert o is not None and o.best is not None
+        point, normal = o.point()
         c = o.candidates
-        px = (int(c.pixels[o.best][0]), int(c.pixels[o.best][1]))
-        return Choice(c.points[o.best].astype(float), c.normals[o.best].astype(float), o.label, px)
+        return Choice(point, normal, o.label, (int(c.pixels[o.best][0]), int(c.pixels[o.best][1])))
+    result = ranking.result
     pts, nrm, ok = result.points, result.normals, result.normal_ok
     usable = result.workspace_mask & ok
     if cfg is not None:
@@ -272,6 +272,7 @@ class Bench:
         cfg = copy.deepcopy(self.cfg)
         cfg.workspace = cell.workspace()
         pipe = Pipeline(cfg, classifier=self.classifier)
+        weights = Weights.from_config(cfg.grasp)
         default_place = cfg.vocabulary.unknown_place
         objects = len(cell.remaining_objects())
         limit = 3 * objects if max_attempts is None else min(max_attempts, 3 * objects)
@@ -292,7 +293,8 @@ class Bench:
                 frame = cell.render()
                 tp = time.perf_counter()
                 result = pipe.run(frame, frame.gt_masks if oracle_masks else None)
-                choice = choose(result, planner, cfg, memory)
+                ranking = rank(result, weights, memory if planner == "seg2grasp" else None)
+                choice = choose(ranking, planner, cfg, memory)
                 p_ms = (time.perf_counter() - tp) * 1e3
                 perception_ms.append(p_ms)
                 assert frame.gt_masks is not None

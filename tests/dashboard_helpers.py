@@ -12,6 +12,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 from app.auth import hash_password  # noqa: E402
+from app.control import commands as cmds
 from app.server import DashboardServer, build_cell  # noqa: E402
 from core.config import CellConfig, User, load_config  # noqa: E402
 
@@ -40,32 +41,33 @@ def make_server(
     )
     if start:
         server.start()
-    wait_for(lambda: server.controller.frame_id >= 1, 60, "the first frame")
+    wait_for(lambda: server.controller.snapshot().frame_id >= 1, 60, "the first frame")
     return server
 
 
-def wait_for(pred, timeout: float, what: str) -> None:
+def wait_for(pred, timeout: float, what) -> None:
+    """Wait until `pred()` holds; `what` (a string, or a function giving one at the timeout) says what for."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if pred():
             return
         time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    raise AssertionError(f"timed out waiting for {what() if callable(what) else what}")
 
 
 def teach_ground_truth(server: DashboardServer) -> int:
     """Teach every object of the current frame its simulated category (as an integrator would, by
     example), then re-classify; returns how many objects were taught."""
     c = server.controller
-    snap = c.submit("snapshot", None).data
+    snap = c.snapshot()
     names = {cat.name for cat in server.cfg.vocabulary.categories}
     taught = 0
-    for o in snap.result.objects:
+    for o in snap.ranking.objects:
         cat = (snap.frame.gt_objects or {}).get(str(o.id), {}).get("category")
         if cat in names:
-            r = c.submit("teach", None, object_id=o.id, category=cat)
+            r = c.submit(cmds.Teach(o.id, cat), None)
             assert r.ok, r
             taught += 1
-    r = c.submit("reclassify", None)
+    r = c.submit(cmds.Reclassify(), None)
     assert r.ok, r
     return taught

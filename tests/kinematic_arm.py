@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from pipeline.ranking import Ranking, rank
 from pipeline.result import Candidates, ObjectResult, PipelineResult, Weights
 from robot import kinematics
 from robot.interfaces import (
@@ -133,13 +134,13 @@ class InstantGripper(InProcessDevice, VacuumGripper):
         self.obj = "lost"
 
 
-def single_object_result(
+def single_object_ranking(
     point: tuple[float, float, float],
     normal: tuple[float, float, float],
     label: str = "box",
     object_id: int = 1,
-) -> PipelineResult:
-    """A world-frame PipelineResult with one object whose best candidate is (point, normal)."""
+) -> Ranking:
+    """A ranked world-frame frame with one object whose best candidate is (point, normal)."""
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     cands = Candidates(
         points=np.array([point], np.float32),
@@ -155,8 +156,7 @@ def single_object_result(
         plane_normal=n,
         plane_area_m2=0.01,
         candidates=cands,
-        best=0,
         label=label,
         label_confidence=0.9,
     )
-    return PipelineResult("world", [obj], object_id, Weights())
+    return rank(PipelineResult("world", (obj,)), Weights())

@@ -8,6 +8,9 @@ import numpy as np
 
 from core.config import CellConfig
 from core.frame import Frame
+from pipeline.ranking import Ranking, rank
+from pipeline.result import Weights
+from pipeline.run import Pipeline
 from pipeline.synthetic import Box, Cylinder, Sphere, default_intrinsics, look_down_pose, render
 
 SMALL = default_intrinsics(320, 288)
@@ -54,3 +57,11 @@ def config(**grasp: float) -> CellConfig:
     for key, value in grasp.items():
         setattr(cfg.grasp, key, value)
     return cfg
+
+
+def ranked(
+    pipeline: Pipeline, frame: Frame, masks: np.ndarray | None = None, weights: Weights | None = None
+) -> Ranking:
+    """Perception on `frame`, then the ranking under `weights` (default: the pipeline's cell file's)."""
+    w = weights if weights is not None else Weights.from_config(pipeline.cfg.grasp)
+    return rank(pipeline.run(frame, masks), w)

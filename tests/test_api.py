@@ -60,7 +60,7 @@ def test_login_and_roles(server):
     assert set(st["robot"]) >= {"backend", "connected", "state"} and "fps" in st["camera"]
     assert set(st["stats"]) >= {"attempts", "successes", "pr", "or", "picks_per_hour"}
     det = viewer.get("/api/detections/latest").json()
-    assert det["frame_id"] == st["frame_id"] and set(det["plan"]) == {"id", "object_id", "expires_at"}
+    assert det["frame_id"] == st["frame_id"] and set(det["plan"]) >= {"id", "object_id", "expires_at"}
     assert {"coordinates", "target", "objects", "timings_ms"} <= set(det)
     assert viewer.put("/api/weights", json={"w_theta": 1, "w_d": 1, "w_g": 1}).status_code == 403
     assert viewer.post(f"/api/picks/{det['plan']['id']}/approve").status_code == 403
@@ -104,7 +104,7 @@ BAD = [
     ("PUT", "/api/weights", '{"angle": Infinity, "distance": 1, "count": 1}'),
     ("PUT", "/api/weights", "{not json"),
     ("PUT", "/api/weights", [1, 2, 3]),
-    ("PUT", "/api/grasp", {"psi": 0}),
+    ("PUT", "/api/grasp", {"psi": 38}),
     ("PUT", "/api/grasp", {"cup_radius_m": -0.01}),
     ("PUT", "/api/grasp", {"phi_deg": 1000}),
     ("POST", "/api/target", {"object_id": "three"}),
@@ -129,7 +129,7 @@ BAD = [
 @pytest.mark.parametrize(("method", "path", "body"), BAD, ids=[f"{m} {p} {b}"[:60] for m, p, b in BAD])
 def test_bad_input_is_a_4xx_with_a_message(server, method, path, body):
     c = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
-    before = server.controller.weights
+    before = server.controller.tuning.weights
     if isinstance(body, str):
         r = c.request(method, path, content=body, headers={"Content-Type": "application/json"})
     else:
@@ -137,12 +137,12 @@ def test_bad_input_is_a_4xx_with_a_message(server, method, path, body):
     assert 400 <= r.status_code < 500, (r.status_code, r.text)
     detail = r.json().get("detail")
     assert isinstance(detail, str) and detail, r.text
-    assert server.controller.weights == before
+    assert server.controller.tuning.weights == before
 
 
 def test_reused_and_stale_approvals_are_refused(server):
     op = client(server, "otto")
-    wait_for(lambda: server.controller.plan is not None, 30, "a plan")
+    wait_for(lambda: server.controller.snapshot().plan is not None, 30, "a plan")
     old = plan_id(op)
     frame = op.get("/api/status").json()["frame_id"]
     assert op.post("/api/capture").status_code == 200  # the scene changed since the plan was shown
@@ -155,7 +155,7 @@ def test_reused_and_stale_approvals_are_refused(server):
     r2 = op.post(f"/api/picks/{pid}/approve")
     assert r2.status_code == 409, r2.text
     wait_for(
-        lambda: server.controller.stats.attempts >= 1 and not server.controller._attempt_plans, 60, "the pick"
+        lambda: server.controller.stats.attempts >= 1 and not server.executor.status().busy, 60, "the pick"
     )
     st = op.get("/api/status").json()["stats"]
     assert st["attempts"] >= 1
@@ -163,9 +163,11 @@ def test_reused_and_stale_approvals_are_refused(server):
 
 def test_concurrent_approvals_of_one_plan_exactly_one_accepted(server):
     wait_for(
-        lambda: server.controller.plan is not None and server.executor.state not in ("moving",), 60, "a plan"
+        lambda: server.controller.snapshot().plan is not None and server.executor.state not in ("moving",),
+        60,
+        "a plan",
     )
-    wait_for(lambda: server.controller.plan is not None, 60, "a plan")
+    wait_for(lambda: server.controller.snapshot().plan is not None, 60, "a plan")
     clients = [client(server, "otto") for _ in range(6)] + [
         httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
         for _ in range(2)
@@ -184,7 +186,7 @@ def test_concurrent_approvals_of_one_plan_exactly_one_accepted(server):
     for t in threads:
         t.join()
     assert sorted(codes) == [202] + [409] * (len(clients) - 1)
-    wait_for(lambda: not server.controller._attempt_plans, 60, "the pick to end")
+    wait_for(lambda: not server.executor.status().busy, 60, "the pick to end")
 
 
 def test_events_stream_reports_transitions(server):
@@ -297,19 +299,21 @@ def test_serve_command_prints_a_working_login_link(tmp_path):
 def test_automatic_and_exception_modes(server):
     c = server.controller
     op = client(server, "otto")
-    wait_for(lambda: not c._attempt_plans and c.plan is not None, 60, "an idle cell with a plan")
+    wait_for(
+        lambda: not c.executor.status().busy and c.snapshot().plan is not None, 60, "an idle cell with a plan"
+    )
     before = c.stats.attempts
     # approve-by-exception with thresholds nobody reaches: the plan waits for a person, and says why.
     server.cfg.executor.exception_min_score = 2.0
     seq = c.bus.last_seq
     assert op.put("/api/mode", json={"mode": "exception"}).status_code == 200
     assert any(e["kind"] == "exception" for e in c.bus.since(seq))
-    assert c.stats.attempts == before and c.plan is not None
+    assert c.stats.attempts == before and c.snapshot().plan is not None
     # automatic: the offered plan is approved by the cell itself and picked.
     assert op.put("/api/mode", json={"mode": "automatic"}).status_code == 200
     wait_for(lambda: c.stats.attempts > before, 30, "an automatic approval")
     assert op.put("/api/mode", json={"mode": "manual"}).status_code == 200
-    wait_for(lambda: not c._attempt_plans, 60, "the pick to end")
+    wait_for(lambda: not c.executor.status().busy, 60, "the pick to end")
     approvals = [e for e in c.bus.since(seq) if e["kind"] == "approval" and e["accepted"]]
     assert approvals and approvals[0]["who"] == "auto"
     server.cfg.executor.exception_min_score = 0.6
@@ -321,7 +325,7 @@ def test_stop_interrupts_a_pick_at_once_and_acknowledge_clears_it(tmp_path):
     try:
         teach_ground_truth(s)
         op = client(s, "otto")
-        wait_for(lambda: s.controller.plan is not None, 30, "a plan")
+        wait_for(lambda: s.controller.snapshot().plan is not None, 30, "a plan")
         assert op.post(f"/api/picks/{plan_id(op)}/approve").status_code == 202
         wait_for(lambda: s.executor.state == "moving", 30, "the arm to move")
         q0 = s.cell.arm.state().q.copy()
@@ -371,8 +375,12 @@ def test_raw_websocket_messages_are_checked_by_the_server(server):
     assert e.value.response.status_code == 403
 
     c = server.controller
-    wait_for(lambda: not c._attempt_plans and c.plan is not None, 60, "a plan")
-    plan = c.plan
+    wait_for(
+        lambda: not c.executor.status().busy and c.snapshot().plan is not None,
+        60,
+        lambda: f"a plan (refusal {c.picking.refusal}, executor {c.executor.state})",
+    )
+    plan = c.snapshot().plan
 
     def send(ws, handle, value) -> None:
         msg = {"type": "GuiUpdateMessage", "uuid": handle._impl.uuid, "updates": {"value": value}}
@@ -401,14 +409,18 @@ def test_raw_websocket_messages_are_checked_by_the_server(server):
     with _raw_viser_socket(server, "vera") as ws:
         hello(ws)
         p = panel_of("vera")
-        assert p.approve.disabled
-        send(ws, p.approve, True)  # a press of the disabled Approve button
+        assert p.pick.approve.disabled
+        send(ws, p.pick.approve, True)  # a press of the disabled Approve button
         wait_for(lambda: p.last_reply is not None, 10, "the callback")
         assert p.last_reply.code == 403
-        assert c.plan is not None and c.plan.id == plan.id and c.executor.state == "planned"
+        assert (
+            c.snapshot().plan is not None
+            and c.snapshot().plan.id == plan.id
+            and c.executor.state == "planned"
+        )
     with _raw_viser_socket(server, "otto") as ws:
         hello(ws)
         p = panel_of("otto")
-        send(ws, p.mode, "turbo")  # a value outside the dropdown's options
+        send(ws, p.pick.mode, "turbo")  # a value outside the dropdown's options
         wait_for(lambda: p.last_reply is not None, 10, "the callback")
-        assert p.last_reply.code == 422 and c.mode == "manual"
+        assert p.last_reply.code == 422 and c.picking.mode == "manual"

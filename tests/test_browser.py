@@ -4,13 +4,13 @@ simulated arm, and a viewer cannot approve. Small scene (6 objects, ~15k cloud p
 
 from __future__ import annotations
 
-import copy
 import time
 
 import numpy as np
 import pytest
 from dashboard_helpers import PASSWORDS, TOKEN, make_server, teach_ground_truth, wait_for
 
+from pipeline.ranking import rank
 from robot.planning import PickPlan, plan_pick
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
@@ -56,18 +56,18 @@ def labelled_input(page, label: str):
     return flex.locator("input:not([type=hidden])").last
 
 
-def chosen_point(result) -> tuple | None:
-    o = result.object(result.target) if result.target is not None else None
-    return None if o is None else tuple(float(x) for x in o.candidates.points[o.best])
+def chosen_point(ranking) -> tuple | None:
+    o = ranking.object(ranking.target)
+    return None if o is None else tuple(float(x) for x in o.point()[0])
 
 
 def slider_value_that_moves_the_chosen_point(server) -> float:
-    """A w_theta for which the re-ranked frame has another chosen point (checked on a copy)."""
-    snap = server.controller.submit("snapshot", None).data
-    now = chosen_point(snap.result)
+    """A w_theta for which the re-ranked frame has another chosen point (a ranking of its own)."""
+    snap = server.controller.snapshot()
+    now = chosen_point(snap.ranking)
     for v in (0.0, 1.0, 0.1, 0.9, 0.3, 0.7):
-        trial = copy.deepcopy(snap.result)
-        trial.rerank(snap.weights.with_weight(0, v))  # what the w_theta slider asks for
+        # What the w_theta slider asks for, on the same frame.
+        trial = rank(snap.result, snap.weights.with_weight(0, v), server.controller.memory)
         if chosen_point(trial) != now:
             return v
     pytest.fail("no w_theta moves the chosen point in this scene")
@@ -99,7 +99,7 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
     box = labelled_input(page, "w_theta")
     box.fill(str(value))
     box.press("Enter")
-    wait_for(lambda: abs(server.controller.weights.w_theta - value) < 0.01, 20, "the weight change")
+    wait_for(lambda: abs(server.controller.tuning.weights.w_theta - value) < 0.01, 20, "the weight change")
     page.wait_for_function(
         "([n, b]) => { const r = window.__viserMutable.nodeRefFromName[n]; if (!r) return false;"
         " const v = r.position.clone(); r.getWorldPosition(v);"
@@ -110,17 +110,17 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
 
     # Click another pickable object in the scene: it becomes the target.
     c = server.controller
-    snap = c.submit("snapshot", None).data
+    snap = c.snapshot()
     page.get_by_role("tab", name="Pick").click()
     others = []
     q_now = server.cell.arm.state().q
-    for o in snap.result.objects:
+    for o in snap.ranking.objects:
         plannable = isinstance(
-            plan_pick(snap.result, o.id, snap.frame_id, server.cfg, q_now, time.time), PickPlan
+            plan_pick(snap.ranking, o.id, snap.frame_id, server.cfg, q_now, time.time), PickPlan
         )
         if o.best is not None and o.id != snap.target and plannable:
             # A point on the object's near side: its label floats above the centroid and takes clicks.
-            ok = np.nonzero(o.candidates.reason == 0)[0]
+            ok = np.nonzero(o.reason == 0)[0]
             near = o.candidates.points[ok[np.argsort(o.candidates.points[ok, 1])[len(ok) // 6]]]
             eye = np.asarray(server.dashboard.server.initial_camera.position, float)
             hit = server.dashboard.scene.pick_object(eye, near - eye)
@@ -132,9 +132,15 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
     page.mouse.click(x, y)
     panel = next(p for p in server.dashboard.panels.values() if p.who.name == "token")
     wait_for(
-        lambda: c.override == other.id, 20, f"object {other.id} to become the target: {panel.info.content}"
+        lambda: c.override == other.id,
+        20,
+        f"object {other.id} to become the target: {panel.pick.info.content}",
     )
-    wait_for(lambda: c.plan is not None and c.plan.object_id == other.id, 20, f"a plan for it ({c.refusal})")
+    wait_for(
+        lambda: c.snapshot().plan is not None and c.snapshot().plan.object_id == other.id,
+        20,
+        f"a plan for it ({c.picking.refusal})",
+    )
     page.wait_for_function(f"() => document.body.innerText.includes('object {other.id} ')", timeout=20000)
 
     remaining = len(server.cell.joint_states and server.controller.result.objects)
@@ -149,8 +155,8 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
 
 def test_a_viewer_sees_but_cannot_approve(browser, server):
     c = server.controller
-    wait_for(lambda: c.plan is not None, 60, "a plan")
-    plan = c.plan
+    wait_for(lambda: c.snapshot().plan is not None, 60, "a plan")
+    plan = c.snapshot().plan
     page = login(browser, server, "vera")
     page.wait_for_function(HAS_NODE, arg="/cloud", timeout=60000)
     page.wait_for_function("() => document.body.innerText.includes('(viewer)')", timeout=20000)
@@ -158,5 +164,5 @@ def test_a_viewer_sees_but_cannot_approve(browser, server):
     assert button.is_disabled()
     button.click(force=True)  # a disabled button does nothing; the server would refuse anyway
     page.wait_for_timeout(500)
-    assert c.plan is not None and c.plan.id == plan.id and c.stats.attempts == 1
+    assert c.snapshot().plan is not None and c.snapshot().plan.id == plan.id and c.stats.attempts == 1
     page.close()

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 from fakeur_fixture import start_fake_ur
-from kinematic_arm import InstantGripper, KinematicArm, single_object_result
+from kinematic_arm import InstantGripper, KinematicArm, single_object_ranking
 
 from core.config import CellConfig
 from robot.devices import make_arm, make_gripper
@@ -105,7 +105,7 @@ def cell():
 
 
 def _offer(ex: Executor, frame_id: int = 1, point=POINT) -> PickPlan:
-    plan = ex.offer(single_object_result(point, (0, 0, 1)), 1, frame_id)
+    plan = ex.offer(single_object_ranking(point, (0, 0, 1)), 1, frame_id)
     assert isinstance(plan, PickPlan), plan
     return plan
 
@@ -122,7 +122,7 @@ def test_whole_pick_cycle_through_ur_rtde(cell):
 
     ur, ex = cell
     plan = _offer(ex)
-    assert ex.state == "planned" and ex.offered is plan
+    assert ex.state == "planned" and ex.status().offered is plan
     assert _run_pick(ex, plan) == "done", _history(ex, ur)
 
     evs = ex.events()
@@ -134,7 +134,7 @@ def test_whole_pick_cycle_through_ur_rtde(cell):
     for step in (*steps, "release confirmed", "retreat"):
         assert step in reasons
     assert reasons.index("grip confirmed") < reasons.index("lift") < reasons.index("release confirmed")
-    assert evs[-1].data["outcome"] == "success" and evs[-1].plan_id == plan.id
+    assert evs[-1].outcome.success and evs[-1].plan_id == plan.id
 
     moves = ur.query("moves")
     assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL", "moveJ", "moveL", "moveL"]
@@ -170,7 +170,7 @@ def test_emulator_killed_mid_move_faults_within_2s_and_reconnects(cell):
         time.sleep(1.0)  # the application keeps answering while the supervisor retries
     assert took < 2.0
     assert probe.calls > 20 and probe.worst < 0.5, (probe.calls, probe.worst)
-    assert ex.events()[-1].data["outcome"] == "failure"
+    assert not ex.events()[-1].outcome.success
     assert ex.arm.state().link != "up"
     refused = ex.acknowledge("alice")
     assert not refused.accepted and "link" in refused.reason
@@ -189,7 +189,7 @@ def test_hung_controller_does_not_freeze_the_application(cell):
     with _Probe(ex) as probe:
         ur.control("hang")
         _wait_for(lambda: ex.state == "fault", 3.0, "a fault after the controller hung")
-        refusal = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 5)
+        refusal = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 5)
         time.sleep(1.0)
     assert isinstance(refusal, Refusal)
     # The controller stopped answering but kept its sockets open: the frozen getTimestamp() gave it away.
@@ -262,7 +262,7 @@ def test_part_lost_during_transfer_is_a_failed_pick(cell):
     assert ex.wait_idle(5.0)
     assert ex.state == "failed"
     last = ex.events()[-1]
-    assert last.reason.startswith("part_lost:") and last.data["outcome"] == "failure"
+    assert last.reason.startswith("part_lost:") and last.outcome.kind == "grasp"
     moves = ur.query("moves")
     assert [m["type"] for m in moves] == ["moveJ", "moveL", "moveL", "moveL", "moveJ"]  # no descent
     assert moves[-1]["result"] != "done"
@@ -318,7 +318,7 @@ def test_emergency_stop_is_a_fault_until_released(cell):
     assert ex.events()[-1].reason == "emergency_stop" and ex.events()[-1].who == "arm"
     d = ex.acknowledge("alice")
     assert not d.accepted and "emergency stop" in d.reason
-    assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 2), Refusal)
+    assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 2), Refusal)
 
     ur.control("clear")  # a person released the button (the emulator powers the arm back on)
     _wait_for(lambda: ex.acknowledge("alice").accepted, 5, "the acknowledgement after the release")
@@ -330,7 +330,7 @@ def _wait_for_plan(ex: Executor, frame_id: int) -> PickPlan:
     """Offer until the controller accepts commands again (its script is re-uploaded after power-on)."""
     end = time.monotonic() + 10
     while True:
-        r = ex.offer(single_object_result(POINT, (0, 0, 1)), 1, frame_id)
+        r = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame_id)
         if isinstance(r, PickPlan) or time.monotonic() > end:
             assert isinstance(r, PickPlan), r
             return r
@@ -353,9 +353,9 @@ def test_approvals_are_single_use_fresh_and_expire():
         new = _offer(ex, frame_id=1)  # replaces the older offer of the same scene
         assert ex.approve(old.id, "alice").reason.startswith("reused:")
         ex.new_frame(2)
-        assert ex.state == "idle" and ex.offered is None
+        assert ex.state == "idle" and ex.status().offered is None
         assert not ex.approve(new.id, "alice").accepted
-        assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 1), Refusal)  # stale frame
+        assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 1), Refusal)  # stale frame
         late = _offer(ex, frame_id=2)
         now[0] = late.expires_at + 0.1
         assert ex.approve(late.id, "alice").reason.startswith("expired:")
@@ -396,4 +396,4 @@ def test_a_backend_bug_faults_instead_of_hanging_the_executor():
         assert ex.state == "fault"
         assert ex.events()[-1].reason == "internal: ValueError: bad pose"
         assert ex.acknowledge("alice").accepted  # the executor thread is still alive
-        assert isinstance(ex.offer(single_object_result(POINT, (0, 0, 1)), 1, 2), PickPlan)
+        assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 2), PickPlan)

@@ -5,16 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from perception_helpers import box, config, scene, sphere
+from perception_helpers import box, config, ranked, scene, sphere
 
 from pipeline.filtering import occluded_fractions
-from pipeline.result import ObjectResult, choose_target
+from pipeline.ranking import RankedObject, choose_target
+from pipeline.result import Candidates, ObjectResult
 from pipeline.run import Pipeline
 
 
 def run(frame, **grasp):
     with Pipeline(config(**grasp)) as p:
-        return p.run(frame, frame.gt_masks)
+        return ranked(p, frame, frame.gt_masks)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,8 @@ def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it():
         box(0.15, 0.05, 0.08, 0.08, 0.03),
         small=False,
     )
-    result = run(frame)
+    ranking = run(frame)
+    result = ranking.result
     assert result.points is not None
     occ = occluded_fractions(result.masks, result.points[..., 2], np.any(result.points != 0, axis=-1))
     assert occ[1] > 0.1
@@ -59,17 +61,24 @@ def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it():
     assert result.object(1).occluded == pytest.approx(occ[1])
 
 
-def _obj(i: int, z: float, occluded: float) -> ObjectResult:
-    o = ObjectResult(i, np.zeros((2, 2), bool), np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0]), 0.01)
-    o.best, o.occluded = 0, occluded
-    return o
+def _obj(i: int, z: float, occluded: float) -> RankedObject:
+    """A pickable object (one valid candidate) whose plane centroid is at height z."""
+    c = Candidates(
+        np.zeros((1, 3), np.float32),
+        np.zeros((1, 3), np.float32),
+        np.zeros((1, 2), np.int32),
+        np.zeros((1, 3), np.float32),
+        np.zeros(1, np.int8),
+    )
+    centroid, normal = np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0])
+    o = ObjectResult(i, np.zeros((2, 2), bool), centroid, normal, 0.01, c, occluded=occluded)
+    return RankedObject(o, np.zeros(1, np.int8), 0, None)
 
 
 def test_highest_free_rule_prefers_the_highest_unoccluded_object():
-    objects = [_obj(1, 0.12, 0.4), _obj(2, 0.08, 0.0), _obj(3, 0.05, 0.0)]
+    objects = (_obj(1, 0.12, 0.4), _obj(2, 0.08, 0.0), _obj(3, 0.05, 0.0))
     up, cam = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5])
     assert choose_target(objects, "highest", cam, up) == 1
     assert choose_target(objects, "highest-free", cam, up) == 2
-    for o in objects:
-        o.occluded = 0.5
-    assert choose_target(objects, "highest-free", cam, up) == 1  # none free: the highest
+    covered = tuple(_obj(o.id, float(o.centroid[2]), 0.5) for o in objects)
+    assert choose_target(covered, "highest-free", cam, up) == 1  # none free: the highest

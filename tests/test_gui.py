@@ -15,6 +15,7 @@ import pytest
 from dashboard_helpers import make_server, teach_ground_truth
 
 from app.auth import Principal
+from app.control import commands as cmds
 from app.gui import Panel
 
 pytestmark = pytest.mark.slow
@@ -33,10 +34,10 @@ def panel(server, role: str) -> Panel:
 
 
 def best_points(server) -> dict[int, tuple]:
-    snap = server.controller.submit("snapshot", None).data
+    snap = server.controller.snapshot()
     return {
         o.id: tuple(np.round(o.candidates.points[o.best], 5))
-        for o in snap.result.objects
+        for o in snap.ranking.objects
         if o.best is not None
     }
 
@@ -44,106 +45,114 @@ def best_points(server) -> dict[int, tuple]:
 def test_weight_slider_reranks_the_frozen_frame_and_stays_normalised(server):
     p = panel(server, "integrator")
     frame_before = server.controller.frame_id
-    p.w_theta.value = 1.0  # all weight on S_theta
+    p.tune.w_theta.value = 1.0  # all weight on S_theta
     assert p.last_reply is not None and p.last_reply.code == 200, p.last_reply
-    w = server.controller.weights
+    w = server.controller.tuning.weights
     assert w.w_theta == pytest.approx(1.0) and w.w_d == pytest.approx(0.0) and w.w_g == pytest.approx(0.0)
     angle_only = best_points(server)
-    p.w_g.value = 1.0  # all weight on S_g
-    w = server.controller.weights
+    p.tune.w_g.value = 1.0  # all weight on S_g
+    w = server.controller.tuning.weights
     assert w.w_g == pytest.approx(1.0) and w.w_theta + w.w_d == pytest.approx(0.0)
     count_only = best_points(server)
     assert server.controller.frame_id == frame_before, "re-ranking must not capture a new frame"
     assert angle_only.keys() == count_only.keys()
     assert any(angle_only[k] != count_only[k] for k in angle_only), "no chosen point moved"
     # The sliders of every panel show the normalised weights.
-    assert (p.w_theta.value, p.w_d.value, p.w_g.value) == pytest.approx((0.0, 0.0, 1.0), abs=1e-3)
-    p.w_d.value = 0.5  # the moved weight stays; the others share the rest in proportion
-    w = server.controller.weights
+    assert (p.tune.w_theta.value, p.tune.w_d.value, p.tune.w_g.value) == pytest.approx(
+        (0.0, 0.0, 1.0), abs=1e-3
+    )
+    p.tune.w_d.value = 0.5  # the moved weight stays; the others share the rest in proportion
+    w = server.controller.tuning.weights
     assert (w.w_theta, w.w_d, w.w_g) == pytest.approx((0.0, 0.5, 0.5))
     assert sum(p.last_reply.data[k] for k in ("w_theta", "w_d", "w_g")) == pytest.approx(1)
-    server.controller.submit("reset_tuning", None)
-    assert server.controller.weights.w_theta == pytest.approx(0.5)
+    server.controller.submit(cmds.ResetTuning(), None)
+    assert server.controller.tuning.weights.w_theta == pytest.approx(0.5)
 
 
 def test_a_viewers_callbacks_are_refused(server):
     v = panel(server, "viewer")
-    before = server.controller.weights
-    v.w_theta.value = 0.9
+    before = server.controller.tuning.weights
+    v.tune.w_theta.value = 0.9
     assert v.last_reply.code == 403
-    assert server.controller.weights == before
-    plan = server.controller.plan
+    assert server.controller.tuning.weights == before
+    plan = server.controller.snapshot().plan
     assert plan is not None
-    v.shown_plan_id = plan.id
-    v.approve._impl.value = None  # noqa: SLF001 - buttons have no value; trigger their callbacks instead
-    for cb in v.approve._impl.update_cb:  # noqa: SLF001
+    v.pick.shown_plan_id = plan.id
+    v.pick.approve._impl.value = None  # noqa: SLF001 - buttons have no value; trigger their callbacks instead
+    for cb in v.pick.approve._impl.update_cb:  # noqa: SLF001
         cb(None)
     assert v.last_reply.code == 403
-    assert server.controller.plan is not None and server.controller.plan.id == plan.id
-    v.mode.value = "automatic"
-    assert v.last_reply.code == 403 and server.controller.mode == "manual"
+    assert server.controller.snapshot().plan is not None and server.controller.snapshot().plan.id == plan.id
+    v.pick.mode.value = "automatic"
+    assert v.last_reply.code == 403 and server.controller.picking.mode == "manual"
 
 
 def test_suction_parameters_regrasp_without_a_capture(server):
     p = panel(server, "integrator")
     frame_before = server.controller.frame_id
     n_valid = sum(int((o.candidates.reason == 0).sum()) for o in server.controller.result.objects)
-    p.delta.value = 80.0  # only nearly horizontal surfaces stay candidates
+    p.tune.delta.value = 80.0  # only nearly horizontal surfaces stay candidates
     assert p.last_reply.code == 200, p.last_reply
     n_steep = sum(int((o.candidates.reason == 0).sum()) for o in server.controller.result.objects)
     assert n_steep < n_valid
     assert server.controller.frame_id == frame_before
-    server.controller.submit("reset_tuning", None)
-    assert server.controller.grasp.delta_deg == server.cfg.grasp.delta_deg
+    server.controller.submit(cmds.ResetTuning(), None)
+    assert server.controller.tuning.grasp.delta_deg == server.cfg.grasp.delta_deg
 
 
 def test_bad_values_from_a_browser_are_refused_by_the_server(server):
     p = panel(server, "integrator")
-    assert server.controller.submit("weights", p.who, w_theta=-1.0, w_d=0.5, w_g=0.5).code == 422
-    assert server.controller.submit("weights", p.who, w_theta=0.0, w_d=0.0, w_g=0.0).code == 422
-    assert server.controller.submit("grasp", p.who, psi=0).code == 422
-    p.mode.value = "fast"  # a dropdown accepts a value outside its options: the server does not
-    assert p.last_reply.code == 422 and server.controller.mode == "manual"
+    for bad in (
+        lambda: cmds.SetWeights(-1.0, 0.5, 0.5),
+        lambda: cmds.SetWeights(0.0, 0.0, 0.0),
+        lambda: cmds.SetGrasp(psi=38),
+        lambda: cmds.SetGrasp(psi=True),
+    ):
+        with pytest.raises(cmds.Invalid) as e:
+            bad()
+        assert e.value.code == 422
+    p.pick.mode.value = "fast"  # a dropdown accepts a value outside its options: the server does not
+    assert p.last_reply.code == 422 and server.controller.picking.mode == "manual"
 
 
 def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
     op = panel(server, "operator")
     c = server.controller
-    snap = c.submit("snapshot", None).data
-    others = [o for o in snap.result.objects if o.best is not None and o.id != snap.target]
+    snap = c.snapshot()
+    others = [o for o in snap.ranking.objects if o.best is not None and o.id != snap.target]
     assert others
     o = others[0]
     p = o.candidates.points[o.best].astype(float)
     origin = p + np.array([0.0, 0.0, 0.6])
     op.clicked(origin, np.array([0.0, 0.0, -1.0]))
-    assert op.clicked_object == o.id
-    assert f"Object {o.id}" in op.info.content and "w_theta*S_theta" in op.info.content
-    assert "Planner: pickable" in op.info.content
+    assert op.vocabulary.clicked_object[0] == o.id
+    assert f"Object {o.id}" in op.pick.info.content and "w_theta*S_theta" in op.pick.info.content
+    assert "Planner: pickable" in op.pick.info.content
     assert c.override == o.id and c.detections_doc["target"] == o.id
-    assert c.plan is not None and c.plan.object_id == o.id
-    assert op.target.value.startswith(f"{o.id}:")
-    op.target.value = "auto"
-    assert c.override is None and c.detections_doc["target"] == c.result.target
+    assert c.snapshot().plan is not None and c.snapshot().plan.object_id == o.id
+    assert op.pick.target.value.startswith(f"{o.id}:")
+    op.pick.target.value = "auto"
+    assert c.override is None and c.detections_doc["target"] == c.ranking.alg1_target
 
 
 def test_teach_by_example_from_a_click(server):
     p = panel(server, "integrator")
     c = server.controller
-    snap = c.submit("snapshot", None).data
-    o = next(o for o in snap.result.objects if o.best is not None)
+    snap = c.snapshot()
+    o = next(o for o in snap.ranking.objects if o.best is not None)
     point = o.candidates.points[o.best].astype(float)
-    p.click_target.value = False
+    p.pick.click_target.value = False
     p.clicked(point + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
-    assert p.clicked_object == o.id
-    p.category.value = "bottle"
-    assert p.cat_name.value == "bottle"  # the form shows the chosen category
-    for cb in p.teach._impl.update_cb:  # noqa: SLF001 - press the button
+    assert p.vocabulary.clicked_object[0] == o.id
+    p.vocabulary.category.value = "bottle"
+    assert p.vocabulary.cat_name.value == "bottle"  # the form shows the chosen category
+    for cb in p.vocabulary.teach._impl.update_cb:  # noqa: SLF001 - press the button
         cb(None)
     assert p.last_reply.code == 200 and "bottle" in p.last_reply.message, p.last_reply
     store = json.loads(Path(server.cfg.classification.exemplar_file).read_text())
     assert "bottle" in json.dumps(store)
     before = c.result.object(o.id).label
-    for cb in p.reclassify._impl.update_cb:  # noqa: SLF001
+    for cb in p.vocabulary.reclassify._impl.update_cb:  # noqa: SLF001
         cb(None)
     # Taught as its true category earlier and now as a bottle too: no longer confidently its old label.
     assert c.result.object(o.id).label != before
@@ -153,19 +162,19 @@ def test_a_rejected_candidate_shows_its_reason(server):
     from app.scene import describe
     from pipeline.result import REASONS
 
-    snap = server.controller.submit("snapshot", None).data
+    snap = server.controller.snapshot()
     shown = 0
-    for o in snap.result.objects:
+    for o in snap.ranking.objects:
         bad = np.nonzero(o.candidates.reason != 0)[0]
         if len(bad):
             i = int(bad[0])
-            text = describe(snap.result, snap.weights, o.id, o.candidates.points[i])
+            text = describe(snap.ranking, o.id, o.candidates.points[i])
             assert f"rejected, **{REASONS[int(o.candidates.reason[i])]}**" in text
             shown += 1
     assert shown > 0
-    unpickable = [o for o in snap.result.objects if o.best is None]
+    unpickable = [o for o in snap.ranking.objects if o.best is None]
     for o in unpickable:
-        assert f"Not pickable: {o.rejected}" in describe(snap.result, snap.weights, o.id, None)
+        assert f"Not pickable: {o.rejected}" in describe(snap.ranking, o.id, None)
 
 
 def press(button) -> None:
@@ -178,13 +187,13 @@ def test_the_picks_chart_runs_on_the_wall_clock(server):
     it shows as 1970), start at the session's start and run up to now."""
     import time
 
-    server.controller.submit("capture", None)  # a frame redraws the status
+    server.controller.submit(cmds.Capture(), None)  # a frame redraws the status
     t = np.asarray(server.dashboard.chart.data[0], float)
     now = time.time()
     assert len(t) >= 2 and np.all(np.diff(t) >= 0)
     assert abs(t[0] - server.dashboard.started_t) < 1e-6 and now - 3600 < t[0] <= now
     assert now - 60 < t[-1] <= now + 1
-    from app.gui import chart_data
+    from app.gui.dashboard import chart_data
 
     tt, a, s = chart_data([(now - 5, 1, 0), (now - 2, 2, 1)], now - 10, now)
     assert list(tt) == [now - 10, now - 5, now - 5, now - 2, now - 2, now]  # steps, not ramps
@@ -193,38 +202,38 @@ def test_the_picks_chart_runs_on_the_wall_clock(server):
 
 def test_vocabulary_edits_show_at_once_and_keep_the_form_on_the_category(server):
     p = panel(server, "integrator")
-    p.category.value = "(new)"
-    p.cat_name.value = "mug"
-    p.cat_prompts.value = "a mug; a coffee cup"
-    press(p.cat_save)
+    p.vocabulary.category.value = "(new)"
+    p.vocabulary.cat_name.value = "mug"
+    p.vocabulary.cat_prompts.value = "a mug; a coffee cup"
+    press(p.vocabulary.cat_save)
     assert p.last_reply.code == 200, p.last_reply
-    assert "**mug**" in p.vocab_md.content  # no wait for the next frame
-    assert p.category.value == "mug"  # a second save edits it instead of adding a twin
-    p.cat_name.value = "cup"
-    press(p.cat_save)
-    names = [c["name"] for c in server.controller.vocabulary_json()["categories"]]
-    assert "cup" in names and "mug" not in names and p.category.value == "cup"
-    assert "**cup**" in p.vocab_md.content and "**mug**" not in p.vocab_md.content
+    assert "**mug**" in p.vocabulary.vocab_md.content  # no wait for the next frame
+    assert p.vocabulary.category.value == "mug"  # a second save edits it instead of adding a twin
+    p.vocabulary.cat_name.value = "cup"
+    press(p.vocabulary.cat_save)
+    names = [c["name"] for c in server.controller.vocabulary.vocabulary_json()["categories"]]
+    assert "cup" in names and "mug" not in names and p.vocabulary.category.value == "cup"
+    assert "**cup**" in p.vocabulary.vocab_md.content and "**mug**" not in p.vocabulary.vocab_md.content
     trays = server.dashboard.scene._places_key  # noqa: SLF001 - the trays drawn in the scene follow
     assert "cup" in [n for n, _ in trays] and "mug" not in [n for n, _ in trays]
-    press(p.cat_remove)
-    assert "cup" not in [c["name"] for c in server.controller.vocabulary_json()["categories"]]
-    assert p.category.value == "(new)" and p.cat_name.value == ""
-    before = server.controller.vocabulary_json()
-    press(p.cat_remove)  # nothing chosen: refused in the panel, nothing removed
-    assert p.last_reply.code == 409 and server.controller.vocabulary_json() == before
+    press(p.vocabulary.cat_remove)
+    assert "cup" not in [c["name"] for c in server.controller.vocabulary.vocabulary_json()["categories"]]
+    assert p.vocabulary.category.value == "(new)" and p.vocabulary.cat_name.value == ""
+    before = server.controller.vocabulary.vocabulary_json()
+    press(p.vocabulary.cat_remove)  # nothing chosen: refused in the panel, nothing removed
+    assert p.last_reply.code == 409 and server.controller.vocabulary.vocabulary_json() == before
 
 
 def test_a_stopped_recording_is_listed_and_chosen_for_replay(server):
     p = panel(server, "operator")
-    press(p.replay)  # nothing chosen yet: refused with a reason, no request with "-"
+    press(p.record.replay)  # nothing chosen yet: refused with a reason, no request with "-"
     assert p.last_reply.code == 409 and "choose a recording" in p.last_reply.message
-    press(p.rec_start)
+    press(p.record.rec_start)
     assert p.last_reply.code == 200, p.last_reply
     assert "**Recording**" in server.dashboard.status_md.content
-    press(p.rec_stop)
+    press(p.record.rec_stop)
     name = p.last_reply.data["name"]
-    assert name in p.recording.options and p.recording.value == name
+    assert name in p.record.recording.options and p.record.recording.value == name
     assert "**Recording**" not in server.dashboard.status_md.content
 
 
@@ -232,22 +241,22 @@ def test_a_viewer_cannot_change_the_shared_colour_mode(server):
     v = panel(server, "viewer")
     op = panel(server, "operator")
     assert server.dashboard.scene.color_mode == "image"
-    v.color_mode.value = "instance"
+    v.view.color_mode.value = "instance"
     assert v.last_reply.code == 409 and server.dashboard.scene.color_mode == "image"
-    assert v.color_mode.value == "image"  # shown back as it is
-    op.color_mode.value = "instance"
-    assert server.dashboard.scene.color_mode == "instance" and v.color_mode.value == "instance"
-    op.color_mode.value = "image"
+    assert v.view.color_mode.value == "image"  # shown back as it is
+    op.view.color_mode.value = "instance"
+    assert server.dashboard.scene.color_mode == "instance" and v.view.color_mode.value == "instance"
+    op.view.color_mode.value = "image"
     assert server.dashboard.scene.color_mode == "image"
 
 
 def test_clicking_an_unpickable_object_explains_it_without_a_refusal(server):
     op = panel(server, "operator")
     c = server.controller
-    assert c.submit("grasp", None, cup_radius_m=0.05).ok  # a 10 cm cup fits on few surfaces
+    assert c.submit(cmds.SetGrasp(cup_radius_m=0.05), None).ok  # a 10 cm cup fits on few surfaces
     try:
-        snap = c.submit("snapshot", None).data
-        bad = [o for o in snap.result.objects if o.best is None]
+        snap = c.snapshot()
+        bad = [o for o in snap.ranking.objects if o.best is None]
         assert bad, "a 10 cm cup should leave some object without a suction point"
         # Click straight down onto the top of one of them (its highest cloud point).
         scene = server.dashboard.scene
@@ -257,10 +266,10 @@ def test_clicking_an_unpickable_object_explains_it_without_a_refusal(server):
         op.last_reply = None
         override = c.override
         op.clicked(top + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
-        assert op.clicked_object == o.id
-        assert "Not pickable" in op.info.content and op.last_reply is None and c.override == override
+        assert op.vocabulary.clicked_object[0] == o.id
+        assert "Not pickable" in op.pick.info.content and op.last_reply is None and c.override == override
     finally:
-        c.submit("reset_tuning", None)
+        c.submit(cmds.ResetTuning(), None)
 
 
 def test_an_expired_plan_is_offered_afresh_on_the_same_frame(server):
@@ -271,14 +280,14 @@ def test_an_expired_plan_is_offered_afresh_on_the_same_frame(server):
     from dashboard_helpers import wait_for
 
     c = server.controller
-    wait_for(lambda: c.plan is not None, 20, "a plan")
-    old, frame = c.plan, c.frame_id
+    wait_for(lambda: c.snapshot().plan is not None, 20, "a plan")
+    old, frame = c.snapshot().plan, c.frame_id
     object.__setattr__(old, "expires_at", time.time() - 1.0)  # as if a minute had passed
-    wait_for(lambda: c.plan is not None and c.plan.id != old.id, 20, "a fresh plan")
-    assert c.frame_id == frame and c.plan.object_id == old.object_id
-    assert c.plan.expires_at > time.time() + 0.5 * server.cfg.executor.approval_ttl_s
+    wait_for(lambda: c.snapshot().plan is not None and c.snapshot().plan.id != old.id, 20, "a fresh plan")
+    assert c.frame_id == frame and c.snapshot().plan.object_id == old.object_id
+    assert c.snapshot().plan.expires_at > time.time() + 0.5 * server.cfg.executor.approval_ttl_s
     p = panel(server, "operator")
-    assert c.plan.id in p.plan_md.content and "approvable until" in p.plan_md.content
+    assert c.snapshot().plan.id in p.pick.plan_md.content and "approvable until" in p.pick.plan_md.content
 
 
 def test_the_twin_shows_its_tool_and_what_it_carries(server):
@@ -299,11 +308,11 @@ def test_the_twin_shows_its_tool_and_what_it_carries(server):
 def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
     from app.scene import describe
 
-    snap = server.controller.submit("snapshot", None).data
-    for o in snap.result.objects:
+    snap = server.controller.snapshot()
+    for o in snap.ranking.objects:
         bad = np.nonzero(o.candidates.reason != 0)[0]
         if len(bad) and (o.candidates.reason == 0).any():
-            text = describe(snap.result, snap.weights, o.id, o.candidates.points[int(bad[0])])
+            text = describe(snap.ranking, o.id, o.candidates.points[int(bad[0])])
             assert "Nearest valid candidate #" in text and "w_theta*S_theta" in text
             return
     pytest.skip("no object with both rejected and valid candidates")
@@ -315,18 +324,18 @@ def test_a_redraw_does_not_undo_an_edit_on_its_way_and_a_refused_edit_is_undone(
     "automatic" during a pick). A refused edit shows the controller's value again."""
     c = server.controller
     p = panel(server, "operator")
-    assert c.mode == "manual" and p.mode.value == "manual"
-    p.mode._impl.value = "automatic"  # noqa: SLF001 - the browser's message, before the callback
-    p.sync(c.submit("snapshot", None).data)  # a redraw (executor event, new frame) in between
-    assert p.mode.value == "automatic"
-    for cb in p.mode._impl.update_cb:  # noqa: SLF001 - now the callback runs
+    assert c.picking.mode == "manual" and p.pick.mode.value == "manual"
+    p.pick.mode._impl.value = "automatic"  # noqa: SLF001 - the browser's message, before the callback
+    p.sync(c.snapshot())  # a redraw (executor event, new frame) in between
+    assert p.pick.mode.value == "automatic"
+    for cb in p.pick.mode._impl.update_cb:  # noqa: SLF001 - now the callback runs
         cb(None)
-    assert p.last_reply.code == 200 and c.mode == "automatic"
-    p.mode.value = "manual"
-    assert c.mode == "manual"
+    assert p.last_reply.code == 200 and c.picking.mode == "automatic"
+    p.pick.mode.value = "manual"
+    assert c.picking.mode == "manual"
     v = panel(server, "viewer")
-    v.mode.value = "automatic"
-    assert v.last_reply.code == 403 and c.mode == "manual" and v.mode.value == "manual"
+    v.pick.mode.value = "automatic"
+    assert v.last_reply.code == 403 and c.picking.mode == "manual" and v.pick.mode.value == "manual"
 
 
 def test_a_failed_pick_point_is_not_offered_again(server):
@@ -335,19 +344,19 @@ def test_a_failed_pick_point_is_not_offered_again(server):
     from pipeline.result import REASONS
 
     c = server.controller
-    snap = c.submit("snapshot", None).data
-    target = snap.result.object(snap.result.target)
+    snap = c.snapshot()
+    target = snap.ranking.object(snap.target)
     failed_point = target.candidates.points[target.best].astype(float)
-    c.failure_memory.record(failed_point, False, "leak")
+    c.memory.record(failed_point, False, "leak")
     try:
-        assert c.submit("reclassify", None).ok
-        obj = c.submit("snapshot", None).data.result.object(target.id)
+        assert c.submit(cmds.Reclassify(), None).ok
+        obj = c.snapshot().ranking.object(target.id)
         near = np.linalg.norm(obj.candidates.points - failed_point, axis=1) < 0.01
         # Valid candidates there are now failed_before; those rejected for another reason keep it.
-        assert np.any(obj.candidates.reason[near] == REASONS.index("failed_before"))
-        assert not np.any(obj.candidates.reason[near] == 0)
+        assert np.any(obj.reason[near] == REASONS.index("failed_before"))
+        assert not np.any(obj.reason[near] == 0)
         if obj.best is not None:
             assert np.linalg.norm(obj.candidates.points[obj.best] - failed_point) >= 0.01
     finally:
-        c.failure_memory.clear()
-        c.submit("reclassify", None)
+        c.memory.clear()
+        c.submit(cmds.Reclassify(), None)

@@ -9,7 +9,8 @@ import pytest
 from perception_helpers import box, config, scene
 
 from pipeline.memory import FailureMemory
-from pipeline.result import REASONS
+from pipeline.ranking import rank
+from pipeline.result import REASONS, Weights
 from pipeline.run import Pipeline
 
 FAILED = REASONS.index("failed_before")
@@ -22,13 +23,14 @@ def two_boxes():
     return frame
 
 
-def run(frame):
+def run(frame, memory=None):
+    """Perception on the frame (its true masks), ranked under the default weights and `memory`."""
     with Pipeline(config()) as p:
-        return p.run(frame, frame.gt_masks)
+        return rank(p.run(frame, frame.gt_masks), Weights(), memory)
 
 
-def best_point(result, object_id):
-    o = result.object(object_id)
+def best_point(ranking, object_id):
+    o = ranking.object(object_id)
     assert o is not None and o.best is not None
     return o.candidates.points[o.best].astype(float)
 
@@ -39,29 +41,28 @@ def test_a_failed_point_is_not_tried_again(two_boxes):
     p0 = best_point(first, 1)
     memory = FailureMemory()
     memory.record(p0, success=False, reason="torsion")
-    second = memory.apply(run(two_boxes))
+    second = run(two_boxes, memory)
     assert second.target == 1  # one failure: the same object, elsewhere on it
     p1 = best_point(second, 1)
     assert np.linalg.norm(p1 - p0) > memory.radius_m
-    c = second.object(1).candidates
-    near = np.linalg.norm(c.points - p0, axis=1) <= memory.radius_m
-    assert near.any() and np.all(c.reason[near] != 0)
-    assert np.any(c.reason[near] == FAILED)
+    o = second.object(1)
+    near = np.linalg.norm(o.candidates.points - p0, axis=1) <= memory.radius_m
+    assert near.any() and np.all(o.reason[near] != 0)
+    assert np.any(o.reason[near] == FAILED)
+    assert not np.any(o.candidates.reason == FAILED)  # perception's own codes are untouched
 
 
 def test_repeated_failures_move_on_to_the_next_object(two_boxes):
     memory = FailureMemory()
-    result = run(two_boxes)
     for _ in range(memory.max_failures):
-        memory.apply(result)
+        result = run(two_boxes, memory)
         assert result.target == 1
         memory.record(best_point(result, 1), success=False, reason="friction")
-        result = run(two_boxes)
-    memory.apply(result)
+    result = run(two_boxes, memory)
     assert result.target == 2
     assert result.object(1).best is None
     assert "failed_before" in (result.object(1).rejected or "")
-    assert memory.failures_per_object(result) == {1: memory.max_failures}
+    assert memory.failures_per_object(result.result) == {1: memory.max_failures}
 
 
 def test_the_memory_never_leaves_the_cell_without_a_target():
@@ -70,7 +71,7 @@ def test_the_memory_never_leaves_the_cell_without_a_target():
     result = run(frame)
     memory.record(best_point(result, 1), success=False)
     memory.record(best_point(result, 1), success=False)
-    memory.apply(result)
+    result = run(frame, memory)
     assert result.target == 1 and result.object(1).best is not None
 
 
@@ -83,6 +84,15 @@ def test_failures_are_forgotten_after_ttl_attempts(two_boxes):
     memory.record([0.2, 0.0, 0.1], success=True)
     assert memory.failures == []
     result = run(two_boxes)
-    target, best = result.target, result.object(1).best
-    memory.apply(result)
-    assert (result.target, result.object(1).best) == (target, best)
+    again = run(two_boxes, memory)
+    assert (again.target, again.object(1).best) == (result.target, result.object(1).best)
+
+
+def test_the_memory_round_trips_through_a_recording_line(two_boxes):
+    memory = FailureMemory()
+    p0 = best_point(run(two_boxes), 1)
+    memory.record(p0, success=False, reason="part_lost")
+    back = FailureMemory.from_json(memory.to_json())
+    assert back.attempts == memory.attempts and len(back.failures) == 1
+    np.testing.assert_allclose(back.failures[0].point, p0)
+    assert best_point(run(two_boxes, back), 1).tolist() == best_point(run(two_boxes, memory), 1).tolist()

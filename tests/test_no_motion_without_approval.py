@@ -13,7 +13,7 @@ from collections import Counter
 import numpy as np
 import pytest
 from fakeur_fixture import start_fake_ur
-from kinematic_arm import single_object_result
+from kinematic_arm import single_object_ranking
 
 from core.config import CellConfig
 from robot.executor import BUSY, Decision, Executor
@@ -90,11 +90,11 @@ def test_every_move_belongs_to_a_plan_approved_exactly_once(seed):
         try:
             for _ in range(60):
                 action = rng.choice(ACTIONS)
-                offered = ex.offered
+                offered = ex.status().offered
                 if action == "offer":
                     i = rng.randrange(len(POINTS))
                     ur.control("object {} {} {} {}".format(*objects[i]))
-                    r = ex.offer(single_object_result(POINTS[i], (0, 0, 1)), 1, frame)
+                    r = ex.offer(single_object_ranking(POINTS[i], (0, 0, 1)), 1, frame)
                     if isinstance(r, PickPlan):
                         plans[r.id] = r
                 elif action == "approve" and offered is not None:

@@ -3,15 +3,17 @@ classifier, camera-frame results, stage timings."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import numpy as np
 import pytest
-from perception_helpers import box, config, lying_cylinder, scene, sphere, standing_cylinder
+from perception_helpers import box, config, lying_cylinder, ranked, scene, sphere, standing_cylinder
 
 from core.config import CellConfig, GraspConfig
 from core.errors import FrameError
 from pipeline.classify.exemplar import ExemplarClassifier
+from pipeline.ranking import rank
 from pipeline.result import Weights
 from pipeline.run import Pipeline
 
@@ -39,16 +41,17 @@ def gt_id_of(frame, result, object_id: int) -> int:
 
 def test_target_is_the_tallest_object_with_segmentation(bin_frame):
     with Pipeline(config()) as p:
-        result = p.run(bin_frame)
+        ranking = ranked(p, bin_frame)
+    result = ranking.result
     assert len(result.objects) == 4
-    assert result.target is not None
-    assert gt_id_of(bin_frame, result, result.target) == 2  # the 12 cm standing cylinder
-    assert result.object(result.target).centroid[2] == pytest.approx(0.12, abs=0.004)
+    assert ranking.target is not None
+    assert gt_id_of(bin_frame, result, ranking.target) == 2  # the 12 cm standing cylinder
+    assert result.object(ranking.target).centroid[2] == pytest.approx(0.12, abs=0.004)
     assert set(result.timings_ms) == STAGES
     assert all(v >= 0 for v in result.timings_ms.values())
     assert result.timings_ms["total"] >= result.timings_ms["segmentation"] + result.timings_ms["filtering"]
     # Every object with a suction point has a unit normal toward the camera (up, here).
-    for o in result.objects:
+    for o in ranking.objects:
         if o.best is not None:
             n = o.candidates.normals[o.best]
             assert abs(np.linalg.norm(n) - 1) < 1e-4 and n[2] > 0.5
@@ -62,11 +65,11 @@ def test_nearest_rule_picks_the_object_nearest_the_camera():
     frame = scene(box(0.22, 0.13, 0.06, 0.06, 0.10), box(0.0, 0.0, 0.06, 0.06, 0.08))
     cfg = config()
     with Pipeline(cfg) as p:
-        assert p.run(frame, frame.gt_masks).target == 1
+        assert ranked(p, frame, frame.gt_masks).target == 1
     cfg.filtering.target_rule = "nearest"
     with Pipeline(cfg) as p:
-        result = p.run(frame, frame.gt_masks)
-    assert result.target == 2 and result.target_rule == "nearest"
+        ranking = ranked(p, frame, frame.gt_masks)
+    assert ranking.target == 2 and ranking.result.target_rule == "nearest"
 
 
 def test_given_masks_keep_their_ids_and_are_checked():
@@ -75,10 +78,10 @@ def test_given_masks_keep_their_ids_and_are_checked():
     masks[frame.gt_masks == 1] = 42
     masks[frame.gt_masks == 2] = 5
     with Pipeline(config()) as p:
-        result = p.run(frame, masks)
-        assert sorted(o.id for o in result.objects) == [5, 42]
-        assert result.target == 5
-        np.testing.assert_array_equal(result.masks, masks)
+        ranking = ranked(p, frame, masks)
+        assert sorted(o.id for o in ranking.objects) == [5, 42]
+        assert ranking.target == 5
+        np.testing.assert_array_equal(ranking.result.masks, masks)
         with pytest.raises(FrameError, match="masks are 3x2 but the frame is 320x288"):
             p.run(frame, np.zeros((2, 3), np.uint16))
 
@@ -89,7 +92,7 @@ def test_mask_without_depth_is_rejected_readably():
     frame.depth[:40, :40] = 0.0
     masks[:40, :40] = 9
     with Pipeline(config()) as p:
-        result = p.run(frame, masks)
+        result = ranked(p, frame, masks)
     assert result.object(9).rejected == "fewer than 3 depth readings on the mask"
     assert result.object(9).best is None and result.target == 1
 
@@ -97,16 +100,36 @@ def test_mask_without_depth_is_rejected_readably():
 def test_rerank_moves_the_best_candidate_and_keeps_candidates(bin_frame):
     with Pipeline(config()) as p:
         result = p.run(bin_frame, bin_frame.gt_masks)
-    can = result.object(3)
-    before = can.best
-    terms = can.candidates.terms.copy()
-    result.rerank(Weights.normalised(0, 0, 1))
-    assert can.candidates.terms[can.best, 2] == pytest.approx(terms[can.candidates.reason == 0, 2].max())
-    result.rerank(Weights.normalised(0, 1, 0))
-    assert can.candidates.terms[can.best, 1] == pytest.approx(terms[can.candidates.reason == 0, 1].max())
-    np.testing.assert_array_equal(can.candidates.terms, terms)  # nothing recomputed
-    result.rerank(Weights.normalised(0.5, 0.2, 0.3))
-    assert can.best == before
+    before = rank(result, Weights()).object(3)
+    terms = before.candidates.terms.copy()
+    ok = before.candidates.reason == 0
+    can = rank(result, Weights.normalised(0, 0, 1)).object(3)
+    assert can.candidates.terms[can.best, 2] == pytest.approx(terms[ok, 2].max())
+    can = rank(result, Weights.normalised(0, 1, 0)).object(3)
+    assert can.candidates.terms[can.best, 1] == pytest.approx(terms[ok, 1].max())
+    np.testing.assert_array_equal(result.object(3).candidates.terms, terms)  # nothing recomputed
+    assert rank(result, Weights.normalised(0.5, 0.2, 0.3)).object(3).best == before.best
+    assert before.best is not None  # an older ranking is not changed by a newer one
+
+
+def test_a_ranking_is_a_new_view_and_the_result_stays_unchanged(bin_frame):
+    """A reader holding an old ranking (a published snapshot) while the weights change sees a consistent
+    view: its weights, best candidates and target belong together and stay as they were."""
+    with Pipeline(config()) as p:
+        result = p.run(bin_frame, bin_frame.gt_masks)
+    old = rank(result, Weights.normalised(1, 0, 0))
+    old_best = {o.id: o.best for o in old.objects}
+    new = rank(result, Weights.normalised(0, 1, 0))
+    assert any(new.object(i).best != b for i, b in old_best.items())  # the weights do move something
+    assert {o.id: o.best for o in old.objects} == old_best and old.weights == Weights(1.0, 0.0, 0.0)
+    for o in old.objects:
+        if o.best is not None:
+            scores = o.candidates.scores(old.weights, o.reason)
+            assert o.best == int(np.argmax(scores))  # consistent with its own weights
+    with pytest.raises(ValueError):
+        result.object(3).candidates.terms[0, 0] = 0.0  # perception's arrays are read-only
+    with pytest.raises(ValueError):
+        old.object(3).reason[0] = 1
 
 
 def test_regrasp_recomputes_only_grasping(bin_frame):
@@ -117,7 +140,9 @@ def test_regrasp_recomputes_only_grasping(bin_frame):
     valid_before = sum(int((o.candidates.reason == 0).sum()) for o in result.objects)
     valid_after = sum(int((o.candidates.reason == 0).sum()) for o in again.objects)
     assert valid_after < valid_before
-    assert again.object(4).best is None  # the ball cannot hold a cup with every sample within 10 deg
+    assert (
+        rank(again, Weights()).object(4).best is None
+    )  # a ball cannot hold a cup, all samples within 10 deg
     assert again.points is result.points and again.normals is result.normals  # cached, not recomputed
     for a, b in zip(result.objects, again.objects, strict=True):
         np.testing.assert_array_equal(a.centroid, b.centroid)
@@ -158,9 +183,9 @@ def test_without_a_pose_results_are_in_the_camera_frame():
     frame = scene(box(-0.1, 0.0, 0.06, 0.06, 0.04), box(0.1, 0.05, 0.06, 0.06, 0.09))
     frame.T_world_camera = None
     with Pipeline(config()) as p:
-        result = p.run(frame, frame.gt_masks)
+        result = ranked(p, frame, frame.gt_masks)
     assert result.coordinates == "camera"
-    np.testing.assert_array_equal(result.up, [0.0, 0.0, -1.0])
+    np.testing.assert_array_equal(result.result.up, [0.0, 0.0, -1.0])
     assert result.target == 2  # "highest" = nearest along the camera's -z
     tall = result.object(2)
     assert tall.centroid[2] == pytest.approx(0.5 - 0.09, abs=0.004)  # depth of its top face
@@ -175,12 +200,11 @@ def test_regrasp_from_the_result_arrays_alone_matches(bin_frame):
         result = p.run(bin_frame, bin_frame.gt_masks)
         cfg = GraspConfig(cup_radius_m=0.02)
         cached = p.regrasp(bin_frame, result, cfg)
-        result.grasp_scene = None
-        rebuilt = p.regrasp(bin_frame, result, cfg)
+        rebuilt = p.regrasp(bin_frame, dataclasses.replace(result, grasp_scene=None), cfg)
     for a, b in zip(cached.objects, rebuilt.objects, strict=True):
         np.testing.assert_array_equal(a.candidates.reason, b.candidates.reason)
         np.testing.assert_allclose(a.candidates.terms, b.candidates.terms, atol=1e-4)
-    assert cached.target == rebuilt.target
+    assert rank(cached, Weights()).target == rank(rebuilt, Weights()).target
 
 
 def test_tilted_camera_gives_the_same_world_answer():
@@ -196,8 +220,7 @@ def test_tilted_camera_gives_the_same_world_answer():
         frame = render(objects, SMALL, look_down_pose(0.5, tilt_deg=tilt), seed=3)
         assert not np.allclose(frame.T_world_camera[:3, :3], frame.T_world_camera[:3, :3].T) or tilt == 0
         with Pipeline(config()) as p:
-            result = p.run(frame, frame.gt_masks)
-        o = result.object(1)
+            o = ranked(p, frame, frame.gt_masks).object(1)
         assert o.best is not None
         answers.append((o.candidates.points[o.best], o.candidates.normals[o.best], o.centroid))
     (p0, n0, c0), (p1, n1, c1) = answers
@@ -212,8 +235,9 @@ def test_nan_and_inf_depth_are_masked_everywhere():
     frame.depth[100:110, 100:200] = np.nan
     frame.depth[:5] = np.inf
     with Pipeline(config()) as p:
-        result = p.run(frame)
-    assert len(result.objects) == 2 and all(o.best is not None for o in result.objects)
-    assert gt_id_of(frame, result, result.target) == 2
+        ranking = ranked(p, frame)
+    result = ranking.result
+    assert len(result.objects) == 2 and all(o.best is not None for o in ranking.objects)
+    assert gt_id_of(frame, result, ranking.target) == 2
     assert np.isfinite(result.points).all() and np.isfinite(result.normals).all()
     assert not result.normal_ok[100:110, 100:200].any() and not result.workspace_mask[:5].any()

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from kinematic_arm import KinematicArm, single_object_result
+from kinematic_arm import KinematicArm, single_object_ranking
 from scipy.spatial.transform import Rotation
 
 from core.config import CellConfig
@@ -22,7 +22,7 @@ def cfg() -> CellConfig:
 
 def _plan(cfg: CellConfig, point, normal, label="box", now=1000.0) -> PickPlan | Refusal:
     return plan_pick(
-        single_object_result(point, normal, label), 1, 7, cfg, np.array(cfg.robot.home_q), lambda: now
+        single_object_ranking(point, normal, label), 1, 7, cfg, np.array(cfg.robot.home_q), lambda: now
     )
 
 
@@ -144,12 +144,13 @@ def test_unreachable_contact_is_no_ik(cfg):
 
 
 def test_results_that_cannot_be_planned(cfg):
-    res = single_object_result((0.0, 0.0, 0.05), (0, 0, 1))
+    res = single_object_ranking((0.0, 0.0, 0.05), (0, 0, 1))
     q = np.array(cfg.robot.home_q)
     assert plan_pick(res, 5, 1, cfg, q, lambda: 0.0).reasons[0].startswith("unknown_object:")
-    res.objects[0].best, res.objects[0].rejected = None, "too_steep"
+    steep = dataclasses.replace(res.objects[0], best=None, rejected="too_steep")
+    res = dataclasses.replace(res, objects=(steep,))
     assert plan_pick(res, 1, 1, cfg, q, lambda: 0.0).reasons == ["no_suction_point: too_steep"]
-    res.coordinates = "camera"
+    res = dataclasses.replace(res, result=dataclasses.replace(res.result, coordinates="camera"))
     assert plan_pick(res, 1, 1, cfg, q, lambda: 0.0).reasons[0].startswith("not_world:")
 
 
@@ -193,7 +194,7 @@ def test_a_low_start_departs_straight_up_first(cfg):
     first = _plan(cfg, (0.05, 0.0, 0.05), (0, 0, 1))
     assert isinstance(first, PickPlan)
     q_in_bin = first.waypoint("contact").q  # e.g. after a failed grip the arm rests in the bin
-    plan = plan_pick(single_object_result((-0.1, 0.05, 0.05), (0, 0, 1)), 1, 8, cfg, q_in_bin, lambda: 0.0)
+    plan = plan_pick(single_object_ranking((-0.1, 0.05, 0.05), (0, 0, 1)), 1, 8, cfg, q_in_bin, lambda: 0.0)
     assert isinstance(plan, PickPlan), plan
     assert [w.name for w in plan.waypoints][:2] == ["depart", "above"]
     depart = plan.waypoint("depart")
@@ -202,3 +203,14 @@ def test_a_low_start_departs_straight_up_first(cfg):
     np.testing.assert_allclose(depart.pose[3:], start[3:], atol=1e-9)
     assert depart.pose[2] + cfg.robot.base_in_world[2] == pytest.approx(cfg.robot.carry_height_m)
     assert depart.motion == "move_l" and depart.speed == cfg.robot.max_linear_speed
+
+
+def test_a_wrist_wound_near_its_limit_still_reaches_the_next_pick(cfg):
+    # The arm after a release at the can tray, its last joint at -4.52 rad: the nearest turn of the next
+    # pick's wrist angle (-6.86) lies past the -2 pi limit; the planner takes the nearest one within it.
+    q = np.array([0.18818135, -1.94535183, -1.47636872, 1.85092423, -1.57079633, -4.52420763])
+    plan = plan_pick(
+        single_object_ranking((0.2188, 0.0853, 0.0593), (0, 0, 1), "can"), 1, 1, cfg, q, lambda: 0.0
+    )
+    assert isinstance(plan, PickPlan), plan
+    assert all(np.all(np.abs(w.q) <= kinematics.JOINT_LIMIT) for w in plan.waypoints)

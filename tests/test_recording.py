@@ -17,6 +17,8 @@ import pytest
 from app.cli import main
 from app.recording import RecordingCamera, frame_dirs, list_recordings, read_log
 from core.frame import load_frame
+from pipeline.ranking import rank
+from pipeline.result import Weights
 from pipeline.synthetic import synthetic_scene
 
 W, H = 160, 144
@@ -90,7 +92,8 @@ def test_rerun_reports_where_the_choice_differs(tmp_path: Path, capsys):
     with Pipeline(cfg) as pipeline:
         for i in (1, 2):
             saved = rec.add_frame(synthetic_scene(6, seed=i), i)
-            doc = pipeline.run(load_frame(saved)).to_json()  # what the dashboard saw, to the millimetre
+            # What the dashboard saw, to the millimetre.
+            doc = rank(pipeline.run(load_frame(saved)), Weights()).to_json()
             rec.log("detections", frame_id=i, alg1_target=doc["target"], **doc)
     rec.close()
     assert main(["rerun", str(rec.dir), "--json"]) == 0
@@ -142,7 +145,42 @@ def test_replay_command_serves_a_recording_as_the_camera(tmp_path: Path):
         assert st["camera"]["source"] == "replay"
         det = c.get("/api/detections/latest").json()
         assert det["coordinates"] == "world" and len(det["objects"]) >= 1
+        # A replay is a dry run: the plan shows what would have been planned, and cannot be approved.
+        assert det["plan"] is not None and det["plan"]["dry_run"] is True, det.get("refusal")
+        r = c.post(f"/api/picks/{det['plan']['id']}/approve")
+        assert r.status_code == 409 and "dry run" in r.json()["detail"]
+        assert c.get("/api/status").json()["stats"]["attempts"] == 0
     finally:
         os.kill(proc.pid, signal.SIGINT)
         assert proc.wait(timeout=30) in (0, 130)
         proc.stdout.close()
+
+
+@pytest.mark.slow
+def test_rerun_ranks_each_frame_with_the_failure_memory_the_cell_had(tmp_path: Path, capsys):
+    """A frame ranked while a failure was remembered is compared under that memory (its `memory` line),
+    so a rejected point is no difference; without the line the same frame would differ."""
+    from app.recording import Recorder
+    from core.config import load_config
+    from pipeline.memory import FailureMemory
+    from pipeline.run import Pipeline
+
+    cfg = load_config(None)
+    memory = FailureMemory()
+    rec = Recorder(tmp_path, "m")
+    with Pipeline(cfg) as pipeline:
+        saved = rec.add_frame(synthetic_scene(6, seed=3), 1)
+        result = pipeline.run(load_frame(saved))
+        plain = rank(result, Weights())
+        memory.record(plain.object(plain.target).point()[0], success=False, reason="part_lost")
+        memory.record(plain.object(plain.target).point()[0], success=False, reason="part_lost")
+        doc = rank(result, Weights(), memory).to_json()
+        assert doc["target"] != plain.target  # the memory moved the cell on to another object
+        rec.log("memory", frame_id=1, **memory.to_json())
+        rec.log("detections", frame_id=1, alg1_target=doc["target"], **doc)
+    rec.close()
+    assert main(["rerun", str(rec.dir), "--json"]) == 0
+    assert '"differ": 0' in capsys.readouterr().out
+    log = (rec.dir / "log.jsonl").read_text().splitlines()
+    (rec.dir / "log.jsonl").write_text("\n".join(x for x in log if '"kind": "memory"' not in x) + "\n")
+    assert main(["rerun", str(rec.dir), "--json"]) == 1

@@ -81,13 +81,15 @@ def test_bench_rejects_bad_flags(capsys) -> None:
 
 def test_the_baselines_skip_points_near_a_remembered_failure() -> None:
     from pipeline.memory import FailureMemory
+    from pipeline.ranking import rank
+    from pipeline.result import Weights
     from pipeline.run import Pipeline
     from pipeline.synthetic import synthetic_scene
     from sim.bench import choose
 
     frame = synthetic_scene(6, 3, width=320, height=288)
     with Pipeline(CellConfig()) as p:
-        result = p.run(frame, frame.gt_masks)
+        result = rank(p.run(frame, frame.gt_masks), Weights())
     memory = FailureMemory()
     for planner in ("highest-point", "mask-centroid"):
         first = choose(result, planner, CellConfig())

@@ -5,7 +5,9 @@ chosen target or suction point differs from the recorded one.
     seg2grasp rerun recordings/20261214-101500 --weights 0.3,0.3,0.4 --tolerance-mm 3 --json
 
 The recorded choice is Alg. 1's target of the recorded detections (an operator's override is shown
-beside it). Exit status 0 when nothing differs, 1 when something does, 2 on bad input.
+beside it). Each frame is ranked again with the failure memory the cell had on it (the recording's
+`memory` lines), so a point that had failed before is not reported as a difference. Exit status 0 when
+nothing differs, 1 when something does, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from core.config import load_config
 from core.errors import UserError
 from core.frame import load_frame
 from pipeline.commands.detect import parse_weights
+from pipeline.memory import FailureMemory
+from pipeline.ranking import rank
 from pipeline.result import Weights
 
 
@@ -54,17 +58,21 @@ def compare(recording: str | Path, cfg: Any, weights: Weights | None, tol_mm: fl
     if not frames:
         raise UserError(f"{d}: the recording holds no frames")
     recorded: dict[int, dict[str, Any]] = {}
+    memories: dict[int, FailureMemory] = {}
     for line in read_log(d):
-        if line.get("kind") == "detections" and isinstance(line.get("frame_id"), int):
+        if not isinstance(line.get("frame_id"), int):
+            continue
+        if line.get("kind") == "detections":
             recorded[line["frame_id"]] = line
+        elif line.get("kind") == "memory":
+            memories[line["frame_id"]] = FailureMemory.from_json(line)
+    w = weights if weights is not None else Weights.from_config(cfg.grasp)
     rows = []
     with Pipeline(cfg) as pipeline:
         for fd in frames:
             frame_id = int(fd.name)
-            result = pipeline.run(load_frame(fd))
-            if weights is not None:
-                result.rerank(weights)
-            new = result.to_json()
+            # The failure memory the cell had when it ranked this frame (recorded beside its detections).
+            new = rank(pipeline.run(load_frame(fd)), w, memories.get(frame_id)).to_json()
             rec = recorded.get(frame_id)
             row: dict[str, Any] = {"frame_id": frame_id, "new_target": new["target"]}
             if rec is None:

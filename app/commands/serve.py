@@ -27,14 +27,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, replay: str | None = None) -> int:
     from app.server import DashboardServer, build_cell
+    from pipeline.run import Pipeline
 
     cfg = load_config(args.config)
     host = args.host or cfg.app.host
     port = cfg.app.port if args.port is None else args.port
     sim_kwargs = {"level": args.level, "seed": args.seed} if cfg.robot.backend == "sim" else {}
     cell = build_cell(cfg, replay=replay, **sim_kwargs)
-    server = DashboardServer(cfg, cell, host=host, port=port, token=args.token)
-    _teach_untaught_sim_classifier(cfg, server.pipeline.classifier, replay)
+    pipeline = Pipeline(cfg)
+    # Taught before the controller starts: its first frames must not be classified by an empty store.
+    _teach_untaught_sim_classifier(cfg, pipeline.classifier, replay)
+    server = DashboardServer(cfg, cell, host=host, port=port, token=args.token, pipeline=pipeline)
     print(f"Seg2Grasp dashboard: {server.login_link}", flush=True)
     try:
         server.serve_forever()

@@ -117,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.fusion import prepare
     from pipeline.grasping import GraspScene, grasp_objects
     from pipeline.normals import estimate_normals, rotate_normals, smoothed_cloud
+    from pipeline.result import Weights
     from pipeline.run import Pipeline
     from pipeline.segment.geometric import GeometricSegmenter
     from pipeline.synthetic import synthetic_scene
@@ -192,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
     figures["speedup"] = figures["reference_alg2"] / max(figures["grasping_alg2"], 1e-9)
     cpu_speedup = _CPU["reference_alg2"] / max(_CPU["grasping_alg2"], 1e-9)
 
-    weights = runs[-1].weights
+    weights = Weights.from_config(cfg.grasp)
     gaps = []
     agree = 0
     for i, cand in candidates.items():

@@ -19,7 +19,8 @@ import math
 from core.config import load_config
 from core.errors import UserError
 from core.frame import load_frame, load_masks, save_masks
-from pipeline.result import PipelineResult, Weights
+from pipeline.ranking import Ranking, rank
+from pipeline.result import Weights
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,13 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.run import Pipeline
 
     cfg = load_config(args.config)
-    if args.weights is not None:
-        w = parse_weights(args.weights)
-        cfg.grasp.w_theta, cfg.grasp.w_d, cfg.grasp.w_g = (
-            w.w_theta,
-            w.w_d,
-            w.w_g,
-        )
+    weights = parse_weights(args.weights) if args.weights is not None else Weights.from_config(cfg.grasp)
     if args.segmenter:
         cfg.segmentation.backend = args.segmenter
     if args.target_rule:
@@ -75,22 +70,23 @@ def run(args: argparse.Namespace) -> int:
     masks = load_masks(args.masks, frame.shape) if args.masks else None
     with Pipeline(cfg) as pipeline:
         result = pipeline.run(frame, masks)
+    ranking = rank(result, weights)
     if args.save_masks:
         save_masks(result.masks, args.save_masks)
     if args.json:
-        print(json.dumps(result.to_json()))
+        print(json.dumps(ranking.to_json()))
     else:
-        print(format_table(result, args.frame))
+        print(format_table(ranking, args.frame))
     return 0
 
 
-def format_table(result: PipelineResult, source: str) -> str:
-    """The readable form of a result: one line per object, the target marked with '*'."""
+def format_table(ranking: Ranking, source: str) -> str:
+    """The readable form of a ranked result: one line per object, the target marked with '*'."""
 
     def vec(v: list[float] | None) -> str:
         return "-" if v is None else "(" + ", ".join(f"{x:+.3f}" for x in v) + ")"
 
-    doc = result.to_json()
+    doc = ranking.to_json()
     lines = [
         f"{source}: {len(doc['objects'])} objects, {doc['coordinates']} coordinates, target "
         f"{doc['target'] if doc['target'] is not None else 'none'}",
@@ -105,8 +101,8 @@ def format_table(result: PipelineResult, source: str) -> str:
             f"{mark}{o['id']:>4} {o['area_px']:>8} {o['label'][:14]:>14} {o['label_confidence']:>5.2f} "
             f"{vec(o['centroid']):>24} {o['plane_area_m2'] * 1e4:>8.1f} {vec(s and s['point']):>24} "
             f"{vec(s and s['normal']):>24} {s['score'] if s else math.nan:>6.3f} "
-            f"{terms['angle'] if terms else math.nan:>5.2f} {terms['distance'] if terms else math.nan:>5.2f} "
-            f"{terms['count'] if terms else math.nan:>5.2f}  {o['rejected'] or ''}"
+            f"{terms['S_theta'] if terms else math.nan:>5.2f} {terms['S_d'] if terms else math.nan:>5.2f} "
+            f"{terms['S_g'] if terms else math.nan:>5.2f}  {o['rejected'] or ''}"
         )
     t = doc["timings_ms"]
     lines.append("timings (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in t.items()))
