@@ -12,7 +12,7 @@ What is drawn (scene node names in brackets):
 - the UR5e twin from the live joint states [/robot] and the planned path of the offered pick [/plan].
 
 Clicks come back as rays (point clouds cannot be clicked): `pick_object(ray)` finds the first cloud point
-near the ray and the mask it belongs to, and `describe(...)` says what is there (score and its three terms
+near the ray and the mask it belongs to, and `app.drawing.describe` says what is there (score and its three terms
 w_theta*S_theta, w_d*S_d, w_g*S_g, or the reason a candidate or object was rejected).
 
 Threads: `render` runs on the controller thread; `set_color_mode` on viser's thread pool (a GUI callback);
@@ -24,119 +24,33 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 import viser
 
+from app.drawing import (
+    REASON_COLORS,
+    Cloud,
+    box_edges,
+    disc,
+    instance_colors,
+    object_label,
+    octahedron,
+    score_colors,
+    voxel_downsample,
+    wxyz_from_matrix,
+)
 from core.config import CellConfig
-from pipeline.ranking import RankedObject, Ranking
-from pipeline.result import REASONS, PipelineResult
+from pipeline.ranking import Ranking
+from pipeline.result import REASONS
 from robot import kinematics
 
 ColorMode = Literal["image", "instance", "S_theta", "S_d", "S_g"]
 COLOR_MODES: tuple[ColorMode, ...] = ("image", "instance", "S_theta", "S_d", "S_g")
-REASON_COLORS = {
-    "too_steep": (140, 140, 140),
-    "cup_off_surface": (230, 120, 40),
-    "near_wall": (200, 40, 200),
-    "outside_workspace": (120, 60, 20),
-    "failed_before": (200, 30, 30),
-}
 MAX_CANDIDATES = 4000
 """At most this many valid and this many rejected candidates are drawn (evenly subsampled)."""
-
-
-def instance_colors(n: int) -> npt.NDArray[np.uint8]:
-    """n distinct colours, (n, 3) uint8 (golden-ratio hues)."""
-    h = (np.arange(n) * 0.618034) % 1.0
-    hsv = np.stack([h * 179, np.full(n, 200), np.full(n, 230)], -1).astype(np.uint8)[None]
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0]
-
-
-def score_colors(s: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
-    """A blue (low) to yellow (high) ramp for values in [0, 1], (N,) -> (N, 3) uint8."""
-    s = np.clip(np.nan_to_num(np.asarray(s, np.float64)), 0.0, 1.0)[:, None]
-    lo = np.array([40, 40, 160.0])
-    mid = np.array([30, 180, 120.0])
-    hi = np.array([250, 230, 30.0])
-    out = np.where(s < 0.5, lo + (mid - lo) * (s / 0.5), mid + (hi - mid) * ((s - 0.5) / 0.5))
-    return out.astype(np.uint8)
-
-
-@dataclass
-class Cloud:
-    """The downsampled cloud last sent: positions (N, 3) float32 world, pixels (N, 2) int (row, col)."""
-
-    points: npt.NDArray[np.float32]
-    pixels: npt.NDArray[np.int32]
-
-
-def voxel_downsample(
-    points: npt.NDArray[np.float32], valid: npt.NDArray[np.bool_], voxel: float, stride: int = 2
-) -> Cloud:
-    """One point per occupied voxel of an organised cloud (H, W, 3), keeping its pixel; stride subsamples
-    the pixel grid first (cheaper than voxelising every pixel)."""
-    rows, cols = np.nonzero(valid[::stride, ::stride])
-    rows *= stride
-    cols *= stride
-    p = points[rows, cols]
-    if not len(p):
-        return Cloud(np.zeros((0, 3), np.float32), np.zeros((0, 2), np.int32))
-    keys = np.floor(p * (1.0 / voxel)).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    # The first point of every occupied voxel (a quicksort and a neighbour comparison: cheaper than
-    # np.unique(return_index=True), which sorts stably).
-    order = np.argsort(flat, kind="quicksort")
-    s = flat[order]
-    keep = np.empty(len(s), bool)
-    keep[0] = True
-    np.not_equal(s[1:], s[:-1], out=keep[1:])
-    first = order[keep]
-    return Cloud(p[first].astype(np.float32), np.stack([rows[first], cols[first]], -1).astype(np.int32))
-
-
-def _octahedron(r: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32]]:
-    v = np.array([[r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0], [0, 0, r], [0, 0, -r]], np.float32)
-    f = np.array(
-        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]], np.int32
-    )
-    return v, f
-
-
-def _disc(
-    center: npt.NDArray, normal: npt.NDArray, radius: float, n: int = 24
-) -> tuple[np.ndarray, np.ndarray]:
-    """A flat disc mesh (vertices (n+1, 3), faces (n, 3)) at `center` facing `normal`."""
-    nz = normal / (np.linalg.norm(normal) + 1e-12)
-    a = np.array([1.0, 0, 0]) if abs(nz[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(nz, a)
-    u /= np.linalg.norm(u)
-    v = np.cross(nz, u)
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    ring = center + radius * (np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * v) + 0.001 * nz
-    verts = np.vstack([center + 0.001 * nz, ring]).astype(np.float32)
-    faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)], np.int32)
-    return verts, faces
-
-
-def _box_edges(lo: npt.ArrayLike, hi: npt.ArrayLike) -> npt.NDArray[np.float32]:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    edges = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
-    return np.array([[c[a], c[b]] for a, b in edges], np.float32)
-
-
-def _wxyz_from_matrix(r: npt.NDArray) -> tuple[float, float, float, float]:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(r).as_quat()
-    return (float(w), float(x), float(y), float(z))
 
 
 class Scene:
@@ -156,14 +70,14 @@ class Scene:
         self.last_render_ms = 0.0
         self._lock = threading.RLock()
         self._handles: dict[str, Any] = {}
-        self._mesh_v, self._mesh_f = _octahedron(0.003)
+        self._mesh_v, self._mesh_f = octahedron(0.003)
         ws = cfg.workspace
         server.scene.set_up_direction("+z")
         # The first view looks over the bin from the side opposite the robot (its base is at
         # robot.base_in_world, y < 0 by default), so the twin stands behind the bin, not in front of it.
         server.initial_camera.position, server.initial_camera.look_at = initial_view(cfg)
         server.scene.add_line_segments(
-            "/workspace", _box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
+            "/workspace", box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
         )
         server.scene.add_grid("/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001))
         self.robot_handle: Any = None
@@ -261,7 +175,7 @@ class Scene:
             scale=0.1,
             thickness=0.002,
             color=(30, 30, 200),
-            wxyz=_wxyz_from_matrix(t[:3, :3]),
+            wxyz=wxyz_from_matrix(t[:3, :3]),
             position=tuple(float(x) for x in t[:3, 3]),
         )
 
@@ -326,7 +240,7 @@ class Scene:
             head_radius=0.005,
             head_length=0.012,
         )
-        v, f = _disc(p, nrm, snap.grasp.cup_radius_m)
+        v, f = disc(p, nrm, snap.grasp.cup_radius_m)
         h["/chosen/cup"] = self.server.scene.add_mesh_simple(
             "/chosen/cup", v, f, color=(255, 120, 120), opacity=0.6, side="double"
         )
@@ -470,79 +384,3 @@ def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[flo
     pos = (centre[0] + away[0] * dist, centre[1] + away[1] * dist, lo[2] + 0.8)
     look = (float(centre[0]), float(centre[1] - 0.1 * away[1]), float(lo[2]))
     return tuple(float(v) for v in pos), look  # type: ignore[return-value]
-
-
-def object_label(o: RankedObject, is_target: bool) -> str:
-    """The text above an object: label and confidence, target / skipped / rejected marks."""
-    text = f"{o.id}: {o.label} {o.label_confidence:.2f}"
-    if is_target:
-        text = "TARGET " + text
-    if o.skipped:
-        text += " (skipped)"
-    if not o.pickable:
-        text += " - not pickable"
-    return text
-
-
-def describe(ranking: Ranking, object_id: int, point: npt.ArrayLike | None) -> str:
-    """Markdown saying what is at a clicked object/point: the nearest candidate's score and its three
-    weighted terms, or why that candidate or the object was rejected."""
-    o = ranking.object(object_id)
-    if o is None:
-        return "Background (no object)."
-    lines = [f"**Object {o.id}**: {o.label} ({o.label_confidence:.2f})"]
-    if o.object.top_k:
-        lines.append("top-k: " + ", ".join(f"{n} {p:.2f}" for n, p in o.object.top_k))
-    if o.rejected:
-        lines.append(f"Not pickable: {o.rejected}")
-    cand = o.candidates
-    wv = ranking.weights.as_array()
-    if len(cand) and point is not None:
-        i = int(np.argmin(np.linalg.norm(cand.points - np.asarray(point, np.float32), axis=1)))
-        reason = REASONS[int(o.reason[i])]
-        t = cand.terms[i].astype(float)
-        if reason:
-            lines.append(f"Nearest candidate #{i}: rejected, **{reason}**")
-            # Rejected and valid candidates lie side by side on an edge: also name the nearest valid one.
-            ok = np.nonzero(o.reason == 0)[0]
-            if len(ok):
-                dist = np.linalg.norm(cand.points[ok] - np.asarray(point, np.float32), axis=1)
-                j = int(ok[int(np.argmin(dist))])
-                lines.append(
-                    f"Nearest valid candidate #{j} ({1e3 * float(dist.min()):.0f} mm away): "
-                    + _score_text(cand.terms[j].astype(float), wv)
-                )
-        else:
-            lines.append(f"Nearest candidate #{i}: " + _score_text(t, wv))
-    if o.pickable:
-        lines.append(f"Best: {o.score(ranking.weights):.3f}")
-    return "  \n".join(lines)
-
-
-def _score_text(t: npt.NDArray[np.float64], wv: npt.NDArray[np.float64]) -> str:
-    """FinalScore (Eq. 2) of one candidate with its three weighted terms."""
-    return (
-        f"score {float(t @ wv):.3f} = w_theta*S_theta {wv[0] * t[0]:.3f}"
-        f" + w_d*S_d {wv[1] * t[1]:.3f} + w_g*S_g {wv[2] * t[2]:.3f}"
-    )
-
-
-def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:
-    """The colour image with every mask tinted (target outlined), downscaled to `width`, (h, w, 3) uint8."""
-    h, w = frame.color.shape[:2]
-    size = (width, int(h * width / w))
-    img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA).astype(np.float32)
-    ids = np.zeros((h, w), np.uint16)
-    for o in result.objects:
-        ids[o.mask] = o.id
-    small = cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST)
-    pal = instance_colors(int(small.max()) + 1).astype(np.float32)
-    m = small > 0
-    img[m] = 0.55 * img[m] + 0.45 * pal[small[m]]
-    out = img.astype(np.uint8)
-    if target is not None:
-        cnts, _ = cv2.findContours(
-            (small == target).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-        )
-        cv2.drawContours(out, cnts, -1, (255, 0, 0), 2)
-    return out

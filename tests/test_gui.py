@@ -159,7 +159,7 @@ def test_teach_by_example_from_a_click(server):
 
 
 def test_a_rejected_candidate_shows_its_reason(server):
-    from app.scene import describe
+    from app.drawing import describe
     from pipeline.result import REASONS
 
     snap = server.controller.snapshot()
@@ -306,7 +306,7 @@ def test_the_twin_shows_its_tool_and_what_it_carries(server):
 
 
 def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
-    from app.scene import describe
+    from app.drawing import describe
 
     snap = server.controller.snapshot()
     for o in snap.ranking.objects:

@@ -30,8 +30,9 @@ import viser.uplot
 
 from app.auth import Principal
 from app.control.controller import Controller, Snapshot
+from app.drawing import overlay_image
 from app.gui.panel import Panel
-from app.scene import Scene, overlay_image
+from app.scene import Scene
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")

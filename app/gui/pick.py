@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from app.control import commands as cmds
 from app.control.commands import MODES
-from app.scene import describe
+from app.drawing import describe
 from robot.planning import Refusal
 
 if TYPE_CHECKING:
