@@ -12,8 +12,8 @@ What is drawn (scene node names in brackets):
 - the UR5e twin from the live joint states [/robot] and the planned path of the offered pick [/plan].
 
 Clicks come back as rays (point clouds cannot be clicked): `pick_object(ray)` finds the first cloud point
-near the ray and the mask it belongs to, and `app.drawing.describe` says what is there (score and its three terms
-w_theta*S_theta, w_d*S_d, w_g*S_g, or the reason a candidate or object was rejected).
+near the ray and the mask it belongs to, and `app.drawing.describe` says what is there (score and its three
+terms w_theta*S_theta, w_d*S_d, w_g*S_g, or the reason a candidate or object was rejected).
 
 Threads: `render` runs on the controller thread; `set_color_mode` on viser's thread pool (a GUI callback);
 `update_twin` on the twin thread. A lock serialises them; viser handles may be updated from any thread and
