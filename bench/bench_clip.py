@@ -1,7 +1,7 @@
 """Time CLIP classification of object crop batches on this machine (random weights: no download).
 
-    .venv/bin/python bench/bench_clip.py                 # ViT-B-32, batches of 1, 8 and 20 objects
-    .venv/bin/python bench/bench_clip.py --model ViT-B-16 --batches 20 --repeats 5
+    .venv/bin/python -m bench.bench_clip                 # ViT-B-32, batches of 1, 8 and 20 objects
+    .venv/bin/python -m bench.bench_clip --model ViT-B-16 --batches 20 --repeats 5
 
 Builds the model with random weights, saves its state dict to a temporary file and loads it through
 `make_classifier` (the application's path), then times `classify` on a 640x576 frame with N square objects:

@@ -1,6 +1,6 @@
 """Dashboard latency and bandwidth on the simulated cell with the weight-free pipeline (server-side clocks).
 
-    .venv/bin/python bench/bench_dashboard.py [--frames 10] [--reranks 20] [--level easy]
+    .venv/bin/python -m bench.bench_dashboard [--frames 10] [--reranks 20] [--level easy]
 
 Measures, with one websocket client connected through the FastAPI pass-through (so viser really sends):
 - frame captured -> scene updated: from the end of `camera.capture()` through the pipeline, the plan

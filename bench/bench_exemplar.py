@@ -1,8 +1,8 @@
 """Label accuracy and time of the exemplar classifier on synthetic 640x576 bins of 20 objects.
 
-    .venv/bin/python bench/bench_exemplar.py
-    .venv/bin/python bench/bench_exemplar.py --teach-scenes 1 --test-scenes 10
-    .venv/bin/python bench/bench_exemplar.py --sim      # the MuJoCo cell's heaps instead (about 20 s)
+    .venv/bin/python -m bench.bench_exemplar
+    .venv/bin/python -m bench.bench_exemplar --teach-scenes 1 --test-scenes 10
+    .venv/bin/python -m bench.bench_exemplar --sim      # the MuJoCo cell's heaps instead (about 20 s)
 
 Teaches every ground-truth object of `--teach-scenes` synthetic scenes (seeds 1000...), then classifies
 all objects of `--test-scenes` other scenes (seeds 1...) and prints the share right, wrong and "unknown",

@@ -1,7 +1,7 @@
 """Time the real ur_rtde client against the UR controller emulator on this machine.
 
-    .venv/bin/python bench/bench_fake_ur.py                 # 127.0.0.N picked at random, speed x1
-    .venv/bin/python bench/bench_fake_ur.py --repeats 200
+    .venv/bin/python -m bench.bench_fake_ur                 # 127.0.0.N picked at random, speed x1
+    .venv/bin/python -m bench.bench_fake_ur --repeats 200
 
 Starts `seg2grasp fake-ur` as a subprocess and reports: the constructor times of RTDEReceiveInterface and
 RTDEControlInterface (handshake plus script upload), the round trip of a query command
@@ -15,15 +15,13 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import rtde_control
 import rtde_receive
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from fakeur_fixture import start_fake_ur  # noqa: E402
+from robot.fake_ur.process import start_fake_ur  # noqa: E402
 
 
 def _cpu_s(pid: int) -> float:

@@ -1,7 +1,7 @@
 """Time the mask2former segmenter at full size on this machine (random weights: no download).
 
-    .venv/bin/python bench/bench_mask2former.py              # Swin-T backbone, 640x576 fused input
-    .venv/bin/python bench/bench_mask2former.py --repeats 3 --device cuda
+    .venv/bin/python -m bench.bench_mask2former              # Swin-T backbone, 640x576 fused input
+    .venv/bin/python -m bench.bench_mask2former --repeats 3 --device cuda
 
 Builds a Mask2Former with the architecture of the published Swin-T instance checkpoints (random weights,
 100 queries, one "object" class), saves it with `save_pretrained`, loads it through `make_segmenter`

@@ -1,7 +1,7 @@
 """Alg. 1's largest plane per mask: the project's batched RANSAC against Open3D's `segment_plane`.
 
-    .venv/bin/python bench/bench_ransac.py              # 5 synthetic 640x576 bins of 20 objects
-    .venv/bin/python bench/bench_ransac.py --scenes 10 --objects 30
+    .venv/bin/python -m bench.bench_ransac              # 5 synthetic 640x576 bins of 20 objects
+    .venv/bin/python -m bench.bench_ransac --scenes 10 --objects 30
 
 For every ground-truth mask of each scene, both find the largest plane with the same tolerance
 (`filtering.ransac_tolerance_m`) and the same number of hypotheses (`filtering.ransac_iterations`). Quality is

@@ -1,7 +1,7 @@
 """Time the robot layer: pick planning, and the executor on the fake-ur emulator at real speed (K = 1).
 
-    .venv/bin/python bench/bench_robot.py
-    .venv/bin/python bench/bench_robot.py --plans 50 --picks 3
+    .venv/bin/python -m bench.bench_robot
+    .venv/bin/python -m bench.bench_robot --plans 50 --picks 3
 
 Reports: `plan_pick` time over random bin points (pure planning), `UR5eArm.connect()` (port probes, worker
 start, ur_rtde handshake and script upload), `arm.state()` latency (a cached snapshot), `Executor.offer`
@@ -16,19 +16,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from fakeur_fixture import start_fake_ur  # noqa: E402
-from kinematic_arm import single_object_ranking  # noqa: E402
-
 from core.config import CellConfig  # noqa: E402
+from pipeline.ranking import single_point_ranking
 from robot.executor import Executor  # noqa: E402
+from robot.fake_ur.process import start_fake_ur  # noqa: E402
 from robot.planning import PickPlan, plan_pick  # noqa: E402
 from robot.robotiq import RobotiqAirPick  # noqa: E402
 from robot.ur5e import UR5eArm  # noqa: E402
@@ -62,7 +58,7 @@ def main() -> None:
         p = (rng.uniform(-0.25, 0.25), rng.uniform(-0.15, 0.15), rng.uniform(0.0, 0.2))
         n = rng.normal([0, 0, 1], [0.2, 0.2, 0.0])
         t = time.perf_counter()
-        r = plan_pick(single_object_ranking(p, n), 1, 1, cfg, np.array(cfg.robot.home_q), time.time)
+        r = plan_pick(single_point_ranking(p, n), 1, 1, cfg, np.array(cfg.robot.home_q), time.time)
         times.append(time.perf_counter() - t)
         if not isinstance(r, PickPlan):
             refused.update(reason.split(":")[0] for reason in r.reasons)
@@ -90,14 +86,14 @@ def main() -> None:
             for _ in range(10):
                 frame += 1
                 t = time.perf_counter()
-                plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
+                plan = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, frame)
                 offers.append(time.perf_counter() - t)
                 assert isinstance(plan, PickPlan), plan
             print(f"Executor.offer (plan + check_plan through the worker): {_ms(offers)}")
             for _ in range(args.picks):
                 ur.control("object {} {} {} {}".format(*obj))
                 frame += 1
-                plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
+                plan = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, frame)
                 assert isinstance(plan, PickPlan), plan
                 t = time.perf_counter()
                 assert ex.approve(plan.id, "bench").accepted
@@ -109,7 +105,7 @@ def main() -> None:
                     f"({len(plan.waypoints)} moves), final TCP error {1e3 * err:.3f} mm"
                 )
             frame += 1
-            plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
+            plan = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, frame)
             assert isinstance(plan, PickPlan) and ex.approve(plan.id, "bench").accepted
             _wait(lambda: ex.state == "moving", 10)
             time.sleep(0.3)
@@ -119,7 +115,7 @@ def main() -> None:
             print(f"stop -> stopped: {1e3 * (time.perf_counter() - t):.0f} ms")
             ex.acknowledge("bench")
             frame += 1
-            plan = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame)
+            plan = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, frame)
             assert isinstance(plan, PickPlan) and ex.approve(plan.id, "bench").accepted
             _wait(lambda: ex.state == "moving", 10)
             time.sleep(0.3)

@@ -1,6 +1,6 @@
 """Speed of the simulated cell: heap build time, render time, physics rate.
 
-    .venv/bin/python bench/sim_speed.py            # prints one line per measurement
+    .venv/bin/python -m bench.sim_speed            # prints one line per measurement
 
 Measures (wall clock, this machine): building a 40-object HARD heap (3 seeds), one 640x576 RGB + depth +
 segmentation render with and without the sensor model (median of 20, 30-object heap), and physics steps

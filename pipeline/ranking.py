@@ -235,3 +235,32 @@ def choose_target(
     if rule == "highest":
         return max(pickable, key=lambda o: float(o.centroid @ up)).id
     return min(pickable, key=lambda o: float(np.linalg.norm(o.centroid - camera_position))).id
+
+
+def single_point_ranking(
+    point: tuple[float, float, float],
+    normal: tuple[float, float, float],
+    label: str = "box",
+    object_id: int = 1,
+) -> Ranking:
+    """A ranked world-frame frame with one object whose only candidate, its best, is (point, normal): a pick
+    at a given point (the planner's tests, `bench/bench_robot.py`)."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    cands = Candidates(
+        points=np.array([point], np.float32),
+        normals=np.array([n], np.float32),
+        pixels=np.zeros((1, 2), np.int32),
+        terms=np.full((1, 3), 0.8, np.float32),
+        reason=np.zeros(1, np.int8),
+    )
+    obj = ObjectResult(
+        id=object_id,
+        mask=np.ones((4, 4), bool),
+        centroid=np.asarray(point, float),
+        plane_normal=n,
+        plane_area_m2=0.01,
+        candidates=cands,
+        label=label,
+        label_confidence=0.9,
+    )
+    return rank(PipelineResult("world", (obj,)), Weights())

@@ -40,11 +40,11 @@ import numpy as np
 import numpy.typing as npt
 
 from core.config import CellConfig
-from pipeline.classify import Classifier
-from pipeline.fusion import prepare
 from pipeline.memory import FailureMemory
+from pipeline.metrics import segmentation_counts
 from pipeline.ranking import Ranking, rank
 from pipeline.result import PipelineResult, Weights
+from sim.teaching import TEACH_SEED, teach_from_heaps
 
 Planner = Literal["seg2grasp", "highest-point", "mask-centroid"]
 PLANNERS: tuple[Planner, ...] = ("seg2grasp", "highest-point", "mask-centroid")
@@ -139,36 +139,6 @@ def choose(
     return Choice(pts[px].astype(float), nrm[px].astype(float), _label_at(result, px), px)
 
 
-def segmentation_counts(
-    gt: npt.NDArray[np.uint16], pred: npt.NDArray[np.integer], min_area: int
-) -> tuple[int, int]:
-    """(N_s, N_o) of a frame: visible true objects (>= min_area px), those segmented (IoU >= 0.5, +-20 %)."""
-    gt = gt.astype(np.int64).ravel()
-    pr = np.asarray(pred, np.int64).ravel()
-    gt_ids, gt_area = np.unique(gt, return_counts=True)
-    pr_ids, pr_area = np.unique(pr, return_counts=True)
-    pr_area_of = dict(zip(pr_ids.tolist(), pr_area.tolist(), strict=True))
-    pair, inter = np.unique(gt * (1 << 20) + pr, return_counts=True)
-    best: dict[int, tuple[float, int]] = {}
-    for key, n in zip(pair.tolist(), inter.tolist(), strict=True):
-        g, p = key >> 20, key & ((1 << 20) - 1)
-        if g == 0 or p == 0:
-            continue
-        a_g = int(gt_area[np.searchsorted(gt_ids, g)])
-        iou = n / (a_g + pr_area_of[p] - n)
-        if iou > best.get(g, (0.0, 0))[0]:
-            best[g] = (iou, p)
-    n_o = n_s = 0
-    for g, a in zip(gt_ids.tolist(), gt_area.tolist(), strict=True):
-        if g == 0 or a < min_area:
-            continue
-        n_o += 1
-        iou, p = best.get(g, (0.0, 0))
-        if iou >= 0.5 and abs(pr_area_of[p] - a) <= 0.2 * a:
-            n_s += 1
-    return n_s, n_o
-
-
 def _move_s(dist: float, v: float, a: float) -> float:
     """Trapezoidal-profile duration of a straight move, seconds."""
     if dist <= v * v / a:
@@ -201,37 +171,6 @@ def cycle_time_s(
     lifted = p + np.array([0.0, 0.0, rc.lift_m])
     t += _move_s(rc.lift_m, v, a) + _move_s(float(np.linalg.norm(dest - lifted)), v, a) + RELEASE_S
     return t + _move_s(float(np.linalg.norm(home - dest)), v, a)
-
-
-TEACH_SEED = 900_000
-"""Seed of the teaching heaps: never a benchmark seed."""
-
-
-def teach_from_heaps(cfg: CellConfig, classifier: Classifier, seed: int = TEACH_SEED) -> int:
-    """Teach every visible object of one simulated teaching heap per level (seed `seed`) to `classifier`,
-    under its ground-truth category; returns the number of examples taught. Used by the bench and by the
-    dashboard on a simulated cell whose classifier has not been taught yet."""
-    from sim.cell import SimCell
-
-    taught = 0
-    for level in ("easy", "medium", "hard"):
-        cell = SimCell(cfg, level, seed, time_scale=0.0)
-        try:
-            frame = cell.render()
-            prep = prepare(frame, cell.workspace())
-            assert frame.gt_masks is not None and frame.gt_objects is not None
-            for oid, info in frame.gt_objects.items():
-                mask = frame.gt_masks == int(oid)
-                if np.count_nonzero(mask & frame.valid) < 400:
-                    continue
-                try:
-                    classifier.teach(frame, mask, prep.points, info["category"])
-                    taught += 1
-                except Exception:  # noqa: BLE001 - a mask the classifier cannot describe is skipped
-                    continue
-        finally:
-            cell.close()
-    return taught
 
 
 class Bench:
@@ -338,8 +277,8 @@ class Bench:
         finally:
             pipe.close()
             cell.close()
-        removed = successes  # picked and placed (the paper's N_g); knocked out of the bin is not removed
-        knocked_out = objects - len(cell.remaining_objects()) - successes
+        removed = len(set(cell.delivered))  # carried to a place location; knocked out of the bin is not
+        knocked_out = objects - len(cell.remaining_objects()) - removed
         return {
             "seed": seed,
             "level": level,

@@ -186,6 +186,8 @@ class SimCell:
             self.renderer = mujoco.Renderer(self.m, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
             self._renderers.append(self.renderer)
             self.suction = _Suction()
+            self.delivered: list[int] = []
+            """Ids of the objects carried to a place location by `pick` (in order)."""
             self.last_break = None
             self.q = np.asarray(self.cfg.robot.home_q, dtype=float)
             self._set_twin(self.q)
@@ -555,6 +557,7 @@ class SimCell:
                     return self._lost(oid, seal.score)
             self._weld_off()
             self._park(oid - 1)
+            self.delivered.append(oid)
             self._set_cup(np.array([0.0, 0.0, 0.6]), approach_rotation(np.array([0.0, 0.0, -1.0])))
             return PickOutcome(True, "ok", oid, seal.score, lift)
 

@@ -6,8 +6,9 @@ import contextlib
 from collections.abc import Callable, Iterator
 
 import pytest
-from fakeur_fixture import FakeURProcess, start_fake_ur
 from hypothesis import settings
+
+from robot.fake_ur.process import FakeURProcess, start_fake_ur
 
 
 @pytest.fixture
@@ -15,7 +16,7 @@ def fake_ur() -> Iterator[Callable[..., FakeURProcess]]:
     """A factory that starts UR controller emulators for one test and stops them afterwards.
 
     `fake_ur(host=None, speed=1.0, objects=(), extra_args=(), timeout_s=10.0) -> FakeURProcess`; each call
-    starts a `seg2grasp fake-ur` subprocess on its own 127.0.0.N (see tests/fakeur_fixture.py).
+    starts a `seg2grasp fake-ur` subprocess on its own 127.0.0.N (see robot/fake_ur/process.py).
     """
     with contextlib.ExitStack() as stack:
 

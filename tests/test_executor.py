@@ -1,6 +1,6 @@
 """The pick executor on the fake-ur emulator, through the real ur_rtde client and the Robotiq socket.
 
-Each test starts its own emulator subprocess on a distinct 127.0.0.N (`tests/fakeur_fixture.py`).
+Each test starts its own emulator subprocess on a distinct 127.0.0.N (`robot/fake_ur/process.py`).
 """
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ import time
 
 import numpy as np
 import pytest
-from fakeur_fixture import start_fake_ur
-from kinematic_arm import InstantGripper, KinematicArm, single_object_ranking
 
 from core.config import CellConfig
+from pipeline.ranking import single_point_ranking
 from robot.devices import make_arm, make_gripper
 from robot.executor import Executor
+from robot.fake_ur.process import start_fake_ur
+from robot.kinematic_arm import InstantGripper, KinematicArm
 from robot.planning import PickPlan, Refusal
 from robot.robotiq import RobotiqAirPick
 from robot.ur5e import UR5eArm
@@ -105,7 +106,7 @@ def cell():
 
 
 def _offer(ex: Executor, frame_id: int = 1, point=POINT) -> PickPlan:
-    plan = ex.offer(single_object_ranking(point, (0, 0, 1)), 1, frame_id)
+    plan = ex.offer(single_point_ranking(point, (0, 0, 1)), 1, frame_id)
     assert isinstance(plan, PickPlan), plan
     return plan
 
@@ -189,7 +190,7 @@ def test_hung_controller_does_not_freeze_the_application(cell):
     with _Probe(ex) as probe:
         ur.control("hang")
         _wait_for(lambda: ex.state == "fault", 3.0, "a fault after the controller hung")
-        refusal = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 5)
+        refusal = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, 5)
         time.sleep(1.0)
     assert isinstance(refusal, Refusal)
     # The controller stopped answering but kept its sockets open: the frozen getTimestamp() gave it away.
@@ -318,7 +319,7 @@ def test_emergency_stop_is_a_fault_until_released(cell):
     assert ex.events()[-1].reason == "emergency_stop" and ex.events()[-1].who == "arm"
     d = ex.acknowledge("alice")
     assert not d.accepted and "emergency stop" in d.reason
-    assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 2), Refusal)
+    assert isinstance(ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, 2), Refusal)
 
     ur.control("clear")  # a person released the button (the emulator powers the arm back on)
     _wait_for(lambda: ex.acknowledge("alice").accepted, 5, "the acknowledgement after the release")
@@ -330,7 +331,7 @@ def _wait_for_plan(ex: Executor, frame_id: int) -> PickPlan:
     """Offer until the controller accepts commands again (its script is re-uploaded after power-on)."""
     end = time.monotonic() + 10
     while True:
-        r = ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, frame_id)
+        r = ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, frame_id)
         if isinstance(r, PickPlan) or time.monotonic() > end:
             assert isinstance(r, PickPlan), r
             return r
@@ -355,7 +356,7 @@ def test_approvals_are_single_use_fresh_and_expire():
         ex.new_frame(2)
         assert ex.state == "idle" and ex.status().offered is None
         assert not ex.approve(new.id, "alice").accepted
-        assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 1), Refusal)  # stale frame
+        assert isinstance(ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, 1), Refusal)  # stale frame
         late = _offer(ex, frame_id=2)
         now[0] = late.expires_at + 0.1
         assert ex.approve(late.id, "alice").reason.startswith("expired:")
@@ -396,4 +397,4 @@ def test_a_backend_bug_faults_instead_of_hanging_the_executor():
         assert ex.state == "fault"
         assert ex.events()[-1].reason == "internal: ValueError: bad pose"
         assert ex.acknowledge("alice").accepted  # the executor thread is still alive
-        assert isinstance(ex.offer(single_object_ranking(POINT, (0, 0, 1)), 1, 2), PickPlan)
+        assert isinstance(ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, 2), PickPlan)

@@ -7,9 +7,9 @@ import os
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import pytest  # noqa: E402
-from kinematic_arm import single_object_ranking  # noqa: E402
 
 from core.config import CellConfig  # noqa: E402
+from pipeline.ranking import single_point_ranking
 from robot.devices import make_arm, make_gripper  # noqa: E402
 from robot.executor import Executor  # noqa: E402
 from robot.planning import PickPlan  # noqa: E402
@@ -34,7 +34,7 @@ def test_executor_picks_a_box_in_the_simulated_cell():
         arm.connect()
         gripper.connect()
         with Executor(arm, gripper, cfg) as ex:
-            plan = ex.offer(single_object_ranking((0.0, 0.0, 0.05), (0.0, 0.0, 1.0), "box"), 1, 1)
+            plan = ex.offer(single_point_ranking((0.0, 0.0, 0.05), (0.0, 0.0, 1.0), "box"), 1, 1)
             assert isinstance(plan, PickPlan), plan
             assert ex.approve(plan.id, "alice").accepted
             assert ex.wait_idle(120.0)

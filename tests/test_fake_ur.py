@@ -1,6 +1,6 @@
 """The UR controller emulator driven by the real, unmodified ur_rtde 1.6.5 client.
 
-Every test talks to a `seg2grasp fake-ur` subprocess (tests/fakeur_fixture.py) through `rtde_control`,
+Every test talks to a `seg2grasp fake-ur` subprocess (robot/fake_ur/process.py) through `rtde_control`,
 `rtde_receive`, `rtde_io`, `dashboard_client` or a plain socket (the Robotiq URCap protocol and the
 emulator's control channel).
 """

@@ -12,11 +12,11 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from fakeur_fixture import start_fake_ur
-from kinematic_arm import single_object_ranking
 
 from core.config import CellConfig
+from pipeline.ranking import single_point_ranking
 from robot.executor import BUSY, Decision, Executor
+from robot.fake_ur.process import start_fake_ur
 from robot.planning import PickPlan
 from robot.robotiq import RobotiqAirPick
 from robot.ur5e import UR5eArm
@@ -94,7 +94,7 @@ def test_every_move_belongs_to_a_plan_approved_exactly_once(seed):
                 if action == "offer":
                     i = rng.randrange(len(POINTS))
                     ur.control("object {} {} {} {}".format(*objects[i]))
-                    r = ex.offer(single_object_ranking(POINTS[i], (0, 0, 1)), 1, frame)
+                    r = ex.offer(single_point_ranking(POINTS[i], (0, 0, 1)), 1, frame)
                     if isinstance(r, PickPlan):
                         plans[r.id] = r
                 elif action == "approve" and offered is not None:

@@ -7,11 +7,12 @@ import math
 
 import numpy as np
 import pytest
-from kinematic_arm import KinematicArm, single_object_ranking
 from scipy.spatial.transform import Rotation
 
 from core.config import CellConfig
+from pipeline.ranking import single_point_ranking
 from robot import kinematics
+from robot.kinematic_arm import KinematicArm
 from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg, trapezoid_duration
 
 
@@ -22,7 +23,7 @@ def cfg() -> CellConfig:
 
 def _plan(cfg: CellConfig, point, normal, label="box", now=1000.0) -> PickPlan | Refusal:
     return plan_pick(
-        single_object_ranking(point, normal, label), 1, 7, cfg, np.array(cfg.robot.home_q), lambda: now
+        single_point_ranking(point, normal, label), 1, 7, cfg, np.array(cfg.robot.home_q), lambda: now
     )
 
 
@@ -144,7 +145,7 @@ def test_unreachable_contact_is_no_ik(cfg):
 
 
 def test_results_that_cannot_be_planned(cfg):
-    res = single_object_ranking((0.0, 0.0, 0.05), (0, 0, 1))
+    res = single_point_ranking((0.0, 0.0, 0.05), (0, 0, 1))
     q = np.array(cfg.robot.home_q)
     assert plan_pick(res, 5, 1, cfg, q, lambda: 0.0).reasons[0].startswith("unknown_object:")
     steep = dataclasses.replace(res.objects[0], best=None, rejected="too_steep")
@@ -194,7 +195,7 @@ def test_a_low_start_departs_straight_up_first(cfg):
     first = _plan(cfg, (0.05, 0.0, 0.05), (0, 0, 1))
     assert isinstance(first, PickPlan)
     q_in_bin = first.waypoint("contact").q  # e.g. after a failed grip the arm rests in the bin
-    plan = plan_pick(single_object_ranking((-0.1, 0.05, 0.05), (0, 0, 1)), 1, 8, cfg, q_in_bin, lambda: 0.0)
+    plan = plan_pick(single_point_ranking((-0.1, 0.05, 0.05), (0, 0, 1)), 1, 8, cfg, q_in_bin, lambda: 0.0)
     assert isinstance(plan, PickPlan), plan
     assert [w.name for w in plan.waypoints][:2] == ["depart", "above"]
     depart = plan.waypoint("depart")
@@ -210,7 +211,7 @@ def test_a_wrist_wound_near_its_limit_still_reaches_the_next_pick(cfg):
     # pick's wrist angle (-6.86) lies past the -2 pi limit; the planner takes the nearest one within it.
     q = np.array([0.18818135, -1.94535183, -1.47636872, 1.85092423, -1.57079633, -4.52420763])
     plan = plan_pick(
-        single_object_ranking((0.2188, 0.0853, 0.0593), (0, 0, 1), "can"), 1, 1, cfg, q, lambda: 0.0
+        single_point_ranking((0.2188, 0.0853, 0.0593), (0, 0, 1), "can"), 1, 1, cfg, q, lambda: 0.0
     )
     assert isinstance(plan, PickPlan), plan
     assert all(np.all(np.abs(w.q) <= kinematics.JOINT_LIMIT) for w in plan.waypoints)

@@ -18,12 +18,13 @@ import math
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from kinematic_arm import KinematicArm, single_object_ranking
 
 from core.config import CellConfig
 from core.errors import FrameError
 from core.frame import Frame, Intrinsics, load_frame, save_frame
+from pipeline.ranking import single_point_ranking
 from robot import kinematics
+from robot.kinematic_arm import KinematicArm
 from robot.planning import PickPlan, Refusal, check_plan, plan_pick, tilt_deg
 
 CFG = CellConfig()
@@ -43,7 +44,7 @@ def _normal(polar_deg: float, azimuth_deg: float) -> tuple[float, float, float]:
 
 def _plan(point: tuple[float, float, float], normal: tuple[float, float, float]) -> PickPlan | Refusal:
     q0 = np.array(CFG.robot.home_q)
-    return plan_pick(single_object_ranking(point, normal), 1, 3, CFG, q0, lambda: 100.0)
+    return plan_pick(single_point_ranking(point, normal), 1, 3, CFG, q0, lambda: 100.0)
 
 
 @settings(max_examples=60, suppress_health_check=[HealthCheck.too_slow])

@@ -8,11 +8,11 @@ import threading
 import time
 
 import pytest
-from fakeur_fixture import _free_host, start_fake_ur
 
 from core.config import CellConfig
 from core.errors import ConfigError
 from robot.devices import make_arm, make_gripper
+from robot.fake_ur.process import _free_host, start_fake_ur
 from robot.interfaces import DeviceError, NotConnectedError
 from robot.robotiq import RobotiqAirPick
 from robot.ur5e import UR5eArm, probe

@@ -7,10 +7,10 @@ import pytest
 
 from core.config import CellConfig
 from pipeline.fusion import prepare
+from pipeline.metrics import segmentation_counts
 from pipeline.segment import make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter
 from pipeline.synthetic import synthetic_scene
-from sim.bench import segmentation_counts
 
 CFG = CellConfig()
 

@@ -14,7 +14,8 @@ import pytest
 
 from app.cli import main
 from core.config import CellConfig
-from sim.bench import clamp_tilt, cycle_time_s, segmentation_counts
+from pipeline.metrics import segmentation_counts
+from sim.bench import clamp_tilt, cycle_time_s
 from sim.suction import BreakRule
 
 

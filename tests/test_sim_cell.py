@@ -56,7 +56,7 @@ def test_centred_pick_on_a_light_box_succeeds(cfg: CellConfig) -> None:
         out = cell.pick([0.0, 0.0, 0.05], [0.0, 0.0, 1.0])
         assert out.success, out
         assert out.reason == "ok" and out.object_id == 1 and out.seal > 0.9
-        assert cell.remaining_objects() == []
+        assert cell.remaining_objects() == [] and cell.delivered == [1]
     finally:
         cell.close()
 

@@ -53,7 +53,7 @@ def _teach_untaught_sim_classifier(cfg: CellConfig, classifier: Classifier, repl
     counts = getattr(getattr(classifier, "exemplar", classifier), "counts", None)
     if replay is not None or cfg.camera.backend != "sim" or counts is None or sum(counts().values()) > 0:
         return
-    from sim.bench import teach_from_heaps
+    from sim.teaching import teach_from_heaps
 
     n = teach_from_heaps(cfg, classifier)
     print(f"taught the classifier {n} examples from the simulated teaching heaps", flush=True)

@@ -9,7 +9,8 @@ Examples:
 Reports the median wall time of each stage (input preparation, geometric segmentation, normals, Alg. 1
 filtering, Alg. 2 grasping, classification, the whole `Pipeline.run`), the sum normals + filtering +
 grasping (target < 40 ms), and the same Alg. 2 work done by the straightforward reference implementation
-in `bench/reference_alg2.py` (a per-candidate loop over a k-d tree) with the speed ratio (target >= 20x).
+in `pipeline/grasping_reference.py` (a per-candidate loop over a k-d tree), with the speed ratio
+(target >= 20x).
 Grasping and filtering are timed on the ground-truth masks so they do not depend on segmentation; the
 segmentation quality on the frame (objects within +-20 % of their true area, IoU >= 0.5) is printed too.
 Timings are measured, not asserted: this machine is shared, so run it when it is quiet.
@@ -18,15 +19,11 @@ Timings are measured, not asserted: this machine is shared, so run it when it is
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -73,24 +70,12 @@ def _median_ms(fn: Callable[[], Any], repeat: int, name: str = "") -> tuple[floa
     return statistics.median(times), out
 
 
-def _reference_module() -> ModuleType:
-    path = Path(__file__).resolve().parents[2] / "bench" / "reference_alg2.py"
-    if not path.is_file():
-        raise UserError(f"the reference implementation {path} is missing (run from a source checkout)")
-    spec = importlib.util.spec_from_file_location("reference_alg2", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 def _quality(cfg: Any, seeds: int, first_seed: int, as_json: bool) -> int:
     """The segmentation rate by the paper's rule over `seeds` synthetic bins per object count."""
     from pipeline.fusion import prepare
+    from pipeline.metrics import segmentation_counts
     from pipeline.segment.geometric import GeometricSegmenter
     from pipeline.synthetic import synthetic_scene
-    from sim.bench import segmentation_counts
 
     if seeds < 1:
         raise UserError("--quality needs at least 1 seed")
@@ -116,12 +101,12 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.filtering import filter_masks
     from pipeline.fusion import prepare
     from pipeline.grasping import GraspScene, grasp_objects
+    from pipeline.metrics import segmentation_counts
     from pipeline.normals import estimate_normals, rotate_normals, smoothed_cloud
     from pipeline.result import Weights
     from pipeline.run import Pipeline
     from pipeline.segment.geometric import GeometricSegmenter
     from pipeline.synthetic import synthetic_scene
-    from sim.bench import segmentation_counts
 
     if args.objects < 1 or args.repeat < 1 or args.reference_repeat < 1:
         raise UserError("--objects, --repeat and --reference-repeat must be at least 1")
@@ -178,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
     for stage in ("segmentation", "filtering", "grasping", "classification", "total"):
         figures[f"pipeline_{stage}"] = statistics.median(r.timings_ms[stage] for r in runs)
 
-    reference = _reference_module()
+    from pipeline import grasping_reference as reference
+
     camera_position = trans
 
     def reference_all() -> dict[int, Any]:

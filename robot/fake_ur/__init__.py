@@ -3,7 +3,7 @@
 `FakeUR(FakeURConfig(host=...)).start()` serves the dashboard (29999), the script ports (30001-30003), RTDE
 (30004), the Robotiq URCap socket (63352) and a fault-injection control channel (29998) on one loopback
 address, and runs our re-implementation of the `rtde_control` script's register handshake. Start it in its
-own process (`seg2grasp fake-ur`, or `tests/fakeur_fixture.py` in tests). See docs/fake-ur.md.
+own process (`seg2grasp fake-ur`, or `robot/fake_ur/process.py` in tests). See docs/fake-ur.md.
 """
 
 from __future__ import annotations

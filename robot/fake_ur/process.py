@@ -1,8 +1,8 @@
-"""Start the UR controller emulator (`seg2grasp fake-ur`) as a subprocess for tests.
+"""Start the UR controller emulator (`seg2grasp fake-ur`) as a subprocess (tests, benchmarks, dry runs).
 
 Use the `fake_ur` fixture from `tests/conftest.py`, or this module directly:
 
-    from fakeur_fixture import FakeURProcess, start_fake_ur
+    from robot.fake_ur.process import FakeURProcess, start_fake_ur
 
     with start_fake_ur(speed=10.0, objects=[(0.45, -0.1, 0.05, 0.02)]) as ur:
         rtde_receive.RTDEReceiveInterface(ur.host)
@@ -31,7 +31,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
+"""The repository root: the emulator runs there (`python -m app.cli fake-ur`)."""
 CONTROL_PORT = 29998
 
 

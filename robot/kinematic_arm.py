@@ -1,8 +1,13 @@
-"""A kinematic test arm and gripper for the planner's and executor's unit tests.
+"""A kinematic arm and an instant gripper: the robot interfaces without physics or protocol.
 
 `KinematicArm` implements `robot.interfaces.Arm` with the project's UR5e kinematics and time-interpolated
-joint motion (no physics, no protocol); the integration tests use the real ur_rtde client against the
-fake-ur emulator instead. Its safety flags and `safe` predicate can be set by a test.
+joint motion (`speedup` times faster than planned); `InstantGripper` holds whatever it grips at once. The
+planner's and executor's unit tests and `bench/bench_robot.py` drive the executor with them; the
+integration tests use the real ur_rtde client against the fake-ur emulator instead. A test may set the
+arm's safety flags and its `safe` predicate, and make the gripper lose its part (`drop`).
+
+Threads: the motion methods belong to the executor's thread; `state()` may be read from any thread (a lock
+guards the trajectory).
 """
 
 from __future__ import annotations
@@ -13,8 +18,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from pipeline.ranking import Ranking, rank
-from pipeline.result import Candidates, ObjectResult, PipelineResult, Weights
 from robot import kinematics
 from robot.interfaces import (
     Arm,
@@ -132,31 +135,3 @@ class InstantGripper(InProcessDevice, VacuumGripper):
 
     def drop(self) -> None:
         self.obj = "lost"
-
-
-def single_object_ranking(
-    point: tuple[float, float, float],
-    normal: tuple[float, float, float],
-    label: str = "box",
-    object_id: int = 1,
-) -> Ranking:
-    """A ranked world-frame frame with one object whose best candidate is (point, normal)."""
-    n = np.asarray(normal, float) / np.linalg.norm(normal)
-    cands = Candidates(
-        points=np.array([point], np.float32),
-        normals=np.array([n], np.float32),
-        pixels=np.zeros((1, 2), np.int32),
-        terms=np.full((1, 3), 0.8, np.float32),
-        reason=np.zeros(1, np.int8),
-    )
-    obj = ObjectResult(
-        id=object_id,
-        mask=np.ones((4, 4), bool),
-        centroid=np.asarray(point, float),
-        plane_normal=n,
-        plane_area_m2=0.01,
-        candidates=cands,
-        label=label,
-        label_confidence=0.9,
-    )
-    return rank(PipelineResult("world", (obj,)), Weights())
