@@ -21,9 +21,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from pipeline.errors import ConfigError
+from pipeline.transforms import rigid_problem, translation
 
 Vec3 = tuple[float, float, float]
+Matrix4 = list[list[float]]
+"""A 4x4 rigid transform written as four rows of four numbers."""
 
 
 @dataclass
@@ -178,8 +184,9 @@ class RobotConfig:
     """sim: the simulated cell's UR5e twin; ur5e: a real UR5e (or the fake-ur emulator) through ur_rtde."""
     host: str = "127.0.0.1"
     """Controller address for ur5e."""
-    base_in_world: Vec3 = (0.0, -0.50, 0.0)
-    """Position of the robot base in the world frame (axes aligned with the world), metres."""
+    base_in_world: Vec3 | Matrix4 = (0.0, -0.50, 0.0)
+    """Pose of the robot base in the world frame: [x, y, z] (metres, base axes aligned with the world's) or a
+    4x4 rigid transform T_world_base (rows; rotation included), as taught for the bin."""
     tool_offset_m: float = 0.12
     """Distance from the flange to the cup's lip along the tool z axis, metres."""
     max_joint_speed: float = 1.0
@@ -208,6 +215,11 @@ class RobotConfig:
     home_q: tuple[float, float, float, float, float, float] = (1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
     """Joint configuration the arm returns to between picks, radians."""
 
+    def T_world_base(self) -> npt.NDArray[np.float64]:  # noqa: N802 - a transform's name
+        """`base_in_world` as a 4x4 transform (a bare position has the world's axes)."""
+        b = np.asarray(self.base_in_world, dtype=np.float64)
+        return b.copy() if b.shape == (4, 4) else translation(b)
+
 
 @dataclass
 class GripperConfig:
@@ -225,12 +237,78 @@ class GripperConfig:
 
 @dataclass
 class CameraConfig:
-    """The RGB-D frame source."""
+    """The RGB-D frame source (docs/cameras.md)."""
 
-    backend: Literal["sim", "replay"] = "sim"
-    """sim: the simulated cell's RGB-D camera; replay: frames of a recording. Real cameras: a later issue."""
+    backend: Literal["sim", "replay", "realsense", "orbbec", "azure-kinect"] = "sim"
+    """sim: the simulated cell's camera; replay: frames of a recording; realsense (pyrealsense2), orbbec
+    (the `orbbec` extra, pyorbbecsdk2) or azure-kinect (the `azure-kinect` extra, pyk4a): a real camera."""
     height_m: float = 0.5
     """Simulated camera height above the bin floor, metres (the paper's 0.5 / 1.0 / 1.5)."""
+    serial: str = ""
+    """Real cameras: the serial number of the camera to open ("": the first one found)."""
+    width: int = 1280
+    """Real cameras: colour image width, pixels; depth is aligned to the colour image."""
+    height: int = 720
+    """Real cameras: colour image height, pixels."""
+    fps: int = 30
+    """Real cameras: frame rate of both streams."""
+    depth_width: int = 0
+    """Real cameras: depth stream width (0: realsense the colour size, orbbec the device's default,
+    azure-kinect 640); azure-kinect and Femto depth modes by size: 640x576 NFOV unbinned, 320x288 NFOV
+    binned, 512x512 WFOV binned, 1024x1024 WFOV unbinned."""
+    depth_height: int = 0
+    """Real cameras: depth stream height (0: with depth_width, the backend's default)."""
+    preset: Literal["", "default", "hand", "high_accuracy", "high_density", "medium_density"] = ""
+    """realsense: the D400 visual preset to load ("": leave the camera's own)."""
+    depth_exposure_us: int = 0
+    """Real cameras: depth (stereo / IR) exposure in microseconds (0: auto exposure)."""
+    color_exposure_us: int = 0
+    """Real cameras: colour exposure in microseconds (0: auto exposure)."""
+    frame_timeout_s: float = 1.0
+    """Real cameras: capture() raises DeviceError ("camera lost") when no frame with advancing timestamps
+    arrives within this; the next capture() reconnects."""
+    max_frame_age_s: float = 0.5
+    """A frame received longer ago than this is too old to act on (calibration refuses it; no plan is made on
+    it)."""
+    playback_file: str = ""
+    """realsense: play this .db3 / .bag recording through librealsense instead of opening a live camera."""
+    T_base_camera: Matrix4 = field(default_factory=list)
+    """Camera pose in the robot base frame, 4x4 rows (OpenCV camera axes), as `seg2grasp calibrate --write`
+    stores it; frames then carry T_world_camera = T_world_base T_base_camera. Empty: the simulator's true
+    pose (sim), none for a real camera (results stay in the camera frame and no pick is planned)."""
+
+
+@dataclass
+class CalibrationConfig:
+    """Hand-eye calibration with a ChArUco board (docs/cameras.md)."""
+
+    mode: Literal["eye-to-hand", "eye-in-hand"] = "eye-to-hand"
+    """eye-to-hand: a fixed camera, the board held by the tool; eye-in-hand: the camera on the wrist, the
+    board on the bin floor."""
+    board_squares: tuple[int, int] = (7, 5)
+    """ChArUco squares along x and y (7 x 5: 24 inner corners)."""
+    square_m: float = 0.04
+    """Side of one chessboard square as printed (measure it), metres."""
+    marker_m: float = 0.03
+    """Side of one ArUco marker as printed, metres."""
+    dictionary: str = "DICT_5X5_100"
+    """The ArUco dictionary (a cv2.aruco DICT_* name)."""
+    board_in_tool: Vec3 = (0.0, 0.0, 0.0)
+    """eye-to-hand: where the board's centre sits in the tool (TCP) frame, its face looking back along -z of
+    the tool, metres (a rough value: only the pose generator uses it)."""
+    poses: int = 15
+    """How many robot poses to visit (15 to 25 give about 1 mm)."""
+    cone_deg: float = 30.0
+    """Largest angle between the board's normal and the camera's line of sight (eye-in-hand: between the
+    camera's line of sight and vertical)."""
+    distance_m: float = 0.33
+    """Camera to board centre distance of the generated poses, metres."""
+    roll_deg: float = 45.0
+    """The board (eye-in-hand: the camera) turns about the line of sight within +-this."""
+    min_corners: int = 8
+    """A view with fewer detected ChArUco corners is not used."""
+    outlier_factor: float = 3.0
+    """A pose whose residual exceeds this many times the median residual (and 1 mm / 0.2 deg) is dropped."""
 
 
 @dataclass
@@ -284,12 +362,19 @@ class CellConfig:
     classification: ClassificationConfig = field(default_factory=ClassificationConfig)
     vocabulary: VocabularyConfig = field(default_factory=VocabularyConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     gripper: GripperConfig = field(default_factory=GripperConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     app: AppConfig = field(default_factory=AppConfig)
     source: str | None = None
     """The file this configuration was read from (None: the built-in defaults)."""
+
+    def T_world_camera(self) -> npt.NDArray[np.float64] | None:  # noqa: N802 - a transform's name
+        """The configured camera pose in the world (T_world_base T_base_camera), or None when not set."""
+        if not self.camera.T_base_camera:
+            return None
+        return self.robot.T_world_base() @ np.asarray(self.camera.T_base_camera, dtype=np.float64)
 
 
 def load_config(path: str | Path | None = None) -> CellConfig:
@@ -338,6 +423,42 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError("classification.exemplar_weight must lie in [0, 1]")
     if cfg.classification.top_k < 1:
         raise ConfigError("classification.top_k must be at least 1")
+    if isinstance(cfg.robot.base_in_world, list) and (problem := rigid_problem(cfg.robot.base_in_world)):
+        raise ConfigError(f"robot.base_in_world {problem}")
+    _validate_camera(cfg.camera)
+    _validate_calibration(cfg.calibration)
+
+
+def _validate_camera(c: CameraConfig) -> None:
+    for name in ("width", "height", "fps"):
+        if getattr(c, name) < 1:
+            raise ConfigError(f"camera.{name} must be at least 1")
+    if c.depth_width < 0 or c.depth_height < 0 or (c.depth_width == 0) != (c.depth_height == 0):
+        raise ConfigError("camera.depth_width and camera.depth_height must both be 0 or both positive")
+    if c.depth_exposure_us < 0 or c.color_exposure_us < 0:
+        raise ConfigError("camera exposures must be 0 (auto) or positive microseconds")
+    for name in ("frame_timeout_s", "max_frame_age_s"):
+        if not getattr(c, name) > 0:
+            raise ConfigError(f"camera.{name} must be positive")
+    if c.T_base_camera and (problem := rigid_problem(c.T_base_camera)):
+        raise ConfigError(f"camera.T_base_camera {problem}")
+
+
+def _validate_calibration(c: CalibrationConfig) -> None:
+    if min(c.board_squares) < 2:
+        raise ConfigError("calibration.board_squares must be at least 2 x 2")
+    if not 0 < c.marker_m < c.square_m:
+        raise ConfigError("calibration.marker_m must be positive and smaller than calibration.square_m")
+    if not c.dictionary.startswith("DICT_"):
+        raise ConfigError(f"calibration.dictionary: {c.dictionary!r} is not a cv2.aruco DICT_* name")
+    if c.poses < 3:
+        raise ConfigError("calibration.poses must be at least 3 (hand-eye solvers need 3 motions)")
+    if not 0 <= c.cone_deg < 80 or not 0 <= c.roll_deg <= 180:
+        raise ConfigError("calibration.cone_deg must lie in [0, 80) and calibration.roll_deg in [0, 180]")
+    if not c.distance_m > 0 or c.min_corners < 4 or not c.outlier_factor > 1:
+        raise ConfigError(
+            "calibration.distance_m must be positive, min_corners at least 4 and outlier_factor above 1"
+        )
 
 
 def to_dict(cfg: Any) -> Any:
@@ -376,7 +497,18 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     if origin in (types.UnionType, typing.Union):
         if value is None and type(None) in args:
             return None
-        return _convert(next(a for a in args if a is not type(None)), value, key)
+        arms = [a for a in args if a is not type(None)]
+        for arm in arms[:-1]:
+            try:
+                return _convert(arm, value, key)
+            except ConfigError:
+                pass
+        try:
+            return _convert(arms[-1], value, key)
+        except ConfigError:
+            if len(arms) == 1:
+                raise
+            raise ConfigError(f"{key}: expected {' or '.join(_describe(a) for a in arms)}") from None
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{key}: expected a list")
@@ -402,6 +534,15 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key}: expected true or false, got {value!r}")
         return value
     return value
+
+
+def _describe(tp: Any) -> str:
+    """A type as a person reads it in an error line."""
+    if tp == Matrix4:
+        return "a 4x4 matrix (four lists of four numbers)"
+    if typing.get_origin(tp) is tuple:
+        return f"a list of {len(typing.get_args(tp))} numbers"
+    return getattr(tp, "__name__", str(tp))
 
 
 def _field_docs() -> dict[str, dict[str, str]]:

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.errors import FrameError
+from pipeline.transforms import rigid_problem
 
 
 @dataclass(frozen=True)
@@ -200,10 +201,6 @@ def save_frame(frame: Frame, path: str | Path) -> Path:
     return dest
 
 
-RIGID_TOL = 1e-3
-"""T_world_camera's rotation must be orthonormal within this (per entry of R R^T - I), with det +1."""
-
-
 def _read_json(p: Path) -> Any:
     """A JSON file's value. Raises FrameError for bytes that are not UTF-8 JSON."""
     try:
@@ -239,20 +236,8 @@ def _read_camera(p: Path, shape: tuple[int, int]) -> tuple[Intrinsics, npt.NDArr
     k = Intrinsics(w, h, vals["fx"], vals["fy"], vals["cx"], vals["cy"])
     pose = None
     if cam.get("T_world_camera") is not None:
-        try:
-            pose = np.asarray(cam["T_world_camera"], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise FrameError(f"{p}: T_world_camera must be a 4x4 matrix of numbers") from None
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise FrameError(f"{p}: T_world_camera must be a finite 4x4 matrix, got shape {pose.shape}")
-        r = pose[:3, :3]
-        if (
-            np.abs(r @ r.T - np.eye(3)).max() > RIGID_TOL
-            or np.linalg.det(r) <= 0
-            or np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-6
-        ):
-            raise FrameError(
-                f"{p}: T_world_camera must be a rigid transform (orthonormal rotation with determinant +1, "
-                "last row 0 0 0 1)"
-            )
+        problem = rigid_problem(cam["T_world_camera"])
+        if problem:
+            raise FrameError(f"{p}: T_world_camera {problem}")
+        pose = np.asarray(cam["T_world_camera"], dtype=np.float64)
     return k, pose

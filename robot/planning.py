@@ -13,8 +13,9 @@ segments) and speeds capped by the configuration. `check_plan` re-checks a plan 
 (before the plan is offered and again just before motion) and returns readable refusal reasons.
 
 Frames: the pipeline's points are in the world frame (z up, origin at the bin floor's centre); waypoint
-poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose origin is
-`robot.base_in_world` and whose axes are the world's. The TCP is `robot.tool_offset_m` along the flange's
+poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose pose in the world is
+`robot.base_in_world` (a position with the world's axes, or a full 4x4 transform). Heights (the carry
+height, the tilt from vertical) are the world's. The TCP is `robot.tool_offset_m` along the flange's
 z axis (the cup's lip). Plain functions: any thread may call them.
 """
 
@@ -171,9 +172,12 @@ def trapezoid_duration(distance: float, speed: float, acceleration: float) -> fl
     return 2.0 * math.sqrt(d / acceleration)
 
 
-def tilt_deg(pose: Pose) -> float:
-    """Angle between a TCP pose's tool axis (its z) and straight down, degrees."""
+def tilt_deg(pose: Pose, T_world_base: kinematics.Mat4 | None = None) -> float:  # noqa: N803
+    """Angle between a TCP pose's tool axis (its z) and straight down (the world's, when the base pose
+    `T_world_base` is given; else the base frame's), degrees."""
     z = Rotation.from_rotvec(np.asarray(pose[3:6], float)).as_matrix()[:, 2]
+    if T_world_base is not None:
+        z = T_world_base[:3, :3] @ z
     return math.degrees(math.acos(max(-1.0, min(1.0, -float(z[2])))))
 
 
@@ -196,21 +200,37 @@ def tool_rotation(normal: npt.ArrayLike, max_tilt_deg: float) -> tuple[Rotation,
 
 
 def _check_high(
-    qa: Joints, qb: Joints, tool: kinematics.Mat4, z: float, base: npt.NDArray, what: str
+    qa: Joints,
+    qb: Joints,
+    tool: kinematics.Mat4,
+    z: float,
+    T_world_base: kinematics.Mat4,
+    what: str,  # noqa: N803
 ) -> None:
-    """Refuse a joint-space move whose TCP sags more than TRANSFER_DIP_M below base-frame height `z`."""
-    low = _lowest_tcp_z(qa, qb, tool)
+    """Refuse a joint-space move whose TCP sags more than TRANSFER_DIP_M below world height `z`."""
+    low = _lowest_tcp_z(qa, qb, tool, T_world_base)
     if low < z - TRANSFER_DIP_M:
-        raise _PlanError(f"transfer_low: {what} dips to z = {low + base[2]:.3f} m (joint-space path)")
+        raise _PlanError(f"transfer_low: {what} dips to z = {low:.3f} m (joint-space path)")
 
 
-def _lowest_tcp_z(qa: Joints, qb: Joints, tool: kinematics.Mat4) -> float:
-    """Lowest base-frame TCP height along the joint-space line qa -> qb (what moveJ follows)."""
-    return min(float(kinematics.forward(qa + t * (qb - qa), tool)[2, 3]) for t in np.linspace(0.0, 1.0, 21))
+def _lowest_tcp_z(qa: Joints, qb: Joints, tool: kinematics.Mat4, T_world_base: kinematics.Mat4) -> float:  # noqa: N803
+    """Lowest world TCP height along the joint-space line qa -> qb (what moveJ follows)."""
+    return min(
+        float((T_world_base @ kinematics.forward(qa + t * (qb - qa), tool))[2, 3])
+        for t in np.linspace(0.0, 1.0, 21)
+    )
 
 
 def _pose(position: npt.ArrayLike, rot: Rotation) -> Pose:
     return np.concatenate([np.asarray(position, float), rot.as_rotvec()])
+
+
+def _to_base(T_base_world: kinematics.Mat4, position: npt.ArrayLike, rot: Rotation) -> Pose:  # noqa: N803
+    """A TCP pose given in the world (position, rotation) as a base-frame pose."""
+    m = np.eye(4)
+    m[:3, :3] = rot.as_matrix()
+    m[:3, 3] = np.asarray(position, float)
+    return kinematics.matrix_to_pose(T_base_world @ m)
 
 
 class _PlanError(Exception):
@@ -311,27 +331,31 @@ def plan_pick(
         return refuse(*reasons)
     assert place_world is not None
 
-    base = np.array(rc.base_in_world, float)
+    T_wb = rc.T_world_base()
+    T_bw = np.linalg.inv(T_wb)
     tool = kinematics.tool_matrix(rc.tool_offset_m)
     rot, used_tilt = tool_rotation(normal, rc.max_tilt_deg)
-    contact = _pose(point - base, rot)
-    approach = _pose(point + rc.approach_offset_m * normal - base, rot)
+    # Positions and heights in the world; each pose is then expressed in the base frame.
+    approach_w = point + rc.approach_offset_m * normal
     # The transfer runs at the carry height, so that the part hanging below the cup clears the bin walls.
-    carry_z = max(float(point[2]) + rc.lift_m, rc.carry_height_m) - base[2]
-    lift = _pose([contact[0], contact[1], carry_z], rot)
-    place = np.array(place_world, float) - base
-    transfer = _pose([place[0], place[1], max(carry_z, place[2])], _R_DOWN)
-    release = _pose(place, _R_DOWN)
-    retreat = _pose(place + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
+    carry_z = max(float(point[2]) + rc.lift_m, rc.carry_height_m)
+    place_w = np.array(place_world, float)
+    contact = _to_base(T_bw, point, rot)
+    approach = _to_base(T_bw, approach_w, rot)
+    lift = _to_base(T_bw, [point[0], point[1], carry_z], rot)
+    transfer = _to_base(T_bw, [place_w[0], place_w[1], max(carry_z, place_w[2])], _R_DOWN)
+    release = _to_base(T_bw, place_w, _R_DOWN)
+    retreat = _to_base(T_bw, place_w + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
 
     # Into the bin: joint-space only at the carry height (above the approach point), then straight down.
-    above = _pose([approach[0], approach[1], max(carry_z, approach[2])], rot)
+    above = _to_base(T_bw, [approach_w[0], approach_w[1], max(carry_z, approach_w[2])], rot)
 
     vj, aj = rc.max_joint_speed, rc.joint_acceleration
     vl, al = rc.max_linear_speed, rc.linear_acceleration
     va = min(rc.approach_speed, rc.max_linear_speed)
     q0 = np.asarray(q_now, float)
-    tcp0 = kinematics.matrix_to_pose(kinematics.forward(q0, tool))
+    tcp0_w = T_wb @ kinematics.forward(q0, tool)
+    tcp0 = kinematics.matrix_to_pose(T_bw @ tcp0_w)
 
     def jdur(qa: Joints, qb: Joints) -> float:
         return trapezoid_duration(float(np.abs(qb - qa).max()), vj, aj)
@@ -341,19 +365,21 @@ def plan_pick(
 
     waypoints: list[Waypoint] = []
     try:
-        q_start, p_start = q0, tcp0
-        if tcp0[2] < carry_z - TRANSFER_DIP_M:  # start low (inside the bin, or after a release): go up first
-            depart = np.concatenate([[tcp0[0], tcp0[1], carry_z], tcp0[3:6]])
+        q_start, z_start = q0, float(tcp0_w[2, 3])
+        if z_start < carry_z - TRANSFER_DIP_M:  # start low (inside the bin, or after a release): go up first
+            up = tcp0_w[:3, 3].copy()
+            up[2] = carry_z
+            depart = _to_base(T_bw, up, Rotation.from_matrix(tcp0_w[:3, :3]))
             q_dep = _linear_ik(tcp0, depart, q0, tool, "depart")
             waypoints.append(Waypoint("depart", "move_l", depart, q_dep, vl, al, ldur(tcp0, depart, vl)))
-            q_start, p_start = q_dep, depart
+            q_start, z_start = q_dep, carry_z
         q_above = _ik_elbow_up(above, q_start, tool, "above")
-        _check_high(q_start, q_above, tool, min(carry_z, float(p_start[2])), base, "the move into position")
+        _check_high(q_start, q_above, tool, min(carry_z, z_start), T_wb, "the move into position")
         q_app = _linear_ik(above, approach, q_above, tool, "approach")
         q_con = _linear_ik(approach, contact, q_app, tool, "contact")
         q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
         q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
-        _check_high(q_lift, q_tr, tool, carry_z, base, "the transfer")
+        _check_high(q_lift, q_tr, tool, carry_z, T_wb, "the transfer")
         q_rel = _linear_ik(transfer, release, q_tr, tool, "place")
         q_ret = _linear_ik(release, retreat, q_rel, tool, "retreat")
     except _PlanError as e:
@@ -408,13 +434,13 @@ def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
         reasons.append(f"robot_mode: {st.robot_mode}, not running (7)")
     if reasons:
         return reasons
-    base = np.array(cfg.robot.base_in_world, float)
+    T_wb = cfg.robot.T_world_base()
     contact = plan.waypoint("contact")
-    point = contact.pose[:3] + base
+    point = (T_wb @ kinematics.pose_to_matrix(contact.pose))[:3, 3]
     lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
     if np.any(point < lo - 1e-9) or np.any(point > hi + 1e-9):
         reasons.append(f"outside_workspace: contact point {np.round(point, 3).tolist()} is outside the box")
-    t = tilt_deg(contact.pose)
+    t = tilt_deg(contact.pose, T_wb)
     if t > cfg.robot.max_tilt_deg + TILT_TOL_DEG:
         reasons.append(
             f"tilt_limit: the tool tilts {t:.1f} deg from vertical (limit {cfg.robot.max_tilt_deg})"

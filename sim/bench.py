@@ -185,10 +185,8 @@ def cycle_time_s(
     rc = cfg.robot
     from robot import kinematics
 
-    home = (
-        np.asarray(rc.base_in_world)
-        + kinematics.forward(rc.home_q, kinematics.tool_matrix(rc.tool_offset_m))[:3, 3]
-    )
+    tcp_home = kinematics.forward(rc.home_q, kinematics.tool_matrix(rc.tool_offset_m))
+    home = (rc.T_world_base() @ tcp_home)[:3, 3]
     v, va = rc.max_linear_speed, rc.approach_speed
     a = float(getattr(rc, "linear_acceleration", 1.2))
     p = np.asarray(point, dtype=float)

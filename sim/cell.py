@@ -144,7 +144,7 @@ class SimCell:
         if not 0.3 <= self.camera_height <= 2.5:
             raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
         self.break_rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
-        self.base = np.asarray(cfg.robot.base_in_world, dtype=float)
+        self.T_world_base = cfg.robot.T_world_base()
         self.tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
         self.q = np.asarray(cfg.robot.home_q, dtype=float)
         self.renderer: mujoco.Renderer | None = None
@@ -403,13 +403,15 @@ class SimCell:
     # ---- the arm twin ---------------------------------------------------------------------------------
     def _set_twin(self, q: npt.NDArray[np.float64]) -> None:
         """Place the twin's links from the DH frames and the cup at the TCP. Caller holds the lock."""
-        frames = kinematics.link_frames(q)
+        base = self.T_world_base
+        frames = [base @ f for f in kinematics.link_frames(q)]
         for mocap, f in zip(self.twin_mocap[1:], frames, strict=True):
-            self.d.mocap_pos[mocap] = self.base + f[:3, 3]
+            self.d.mocap_pos[mocap] = f[:3, 3]
             self.d.mocap_quat[mocap] = Rotation.from_matrix(f[:3, :3]).as_quat(scalar_first=True)
-        self.d.mocap_pos[self.twin_mocap[0]] = self.base
+        self.d.mocap_pos[self.twin_mocap[0]] = base[:3, 3]
+        self.d.mocap_quat[self.twin_mocap[0]] = Rotation.from_matrix(base[:3, :3]).as_quat(scalar_first=True)
         tcp = frames[-1] @ self.tool
-        self._set_cup(self.base + tcp[:3, 3], tcp[:3, :3])
+        self._set_cup(tcp[:3, 3], tcp[:3, :3])
         self.q = np.array(q, dtype=float)
 
     def joint_states(self) -> npt.NDArray[np.float64]:
@@ -663,7 +665,8 @@ class SimArm(InProcessDevice, Arm):
 
     def is_pose_within_safety_limits(self, pose: Pose) -> bool:
         p = np.asarray(pose, dtype=float)
-        return bool(np.linalg.norm(p[:3]) <= 0.85 and p[2] + self.cell.base[2] > -0.02)
+        world_z = float((self.cell.T_world_base @ kinematics.pose_to_matrix(p))[2, 3])
+        return bool(np.linalg.norm(p[:3]) <= 0.85 and world_z > -0.02)
 
     @requires_connection
     def move_j(self, q: Joints, speed: float, acceleration: float) -> None:

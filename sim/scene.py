@@ -227,7 +227,7 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
             pos="0 0 {-(tool + 0.012) / 2:.6g}"
             rgba="0.6 0.6 0.62 1" group="2" contype="0" conaffinity="0"/>
     </body>
-    {_twin_xml(cfg.robot.base_in_world)}
+    {_twin_xml(tuple(cfg.robot.T_world_base()[:3, 3]))}
   </worldbody>
   <equality>
     <weld name="suction" body1="cup" body2="{first_obj}" active="false" solref="{WELD_SOLREF}"

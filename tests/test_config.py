@@ -64,3 +64,49 @@ def test_bad_files(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="configuration file not found"):
         load_config(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[robot]\nbase_in_world = [1, 2]\n", "robot.base_in_world: expected a list of 3 numbers or a 4x4"),
+        (
+            "[robot]\nbase_in_world = [[1,0,0,0],[0,1,0,0],[0,0,2,0],[0,0,0,1]]\n",
+            "robot.base_in_world must be a rigid transform",
+        ),
+        ("[camera]\nT_base_camera = [[1, 0, 0]]\n", "camera.T_base_camera must be a finite 4x4 matrix"),
+        ('[camera]\nbackend = "kinect"\n', "camera.backend: 'kinect' is not one of"),
+        ("[camera]\ndepth_width = 640\n", "camera.depth_width and camera.depth_height must both be 0"),
+        ("[camera]\nframe_timeout_s = 0\n", "camera.frame_timeout_s must be positive"),
+        ('[camera]\npreset = "fast"\n', "camera.preset: 'fast' is not one of"),
+        ("[calibration]\nposes = 2\n", "calibration.poses must be at least 3"),
+        ("[calibration]\nmarker_m = 0.05\n", "calibration.marker_m must be positive and smaller"),
+        ('[calibration]\ndictionary = "5X5"\n', "calibration.dictionary: '5X5' is not a cv2.aruco"),
+    ],
+)
+def test_bad_camera_and_pose_fields(tmp_path, text, message):
+    p = tmp_path / "cell.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_config(p)
+
+
+def test_base_in_world_takes_a_position_or_a_full_pose(tmp_path):
+    assert CellConfig().robot.T_world_base().tolist() == [
+        [1, 0, 0, 0],
+        [0, 1, 0, -0.5],
+        [0, 0, 1, 0],
+        [0, 0, 0, 1],
+    ]
+    assert CellConfig().T_world_camera() is None  # no configured camera pose: the simulator's own
+    p = tmp_path / "cell.toml"
+    p.write_text(
+        "[robot]\nbase_in_world = [[0, -1, 0, 0.1], [1, 0, 0, -0.5], [0, 0, 1, 0], [0, 0, 0, 1]]\n"
+        "[camera]\nT_base_camera = [[1, 0, 0, 0], [0, -1, 0, 0.5], [0, 0, -1, 0.6], [0, 0, 0, 1]]\n"
+    )
+    cfg = load_config(p)
+    t_wc = cfg.T_world_camera()
+    assert t_wc is not None
+    # The camera 0.5 m along the base's y, which is the world's -x: world x = 0.1 - 0.5.
+    assert t_wc[:3, 3].tolist() == pytest.approx([-0.4, -0.5, 0.6])
+    assert t_wc[:3, 2].tolist() == pytest.approx([0, 0, -1])  # still looking down

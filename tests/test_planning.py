@@ -202,3 +202,26 @@ def test_a_low_start_departs_straight_up_first(cfg):
     np.testing.assert_allclose(depart.pose[3:], start[3:], atol=1e-9)
     assert depart.pose[2] + cfg.robot.base_in_world[2] == pytest.approx(cfg.robot.carry_height_m)
     assert depart.motion == "move_l" and depart.speed == cfg.robot.max_linear_speed
+
+
+def test_a_rotated_base_gives_the_same_world_poses(cfg):
+    """robot.base_in_world as a full pose: the waypoints are the same in the world, expressed in the base."""
+    point, normal = np.array([0.08, 0.05, 0.06]), np.array([0.2, -0.1, 1.0])
+    aligned = _plan(cfg, point, normal)
+    turn = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    t_wb = np.eye(4)
+    t_wb[:3, :3], t_wb[:3, 3] = turn, cfg.robot.base_in_world
+    rotated_cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, base_in_world=t_wb.tolist()))
+    rotated = _plan(rotated_cfg, point, normal)
+    assert isinstance(aligned, PickPlan) and isinstance(rotated, PickPlan), (aligned, rotated)
+    tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
+    for name in ("above", "approach", "contact", "lift", "transfer", "place", "retreat"):
+        a, r = aligned.waypoint(name), rotated.waypoint(name)
+        world_a = cfg.robot.T_world_base() @ kinematics.forward(a.q, tool)
+        world_r = t_wb @ kinematics.forward(r.q, tool)
+        np.testing.assert_allclose(world_r, world_a, atol=1e-6, err_msg=name)
+        assert not np.allclose(r.pose[:2], a.pose[:2], atol=1e-3), name  # the base-frame poses do differ
+    assert tilt_deg(rotated.waypoint("contact").pose, t_wb) == pytest.approx(aligned.tilt_deg, abs=1e-6)
+    arm = KinematicArm(rotated.q_start, cfg.robot.tool_offset_m)
+    arm.connect()
+    assert check_plan(rotated, arm, rotated_cfg) == []

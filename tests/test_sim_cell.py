@@ -189,7 +189,7 @@ def test_sim_devices_follow_the_interface_contracts(cfg: CellConfig) -> None:
             camera.capture()
         arm.connect(), gripper.connect(), camera.connect()
         gripper.activate()
-        base = cell.base
+        base = cell.T_world_base[:3, 3]  # the default base has the world's axes
 
         def wait() -> str:
             while arm.motion_status() == "moving":
