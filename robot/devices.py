@@ -1,10 +1,13 @@
-"""Device factories: the arm and the gripper named by the cell configuration.
+"""Device factories: the arm, the gripper and the camera named by the cell configuration.
 
 `robot.backend` / `gripper.backend`:
 - `ur5e` / `robotiq`: a real UR5e with an AirPick (or the `seg2grasp fake-ur` emulator) at `robot.host` /
   `gripper.host`, through `robot.ur5e.UR5eArm` and `robot.robotiq.RobotiqAirPick`.
 - `sim`: the simulated cell's UR5e twin and suction cup (`sim_cell.arm`, `sim_cell.gripper` of a
   `sim.cell.SimCell`, passed as `sim_cell`).
+
+`camera.backend`: `sim` (the simulated cell's camera), or a real camera of `robot.cameras` (`realsense`,
+`orbbec`, `azure-kinect`); `replay` is served by `seg2grasp replay DIR`, not made here.
 
 Backends are imported lazily, so a cell without ur_rtde still starts. The devices are returned
 unconnected: call `connect()` (or use them as context managers). `UR5eArm.connect()` raises `DeviceError`
@@ -17,7 +20,7 @@ from typing import Any
 
 from pipeline.config import CellConfig
 from pipeline.errors import ConfigError
-from robot.interfaces import Arm, VacuumGripper
+from robot.interfaces import Arm, Camera, VacuumGripper
 
 
 def make_arm(cfg: CellConfig, sim_cell: Any = None) -> Arm:
@@ -46,3 +49,17 @@ def make_gripper(cfg: CellConfig, sim_cell: Any = None) -> VacuumGripper:
             raise ConfigError('gripper.backend = "sim" needs the simulated cell (sim.cell.SimCell)')
         return sim_cell.gripper
     raise ConfigError(f"gripper.backend: unknown backend {backend!r}")
+
+
+def make_camera(cfg: CellConfig, sim_cell: Any = None) -> Camera:
+    """The camera of `camera.backend`; `sim_cell` is the simulated cell (required for "sim")."""
+    backend = cfg.camera.backend
+    if backend == "sim":
+        if sim_cell is None:
+            raise ConfigError('camera.backend = "sim" needs the simulated cell (sim.cell.SimCell)')
+        return sim_cell.camera
+    if backend == "replay":
+        raise ConfigError('camera.backend = "replay" needs a recording: use `seg2grasp replay DIR`')
+    from robot.cameras import make_camera as make_real_camera
+
+    return make_real_camera(cfg)
