@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
+    "cameras": ("robot.commands.cameras", "list the RGB-D cameras connected now"),
+    "capture": ("robot.commands.capture", "write one frame from the cell's camera"),
     "serve": ("app.commands.serve", "run the operator dashboard"),
     "replay": ("app.commands.replay", "serve a recording in the dashboard as if it were the camera"),
     "rerun": ("app.commands.rerun", "re-run the current pipeline over a recording and report differences"),

@@ -473,6 +473,7 @@ class SimCell:
             ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
             masks = np.where(ids >= 0, self.geom_to_obj[np.clip(ids, 0, None)], 0).astype(np.uint16)
             rng = np.random.default_rng(self.rng.integers(1 << 31))
+            sim_time = float(self.d.time)
             present = np.unique(masks)
             objects = {}
             for oid in present[present > 0]:
@@ -484,7 +485,18 @@ class SimCell:
         if noise:
             rgb, depth = self._sensor_noise(rgb, depth, rng)
         meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": self.bin}
-        return Frame(rgb, depth, self.intrinsics(), self.T_world_camera(), masks, objects, meta)
+        meta.update(timestamp_s=sim_time, received_monotonic=time.monotonic())
+        # The pose the cell file believes (camera.T_base_camera) when set, else the simulator's true one.
+        pose = self.cfg.T_world_camera()
+        return Frame(
+            rgb,
+            depth,
+            self.intrinsics(),
+            self.T_world_camera() if pose is None else pose,
+            masks,
+            objects,
+            meta,
+        )
 
     @staticmethod
     def _sensor_noise(

@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pyrealsense2 as rs
 
-
 FRAME_MS = 100.0
 """Sets are injected this far apart, in device timestamps and in wall time: a recording plays back in real
 time (at the pace it was recorded, as a camera delivers), which leaves a loaded machine time to read each."""

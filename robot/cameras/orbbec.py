@@ -88,6 +88,8 @@ class OrbbecCamera(StreamingCamera):
             self._apply_options(ob, dev)
             pipe.enable_frame_sync()
             pipe.start(config)
+        except DeviceError:
+            raise
         except RuntimeError as e:
             raise DeviceError(f"Orbbec: {one_line(e)}") from None
         k = color.get_intrinsic()

@@ -93,9 +93,9 @@ class RealSenseCamera(StreamingCamera):
                 self._apply_options(dev)
             self._scale = float(dev.first_depth_sensor().get_depth_scale())
             intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
-        except (RuntimeError, DeviceError) as e:
+        except RuntimeError as e:  # DeviceError included
             pipe.stop()
-            raise DeviceError(f"RealSense: {one_line(e)}") from None
+            raise DeviceError(e if isinstance(e, DeviceError) else f"RealSense: {one_line(e)}") from None
         self._intrinsics = Intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy)
         self._distortion = {
             "distortion_model": _enum_name(intr.model),
