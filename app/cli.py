@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
     "cameras": ("robot.commands.cameras", "list the RGB-D cameras connected now"),
     "capture": ("robot.commands.capture", "write one frame from the cell's camera"),
+    "calibrate": ("robot.commands.calibrate", "hand-eye calibration with a ChArUco board; print the board"),
     "serve": ("app.commands.serve", "run the operator dashboard"),
     "replay": ("app.commands.replay", "serve a recording in the dashboard as if it were the camera"),
     "rerun": ("app.commands.rerun", "re-run the current pipeline over a recording and report differences"),

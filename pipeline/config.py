@@ -293,9 +293,10 @@ class CalibrationConfig:
     """Side of one ArUco marker as printed, metres."""
     dictionary: str = "DICT_5X5_100"
     """The ArUco dictionary (a cv2.aruco DICT_* name)."""
-    board_in_tool: Vec3 = (0.0, 0.0, 0.0)
+    board_in_tool: Vec3 = (0.0, -0.28, 0.01)
     """eye-to-hand: where the board's centre sits in the tool (TCP) frame, its face looking back along -z of
-    the tool, metres (a rough value: only the pose generator uses it)."""
+    the tool (up when the tool points down), metres; a rough value (only the pose generator uses it). The
+    default holds it on a bracket 28 cm out, so that the wrist does not hide it from a camera above."""
     poses: int = 15
     """How many robot poses to visit (15 to 25 give about 1 mm)."""
     cone_deg: float = 30.0

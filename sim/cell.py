@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from pipeline.config import CellConfig, WorkspaceConfig
 from pipeline.frame import Frame, Intrinsics
+from pipeline.transforms import translation
 from robot import kinematics
 from robot.interfaces import (
     Arm,
@@ -154,6 +155,8 @@ class SimCell:
         self.arm = SimArm(self)
         self.gripper = SimGripper(self)
         self.last_break: BreakReason | None = None
+        self.board_mount: str | None = None
+        """Where the calibration board is: "tool" (held by the tool), "floor" (on the bin floor) or None."""
         self.build_s = 0.0
         self.reset(level, seed, n_objects=n_objects, heap=heap)
 
@@ -177,7 +180,7 @@ class SimCell:
             self.heap = heap if heap is not None else make_heap(level, seed, n_objects)
             self.specs = [s for s, _ in self.heap]
             xml = scene.build_xml(self.cfg, self.bin, self.specs, self.camera_height)
-            self.m = mujoco.MjModel.from_xml_string(xml)
+            self.m = mujoco.MjModel.from_xml_string(xml, scene.assets(self.cfg))
             self.d = mujoco.MjData(self.m)
             self._index()
             self.rng = np.random.default_rng([seed, 7])
@@ -209,6 +212,7 @@ class SimCell:
         ]
         self.weld = m.equality("suction").id
         self.cam_id = m.camera("rgbd").id
+        self.board_mocap = m.body_mocapid[m.body("calib_board").id]
         self.active = np.zeros(n, dtype=bool)
 
     def _light(self) -> None:
@@ -412,7 +416,35 @@ class SimCell:
         self.d.mocap_quat[self.twin_mocap[0]] = Rotation.from_matrix(base[:3, :3]).as_quat(scalar_first=True)
         tcp = frames[-1] @ self.tool
         self._set_cup(tcp[:3, 3], tcp[:3, :3])
+        if self.board_mount == "tool":
+            self._set_board(tcp @ scene.T_tool_plate(self.cfg))
         self.q = np.array(q, dtype=float)
+
+    def _set_board(self, plate: npt.NDArray[np.float64]) -> None:
+        self.d.mocap_pos[self.board_mocap] = plate[:3, 3]
+        self.d.mocap_quat[self.board_mocap] = Rotation.from_matrix(plate[:3, :3]).as_quat(scalar_first=True)
+
+    def mount_board(self, where: str | None) -> None:
+        """Put the ChArUco plate on the tool ("tool", eye-to-hand), on the bin floor ("floor", eye-in-hand)
+        or away (None). Any thread; no arm motion may run."""
+        with self.lock:
+            self.board_mount = where
+            if where == "floor":
+                self._set_board(translation((0.0, 0.0, scene.BOARD_HALF_THICKNESS_M)))
+            elif where is None:
+                self._set_board(translation(scene.BOARD_PARK))
+            self._set_twin(self.q)
+            mujoco.mj_forward(self.m, self.d)
+
+    def T_world_board(self) -> npt.NDArray[np.float64]:  # noqa: N802
+        """The board's true pose in the world (OpenCV board frame), 4x4 (any thread)."""
+        with self.lock:
+            plate = np.eye(4)
+            plate[:3, :3] = Rotation.from_quat(
+                self.d.mocap_quat[self.board_mocap], scalar_first=True
+            ).as_matrix()
+            plate[:3, 3] = self.d.mocap_pos[self.board_mocap]
+        return plate @ scene.T_plate_board(self.cfg)
 
     def joint_states(self) -> npt.NDArray[np.float64]:
         """The twin's joint angles, (6,), radians (any thread)."""

@@ -174,6 +174,61 @@ def _twin_xml(base: tuple[float, float, float]) -> str:
     return "\n".join(out)
 
 
+BOARD_HALF_THICKNESS_M = 0.002
+"""The calibration board's plate: a thin box whose top face carries the ChArUco texture."""
+BOARD_TEXTURE_PX_PER_M = 4000.0
+BOARD_PARK = (-30.0, -30.0, 0.0)
+"""Where the plate waits while it is not mounted (out of every view)."""
+
+
+def board_spec(cfg: CellConfig) -> tuple[tuple[int, int], float, float, str]:
+    """(squares, square_m, marker_m, dictionary) of the configured calibration board."""
+    c = cfg.calibration
+    return (c.board_squares[0], c.board_squares[1]), c.square_m, c.marker_m, c.dictionary
+
+
+def assets(cfg: CellConfig) -> dict[str, bytes]:
+    """Files the MJCF names: the calibration board's texture (charuco.png, OpenCV's drawing of the board)."""
+    import cv2
+
+    squares, square, marker, dictionary = board_spec(cfg)
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    board = cv2.aruco.CharucoBoard(squares, square, marker, d)
+    size = (
+        round(squares[0] * square * BOARD_TEXTURE_PX_PER_M),
+        round(squares[1] * square * BOARD_TEXTURE_PX_PER_M),
+    )
+    img = board.generateImage(size, marginSize=0)
+    return {"charuco.png": cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))[1].tobytes()}
+
+
+def T_plate_board(cfg: CellConfig) -> np.ndarray:  # noqa: N802
+    """The board's frame (OpenCV's: origin at its first corner, z into the board) in the plate's frame (the
+    box's centre; the texture lies on its +z face, image columns along +x, rows along -y), 4x4."""
+    squares, square, _, _ = board_spec(cfg)
+    w, h = squares[0] * square, squares[1] * square
+    t = np.diag([1.0, -1.0, -1.0, 1.0])
+    t[:3, 3] = (-w / 2, h / 2, BOARD_HALF_THICKNESS_M)
+    return t
+
+
+def T_tool_plate(cfg: CellConfig) -> np.ndarray:  # noqa: N802
+    """The plate held by the tool: its printed face looks back along -z of the tool (up, when the tool
+    points down), centred at `calibration.board_in_tool`, 4x4."""
+    t = np.diag([1.0, -1.0, -1.0, 1.0])
+    t[:3, 3] = np.asarray(cfg.calibration.board_in_tool) + (0.0, 0.0, BOARD_HALF_THICKNESS_M)
+    return t
+
+
+def _board_xml(cfg: CellConfig) -> str:
+    squares, square, _, _ = board_spec(cfg)
+    size = (squares[0] * square / 2, squares[1] * square / 2, BOARD_HALF_THICKNESS_M)
+    return (
+        f'<body name="calib_board" mocap="true" pos="{_f(BOARD_PARK)}"><geom type="box" size="{_f(size)}" '
+        'material="charuco" group="2" contype="0" conaffinity="0"/></body>'
+    )
+
+
 CAMERA_FOVY_DEG = 65.0
 """Vertical field of view of the depth camera (Azure Kinect NFOV: about 75 x 65 degrees; square pixels here
 give 70.5 x 65)."""
@@ -184,9 +239,9 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
     b = bin_spec(bin_name)
     r = cfg.grasp.cup_radius_m
     tool = cfg.robot.tool_offset_m
-    assets = []
+    meshes = []
     for name in sorted({s.ycb for s in heap if s.ycb}):
-        assets.append(f'<mesh name="ycb_{name}" vertex="{_f(ycb_hull(name).ravel())}"/>')
+        meshes.append(f'<mesh name="ycb_{name}" vertex="{_f(ycb_hull(name).ravel())}"/>')
     places = [c.place for c in cfg.vocabulary.categories]
     if cfg.vocabulary.sort_unknown:
         places.append(cfg.vocabulary.unknown_place)
@@ -209,7 +264,10 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
   <default>
     <geom friction="0.7 0.01 0.001" solref="0.004 1" condim="3"/>
   </default>
-  <asset>{"".join(assets)}</asset>
+  <asset>{"".join(meshes)}
+    <texture name="charuco" type="2d" file="charuco.png"/>
+    <material name="charuco" texture="charuco" specular="0" shininess="0"/>
+  </asset>
   <worldbody>
     <light name="key" directional="true" pos="0.3 0.2 2" dir="-0.15 -0.1 -1" diffuse="0.6 0.6 0.6"
            castshadow="false"/>
@@ -228,6 +286,7 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
             rgba="0.6 0.6 0.62 1" group="2" contype="0" conaffinity="0"/>
     </body>
     {_twin_xml(tuple(cfg.robot.T_world_base()[:3, 3]))}
+    {_board_xml(cfg)}
   </worldbody>
   <equality>
     <weld name="suction" body1="cup" body2="{first_obj}" active="false" solref="{WELD_SOLREF}"
