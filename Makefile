@@ -9,7 +9,7 @@ APT_PACKAGES := libusb-1.0-0 libosmesa6 chromium
 export MUJOCO_GL := osmesa
 export PYOPENGL_PLATFORM := osmesa
 
-.PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean
+.PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean extra-orbbec extra-azure-kinect
 
 # Debian packages: open3d imports libusb, MuJoCo renders offscreen through OSMesa, the browser tests drive Chromium.
 system-deps:
@@ -72,3 +72,11 @@ bench-perception: venv
 
 clean:
 	rm -rf $(VENV) .venv-floors .pytest_cache .ruff_cache
+
+# Optional camera SDKs (docs/cameras.md), at the versions pyproject.toml's extras name. pyorbbecsdk2 without its
+# declared dependencies (they would downgrade numpy and add a second OpenCV); pyk4a needs libk4a installed first.
+EXTRA = $$($(BIN)/python -c 'import sys, tomllib; print(tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"][sys.argv[1]][0])'
+extra-orbbec: $(VENV)/.installed
+	$(BIN)/pip install --no-deps "$(EXTRA) orbbec)"
+extra-azure-kinect: $(VENV)/.installed
+	$(BIN)/pip install "$(EXTRA) azure-kinect)"

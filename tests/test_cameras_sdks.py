@@ -67,7 +67,7 @@ def test_depth_units_become_metres():
 @pytest.mark.parametrize(
     ("backend", "module", "install"),
     [
-        ("orbbec", "pyorbbecsdk", "pip install --no-deps"),
+        ("orbbec", "pyorbbecsdk", "make extra-orbbec"),
         ("azure-kinect", "pyk4a", "Azure Kinect Sensor SDK"),
     ],
 )

@@ -1,7 +1,7 @@
 """The Azure Kinect backend (pyk4a, the paper's camera): the optional `azure-kinect` extra.
 
 pyk4a needs Microsoft's Azure Kinect Sensor SDK (libk4a 1.4 and its depth engine) installed first, then
-`.venv/bin/pip install "pyk4a==1.5.0"` (it builds against the SDK's headers; docs/cameras.md). Without the
+`make extra-azure-kinect` (pyk4a builds against the SDK's headers; docs/cameras.md). Without the
 library its import fails, and the backend says what to install. Colour (BGRA) at the resolution named by
 `camera.height` (720, 1080, 1440, 1536, 2160, 3072), depth mode by `depth_width` x `depth_height`,
 depth in colour geometry (`transformed_depth`, millimetres), intrinsics from the device calibration.
@@ -18,10 +18,7 @@ from robot.cameras.base import CameraInfo, SdkMissingError, StreamingCamera
 from robot.cameras.convert import RawCapture, color_to_rgb, depth_to_metres
 from robot.interfaces import DeviceError
 
-INSTALL = (
-    "Microsoft's Azure Kinect Sensor SDK 1.4 (libk4a, libk4a-dev), then "
-    '`.venv/bin/pip install "pyk4a==1.5.0"`'
-)
+INSTALL = "Microsoft's Azure Kinect Sensor SDK 1.4 (libk4a1.4, libk4a1.4-dev), then `make extra-azure-kinect`"
 COLOR_MODES = {
     720: ("RES_720P", 1280),
     1080: ("RES_1080P", 1920),

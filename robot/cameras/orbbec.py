@@ -1,7 +1,8 @@
 """The Orbbec backend (pyorbbecsdk2: Femto Bolt / Mega, Gemini): the optional `orbbec` extra.
 
 pyorbbecsdk2 declares dependencies that downgrade numpy and add a second OpenCV, so it is installed without
-them: `.venv/bin/pip install --no-deps "pyorbbecsdk2==2.1.2"` (docs/cameras.md). Its module is `pyorbbecsdk`.
+them: `make extra-orbbec` (pip install --no-deps, at the version of pyproject.toml's `orbbec` extra).
+Its module is `pyorbbecsdk`.
 Colour (RGB) at `camera.width` x `height` and `fps`, depth (Y16) at `depth_width` x `depth_height` or the
 device's default profile, aligned to colour by the SDK's `AlignFilter`; intrinsics from the colour stream
 profile; `DepthFrame.get_depth_scale()` is millimetres per unit. Threads: see `robot.cameras.base`.
@@ -17,7 +18,7 @@ from robot.cameras.base import CameraInfo, SdkMissingError, StreamingCamera
 from robot.cameras.convert import RawCapture, color_to_rgb, depth_to_metres
 from robot.interfaces import DeviceError
 
-INSTALL = '.venv/bin/pip install --no-deps "pyorbbecsdk2==2.1.2"'
+INSTALL = "make extra-orbbec"
 
 
 def sdk() -> Any:
@@ -26,8 +27,8 @@ def sdk() -> Any:
         import pyorbbecsdk
     except ImportError as e:
         raise SdkMissingError(
-            f'camera.backend = "orbbec" needs pyorbbecsdk2 ({one_line(e)}): install it without its declared '
-            f"dependencies, `{INSTALL}` (docs/cameras.md)"
+            f'camera.backend = "orbbec" needs pyorbbecsdk2 ({one_line(e)}): `{INSTALL}` installs it without '
+            "its declared dependencies (docs/cameras.md)"
         ) from None
     return pyorbbecsdk
 

@@ -1,0 +1,174 @@
+"""Hand-eye calibration: the solvers on synthetic poses with noise (a known X recovered), outliers, the
+pose generator, the printable board, and the whole procedure in the simulated cell with its sensor noise."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from app.cli import main
+from pipeline.config import CalibrationConfig, CellConfig, load_config
+from robot import calibration as cal
+
+
+def _rigid(rng: np.random.Generator, t_sigma: float, deg: float) -> np.ndarray:
+    return cal._mat(
+        Rotation.from_rotvec(rng.normal(0, math.radians(deg), 3)).as_matrix(), rng.normal(0, t_sigma, 3)
+    )
+
+
+def synthetic(mode: str, n: int = 15, noise_mm: float = 0.5, noise_deg: float = 0.1, seed: int = 0):
+    """Robot poses spread over a cone, the true X and Y, and the board views they imply, with noise."""
+    rng = np.random.default_rng(seed)
+    x = cal._mat(Rotation.from_euler("xyz", [178, 3, 91], degrees=True).as_matrix(), [0.05, 0.5, 0.52])
+    y = cal._mat(Rotation.from_euler("xyz", [2, -1, 5], degrees=True).as_matrix(), [-0.14, -0.25, 0.01])
+    if mode == "eye-in-hand":
+        x = cal._mat(Rotation.from_euler("xyz", [0, 0, 90], degrees=True).as_matrix(), [0.03, -0.06, 0.05])
+        y = cal._mat(Rotation.from_euler("xyz", [180, 0, 10], degrees=True).as_matrix(), [-0.1, 0.45, 0.0])
+    tools, views = [], []
+    for tilt, azimuth, roll in cal.spread_directions(n, 30, 45):
+        axis = np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
+        r = (
+            Rotation.from_rotvec([math.pi, 0, 0])
+            * Rotation.from_rotvec(axis * tilt)
+            * Rotation.from_rotvec([0, 0, roll])
+        )
+        tool = cal._mat(r.as_matrix(), [rng.normal(0, 0.03), 0.5 + rng.normal(0, 0.03), 0.3])
+        a = tool if mode == "eye-to-hand" else cal._inv(tool)
+        views.append(cal._inv(x) @ a @ y @ _rigid(rng, noise_mm / 1000, noise_deg))
+        tools.append(tool)
+    return tools, views, x
+
+
+@pytest.mark.parametrize("mode", ["eye-to-hand", "eye-in-hand"])
+def test_a_known_transform_is_recovered_exactly_without_noise(mode):
+    tools, views, x = synthetic(mode, noise_mm=0.0, noise_deg=0.0)
+    c = cal.solve(mode, tools, views, cal.Board())
+    mm, deg = cal.pose_error(c.best.X, x)
+    assert mm < 1e-3 and deg < 1e-4
+    assert c.best.rms_mm < 1e-3 and len(c.used) == 15 and c.dropped == []
+    assert {"TSAI", "PARK", "HORAUD", "SHAH"} <= set(c.solvers)  # both OpenCV families ran
+
+
+@pytest.mark.parametrize("mode", ["eye-to-hand", "eye-in-hand"])
+def test_noisy_poses_give_about_a_millimetre(mode):
+    errors = []
+    for seed in range(5):
+        tools, views, x = synthetic(mode, seed=seed)
+        c = cal.solve(mode, tools, views, cal.Board())
+        errors.append(cal.pose_error(c.best.X, x))
+        # The kept solution has the smallest residual of all those compared.
+        assert c.best.rms_mm == pytest.approx(min(mm for mm, _ in c.solvers.values()))
+    mm, deg = np.median(np.array(errors), axis=0)
+    assert mm < 2.0 and deg < 0.3, errors  # cameras.md: about 1 to 1.5 mm, 0.12 deg with 0.5 mm / 0.1 deg
+
+
+def test_an_outlier_pose_is_dropped():
+    tools, views, x = synthetic("eye-to-hand", noise_mm=0.2, noise_deg=0.05)
+    views[4] = views[4] @ cal._mat(np.eye(3), [0.02, 0.0, 0.0])  # the board slipped 2 cm in one view
+    c = cal.solve("eye-to-hand", tools, views, cal.Board())
+    assert 4 in c.dropped and 4 not in c.used
+    assert cal.pose_error(c.best.X, x)[0] < 1.5
+
+
+def test_too_few_poses_are_refused():
+    tools, views, _ = synthetic("eye-to-hand", n=2)
+    with pytest.raises(cal.UserError, match="at least 3"):
+        cal.solve("eye-to-hand", tools, views, cal.Board())
+
+
+def test_generated_poses_fill_the_cone_with_rotation_spread():
+    cfg = CalibrationConfig(poses=15, cone_deg=30, roll_deg=45, distance_m=0.33)
+    board = cal.Board()
+    cam = cal._mat(np.diag([1.0, -1.0, -1.0]), [0.0, 0.5, 0.5])  # looking down, 0.5 m up
+    mount = cal.T_tool_board_nominal(cfg, board)
+    poses = cal.generate_poses(cfg, board, cam, mount, lambda t: True)
+    assert len(poses) == 15
+    assert cal.median_rotation_between_deg(poses) >= 25  # cameras.md: aim for about 30 degrees or more
+    for tool in poses:
+        board_pose = tool @ mount
+        seen = cal._inv(cam) @ board_pose
+        centre = seen @ np.append(board.centre, 1.0)
+        assert centre[:3] == pytest.approx([0, 0, 0.33], abs=1e-9)  # the board centre on the line of sight
+        assert math.degrees(math.acos(seen[2, 2])) <= 30 + 1e-6  # normal within the cone
+    some = cal.generate_poses(cfg, board, cam, mount, lambda t: t[0, 3] > 0)  # half the cone unreachable
+    assert len(some) == 15 and all(t[0, 3] > 0 for t in some)
+
+
+def test_the_printable_board(tmp_path, capsys):
+    png, pdf = tmp_path / "board.png", tmp_path / "board.pdf"
+    assert main(["calibrate", "board", "--out", str(png)]) == 0
+    assert main(["calibrate", "board", "--out", str(pdf)]) == 0
+    out = capsys.readouterr().out
+    assert "ChArUco 7x5 squares of 40.0 mm" in out and "300 x 220 mm at 300 dpi" in out
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    assert img.shape == (round(220 / 25.4 * 300), round(300 / 25.4 * 300))  # 280 x 200 mm + 10 mm margins
+    assert b"pHYs" in png.read_bytes()[:100]
+    board = cal.Board()
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board.cv()).detectBoard(img)
+    assert ids is not None and len(ids) == 24
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF-1.4") and b"/MediaBox [0 0 850.394 623.622]" in data  # 300 x 220 mm in pt
+    assert main(["calibrate", "board", "--out", str(tmp_path / "board.svg")]) == 2
+    assert capsys.readouterr().err.startswith("error: --out")
+
+
+@pytest.mark.slow
+def test_calibration_in_the_simulated_cell_recovers_the_camera(tmp_path, capsys):
+    cell_file = tmp_path / "cell.toml"
+    cell_file.write_text('# my cell\n[camera]\nheight_m = 0.5\n\n[robot]\nhost = "127.0.0.1"\n')
+    assert main(["calibrate", "--config", str(cell_file), "--json", "--write"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    assert result["poses_used"] >= 12 and result["residual_mm"] < 1.0
+    assert set(result) >= {"T_base_camera", "residual_mm", "residual_deg", "poses_used"}
+    cfg = load_config(cell_file)
+    assert "# my cell" in cell_file.read_text() and cfg.robot.host == "127.0.0.1"
+    np.testing.assert_allclose(cfg.camera.T_base_camera, result["T_base_camera"], atol=1e-6)
+    t_wc = cfg.T_world_camera()
+    assert t_wc is not None and t_wc[:3, 3] == pytest.approx([0.0, 0.0, 0.5], abs=0.002)
+
+
+@pytest.mark.slow
+def test_the_sim_renders_the_board_where_it_is():
+    from sim.cell import SimCell
+
+    cfg = CellConfig()
+    cell = SimCell(cfg, heap=[], time_scale=0.0)
+    try:
+        cell.camera.connect()
+        board = cal.Board.from_config(cfg.calibration)
+        assert (
+            cal.detect(cell.camera.capture().color, board, *cal.camera_matrix(cell.camera.capture())) is None
+        )
+        cell.mount_board("floor")  # eye-in-hand's board, on the bin floor
+        frame = cell.camera.capture()
+        view = cal.detect(frame.color, board, *cal.camera_matrix(frame))
+        assert view is not None and view.corners == 24
+        truth = np.linalg.inv(cell.T_world_camera()) @ cell.T_world_board()
+        mm, deg = cal.pose_error(view.T_cam_board, truth)
+        assert mm < 1.0 and deg < 0.2
+    finally:
+        cell.close()
+
+
+def test_calibrate_refuses_a_real_arm(tmp_path, capsys):
+    cell_file = tmp_path / "cell.toml"
+    cell_file.write_text('[robot]\nbackend = "ur5e"\n')
+    assert main(["calibrate", "--config", str(cell_file), "--json"]) == 2
+    assert "simulated cell only" in capsys.readouterr().err
+
+
+def test_the_sim_holds_the_board_where_the_config_says():
+    from sim import scene
+
+    cfg = CellConfig()
+    board = cal.Board.from_config(cfg.calibration)
+    np.testing.assert_allclose(
+        scene.T_tool_plate(cfg) @ scene.T_plate_board(cfg), cal.T_tool_board_nominal(cfg.calibration, board)
+    )
