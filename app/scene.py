@@ -81,7 +81,8 @@ class Scene:
         )
         server.scene.add_grid("/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001))
         self.robot_handle: Any = None
-        self.base = np.asarray(cfg.robot.base_in_world, float)
+        self.T_world_base = cfg.robot.T_world_base()
+        """The robot base in the world (plans and joint frames are in the base frame)."""
         self._places_key: tuple | None = None
 
     # controller thread
@@ -262,7 +263,7 @@ class Scene:
         if plan is None or not getattr(plan, "waypoints", None):
             self._hide("/plan")
             return
-        pts = np.array([np.asarray(wp.pose[:3], float) + self.base for wp in plan.waypoints])
+        pts = np.array([self._world(wp.pose[:3]) for wp in plan.waypoints])
         segs = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
         self._handles["/plan"] = self.server.scene.add_line_segments(
             "/plan", segs, (255, 150, 0), thickness=0.004
@@ -298,6 +299,10 @@ class Scene:
                 )
             self._places_key = key
 
+    def _world(self, p_base: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """A point of the robot base frame in the world."""
+        return self.T_world_base[:3, :3] @ np.asarray(p_base, float) + self.T_world_base[:3, 3]
+
     def _hide(self, name: str) -> None:
         handle = self._handles.pop(name, None)
         if handle is not None:
@@ -310,10 +315,10 @@ class Scene:
         the tool (flange to cup) as a thin one, and while the gripper holds an object a marker at the
         cup [/robot_held] (the cloud is the last camera frame: the object being carried is not in it)."""
         frames = kinematics.link_frames(np.asarray(q, float))
-        origins = np.array([self.base] + [self.base + f[:3, 3] for f in frames])
+        origins = np.array([self._world(np.zeros(3))] + [self._world(f[:3, 3]) for f in frames])
         segs = np.stack([origins[:-1], origins[1:]], axis=1).astype(np.float32)
         flange = frames[-1]
-        tcp = self.base + flange[:3, 3] + flange[:3, 2] * self.cfg.robot.tool_offset_m
+        tcp = self._world(flange[:3, 3] + flange[:3, 2] * self.cfg.robot.tool_offset_m)
         tool = np.array([[origins[-1], tcp]], np.float32)
         with self._lock:
             if self.robot_handle is None:
@@ -377,7 +382,7 @@ def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[flo
     robot base, looking down at the bin floor at about 45 degrees."""
     lo, hi = np.asarray(cfg.workspace.min, float), np.asarray(cfg.workspace.max, float)
     centre = (lo + hi) / 2.0
-    base = np.asarray(cfg.robot.base_in_world, float)
+    base = cfg.robot.T_world_base()[:3, 3]
     away = centre[:2] - base[:2]
     away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([0.0, 1.0])
     dist = 0.8

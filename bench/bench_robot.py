@@ -64,7 +64,7 @@ def main() -> None:
             refused.update(reason.split(":")[0] for reason in r.reasons)
     print(f"plan_pick: {_ms(times)}; refusals {dict(refused)} of {args.plans} random points")
 
-    base = np.array(cfg.robot.base_in_world)
+    base = cfg.robot.T_world_base()[:3, 3]
     obj = (*(np.array(POINT) - base), 0.03)
     with start_fake_ur(speed=1.0, objects=[obj]) as ur:
         cfg.robot = dataclasses.replace(cfg.robot, backend="ur5e", host=ur.host)

@@ -34,6 +34,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from core.config import CellConfig, WorkspaceConfig
 from core.frame import Frame, Intrinsics
+from core.transforms import translation
 from robot import kinematics
 from robot.interfaces import (
     Arm,
@@ -144,7 +145,7 @@ class SimCell:
         if not 0.3 <= self.camera_height <= 2.5:
             raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
         self.break_rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
-        self.base = np.asarray(cfg.robot.base_in_world, dtype=float)
+        self.T_world_base = cfg.robot.T_world_base()
         self.tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
         self.q = np.asarray(cfg.robot.home_q, dtype=float)
         self.renderer: mujoco.Renderer | None = None
@@ -154,6 +155,8 @@ class SimCell:
         self.arm = SimArm(self)
         self.gripper = SimGripper(self)
         self.last_break: BreakReason | None = None
+        self.board_mount: str | None = None
+        """Where the calibration board is: "tool" (held by the tool), "floor" (on the bin floor) or None."""
         self.build_s = 0.0
         self.reset(level, seed, n_objects=n_objects, heap=heap)
 
@@ -177,7 +180,7 @@ class SimCell:
             self.heap = heap if heap is not None else make_heap(level, seed, n_objects)
             self.specs = [s for s, _ in self.heap]
             xml = scene.build_xml(self.cfg, self.bin, self.specs, self.camera_height)
-            self.m = mujoco.MjModel.from_xml_string(xml)
+            self.m = mujoco.MjModel.from_xml_string(xml, scene.assets(self.cfg))
             self.d = mujoco.MjData(self.m)
             self._index()
             self.rng = np.random.default_rng([seed, 7])
@@ -211,6 +214,7 @@ class SimCell:
         ]
         self.weld = m.equality("suction").id
         self.cam_id = m.camera("rgbd").id
+        self.board_mocap = m.body_mocapid[m.body("calib_board").id]
         self.active = np.zeros(n, dtype=bool)
 
     def _light(self) -> None:
@@ -405,14 +409,44 @@ class SimCell:
     # ---- the arm twin ---------------------------------------------------------------------------------
     def _set_twin(self, q: npt.NDArray[np.float64]) -> None:
         """Place the twin's links from the DH frames and the cup at the TCP. Caller holds the lock."""
-        frames = kinematics.link_frames(q)
+        base = self.T_world_base
+        frames = [base @ f for f in kinematics.link_frames(q)]
         for mocap, f in zip(self.twin_mocap[1:], frames, strict=True):
-            self.d.mocap_pos[mocap] = self.base + f[:3, 3]
+            self.d.mocap_pos[mocap] = f[:3, 3]
             self.d.mocap_quat[mocap] = Rotation.from_matrix(f[:3, :3]).as_quat(scalar_first=True)
-        self.d.mocap_pos[self.twin_mocap[0]] = self.base
+        self.d.mocap_pos[self.twin_mocap[0]] = base[:3, 3]
+        self.d.mocap_quat[self.twin_mocap[0]] = Rotation.from_matrix(base[:3, :3]).as_quat(scalar_first=True)
         tcp = frames[-1] @ self.tool
-        self._set_cup(self.base + tcp[:3, 3], tcp[:3, :3])
+        self._set_cup(tcp[:3, 3], tcp[:3, :3])
+        if self.board_mount == "tool":
+            self._set_board(tcp @ scene.T_tool_plate(self.cfg))
         self.q = np.array(q, dtype=float)
+
+    def _set_board(self, plate: npt.NDArray[np.float64]) -> None:
+        self.d.mocap_pos[self.board_mocap] = plate[:3, 3]
+        self.d.mocap_quat[self.board_mocap] = Rotation.from_matrix(plate[:3, :3]).as_quat(scalar_first=True)
+
+    def mount_board(self, where: str | None) -> None:
+        """Put the ChArUco plate on the tool ("tool", eye-to-hand), on the bin floor ("floor", eye-in-hand)
+        or away (None). Any thread; no arm motion may run."""
+        with self.lock:
+            self.board_mount = where
+            if where == "floor":
+                self._set_board(translation((0.0, 0.0, scene.BOARD_HALF_THICKNESS_M)))
+            elif where is None:
+                self._set_board(translation(scene.BOARD_PARK))
+            self._set_twin(self.q)
+            mujoco.mj_forward(self.m, self.d)
+
+    def T_world_board(self) -> npt.NDArray[np.float64]:  # noqa: N802
+        """The board's true pose in the world (OpenCV board frame), 4x4 (any thread)."""
+        with self.lock:
+            plate = np.eye(4)
+            plate[:3, :3] = Rotation.from_quat(
+                self.d.mocap_quat[self.board_mocap], scalar_first=True
+            ).as_matrix()
+            plate[:3, 3] = self.d.mocap_pos[self.board_mocap]
+        return plate @ scene.T_plate_board(self.cfg)
 
     def joint_states(self) -> npt.NDArray[np.float64]:
         """The twin's joint angles, (6,), radians (any thread)."""
@@ -473,6 +507,7 @@ class SimCell:
             ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
             masks = np.where(ids >= 0, self.geom_to_obj[np.clip(ids, 0, None)], 0).astype(np.uint16)
             rng = np.random.default_rng(self.rng.integers(1 << 31))
+            sim_time = float(self.d.time)
             present = np.unique(masks)
             objects = {}
             for oid in present[present > 0]:
@@ -484,7 +519,18 @@ class SimCell:
         if noise:
             rgb, depth = self._sensor_noise(rgb, depth, rng)
         meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": self.bin}
-        return Frame(rgb, depth, self.intrinsics(), self.T_world_camera(), masks, objects, meta)
+        meta.update(timestamp_s=sim_time, received_monotonic=time.monotonic())
+        # The pose the cell file believes (camera.T_base_camera) when set, else the simulator's true one.
+        pose = self.cfg.T_world_camera()
+        return Frame(
+            rgb,
+            depth,
+            self.intrinsics(),
+            self.T_world_camera() if pose is None else pose,
+            masks,
+            objects,
+            meta,
+        )
 
     @staticmethod
     def _sensor_noise(
@@ -666,7 +712,8 @@ class SimArm(InProcessDevice, Arm):
 
     def is_pose_within_safety_limits(self, pose: Pose) -> bool:
         p = np.asarray(pose, dtype=float)
-        return bool(np.linalg.norm(p[:3]) <= 0.85 and p[2] + self.cell.base[2] > -0.02)
+        world_z = float((self.cell.T_world_base @ kinematics.pose_to_matrix(p))[2, 3])
+        return bool(np.linalg.norm(p[:3]) <= 0.85 and world_z > -0.02)
 
     @requires_connection
     def move_j(self, q: Joints, speed: float, acceleration: float) -> None:

@@ -2,8 +2,8 @@
 
 - `core.config.perception`: `WorkspaceConfig`, `SegmentationConfig`, `FilteringConfig`, `GraspConfig`,
   `Category`, `ClassificationConfig`, `VocabularyConfig` (read by `pipeline/`).
-- `core.config.robot`: `RobotConfig`, `GripperConfig`, `CameraConfig`, `ExecutorConfig` (read by `robot/`
-  and the simulated cell).
+- `core.config.robot`: `RobotConfig`, `GripperConfig`, `CameraConfig`, `CalibrationConfig`,
+  `ExecutorConfig` (read by `robot/` and the simulated cell).
 - `core.config.app`: `AppConfig`, `User` (read by `app/`).
 - `core.config.cell`: `CellConfig` (all of them), `load_config`, `validate`, `to_dict`,
   `render_default_toml`.
@@ -21,10 +21,18 @@ from core.config.perception import (
     VocabularyConfig,
     WorkspaceConfig,
 )
-from core.config.robot import CameraConfig, ExecutorConfig, GripperConfig, RobotConfig
+from core.config.robot import (
+    CalibrationConfig,
+    CameraConfig,
+    ExecutorConfig,
+    GripperConfig,
+    Matrix4,
+    RobotConfig,
+)
 
 __all__ = [
     "AppConfig",
+    "CalibrationConfig",
     "CameraConfig",
     "Category",
     "CellConfig",
@@ -33,6 +41,7 @@ __all__ = [
     "FilteringConfig",
     "GraspConfig",
     "GripperConfig",
+    "Matrix4",
     "RobotConfig",
     "SegmentationConfig",
     "User",

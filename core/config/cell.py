@@ -25,6 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from core.config import app as app_config
 from core.config import perception, robot
 from core.config.app import AppConfig
@@ -36,8 +39,16 @@ from core.config.perception import (
     VocabularyConfig,
     WorkspaceConfig,
 )
-from core.config.robot import CameraConfig, ExecutorConfig, GripperConfig, RobotConfig
+from core.config.robot import (
+    CalibrationConfig,
+    CameraConfig,
+    ExecutorConfig,
+    GripperConfig,
+    Matrix4,
+    RobotConfig,
+)
 from core.errors import ConfigError
+from core.transforms import rigid_problem
 
 
 @dataclass
@@ -51,12 +62,19 @@ class CellConfig:
     classification: ClassificationConfig = field(default_factory=ClassificationConfig)
     vocabulary: VocabularyConfig = field(default_factory=VocabularyConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     gripper: GripperConfig = field(default_factory=GripperConfig)
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
     app: AppConfig = field(default_factory=AppConfig)
     source: str | None = None
     """The file this configuration was read from (None: the built-in defaults)."""
+
+    def T_world_camera(self) -> npt.NDArray[np.float64] | None:  # noqa: N802 - a transform's name
+        """The configured camera pose in the world (T_world_base T_base_camera), or None when not set."""
+        if not self.camera.T_base_camera:
+            return None
+        return self.robot.T_world_base() @ np.asarray(self.camera.T_base_camera, dtype=np.float64)
 
 
 def load_config(path: str | Path | None = None) -> CellConfig:
@@ -132,6 +150,42 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError("classification.exemplar_weight must lie in [0, 1]")
     if cfg.classification.top_k < 1:
         raise ConfigError("classification.top_k must be at least 1")
+    if isinstance(cfg.robot.base_in_world, list) and (problem := rigid_problem(cfg.robot.base_in_world)):
+        raise ConfigError(f"robot.base_in_world {problem}")
+    _validate_camera(cfg.camera)
+    _validate_calibration(cfg.calibration)
+
+
+def _validate_camera(c: CameraConfig) -> None:
+    for name in ("width", "height", "fps"):
+        if getattr(c, name) < 1:
+            raise ConfigError(f"camera.{name} must be at least 1")
+    if c.depth_width < 0 or c.depth_height < 0 or (c.depth_width == 0) != (c.depth_height == 0):
+        raise ConfigError("camera.depth_width and camera.depth_height must both be 0 or both positive")
+    if c.depth_exposure_us < 0 or c.color_exposure_us < 0:
+        raise ConfigError("camera exposures must be 0 (auto) or positive microseconds")
+    for name in ("frame_timeout_s", "max_frame_age_s"):
+        if not getattr(c, name) > 0:
+            raise ConfigError(f"camera.{name} must be positive")
+    if c.T_base_camera and (problem := rigid_problem(c.T_base_camera)):
+        raise ConfigError(f"camera.T_base_camera {problem}")
+
+
+def _validate_calibration(c: CalibrationConfig) -> None:
+    if min(c.board_squares) < 2:
+        raise ConfigError("calibration.board_squares must be at least 2 x 2")
+    if not 0 < c.marker_m < c.square_m:
+        raise ConfigError("calibration.marker_m must be positive and smaller than calibration.square_m")
+    if not c.dictionary.startswith("DICT_"):
+        raise ConfigError(f"calibration.dictionary: {c.dictionary!r} is not a cv2.aruco DICT_* name")
+    if c.poses < 3:
+        raise ConfigError("calibration.poses must be at least 3 (hand-eye solvers need 3 motions)")
+    if not 0 <= c.cone_deg < 80 or not 0 <= c.roll_deg <= 180:
+        raise ConfigError("calibration.cone_deg must lie in [0, 80) and calibration.roll_deg in [0, 180]")
+    if not c.distance_m > 0 or c.min_corners < 4 or not c.outlier_factor > 1:
+        raise ConfigError(
+            "calibration.distance_m must be positive, min_corners at least 4 and outlier_factor above 1"
+        )
 
 
 def to_dict(cfg: Any) -> Any:
@@ -170,7 +224,18 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
     if origin in (types.UnionType, typing.Union):
         if value is None and type(None) in args:
             return None
-        return _convert(next(a for a in args if a is not type(None)), value, key)
+        arms = [a for a in args if a is not type(None)]
+        for arm in arms[:-1]:
+            try:
+                return _convert(arm, value, key)
+            except ConfigError:
+                pass
+        try:
+            return _convert(arms[-1], value, key)
+        except ConfigError:
+            if len(arms) == 1:
+                raise
+            raise ConfigError(f"{key}: expected {' or '.join(_describe(a) for a in arms)}") from None
     if origin is list:
         if not isinstance(value, list):
             raise ConfigError(f"{key}: expected a list")
@@ -196,6 +261,15 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
             raise ConfigError(f"{key}: expected true or false, got {value!r}")
         return value
     return value
+
+
+def _describe(tp: Any) -> str:
+    """A type as a person reads it in an error line."""
+    if tp == Matrix4:
+        return "a 4x4 matrix (four lists of four numbers)"
+    if typing.get_origin(tp) is tuple:
+        return f"a list of {len(typing.get_args(tp))} numbers"
+    return getattr(tp, "__name__", str(tp))
 
 
 def _field_docs() -> dict[str, dict[str, str]]:

@@ -1,5 +1,5 @@
 """Configuration of the hardware and motion layer (`robot/`): the arm and its calibration, the vacuum
-gripper, the camera and the pick executor.
+gripper, the camera, its hand-eye calibration and the pick executor.
 
 Part of the typed cell configuration (`core.config`); every field's docstring is its documentation in
 `cell.toml`.
@@ -7,10 +7,17 @@ Part of the typed cell configuration (`core.config`); every field's docstring is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+import numpy.typing as npt
+
 from core.config.perception import Vec3
+from core.transforms import translation
+
+Matrix4 = list[list[float]]
+"""A 4x4 rigid transform written as four rows of four numbers."""
 
 
 @dataclass
@@ -21,8 +28,9 @@ class RobotConfig:
     """sim: the simulated cell's UR5e twin; ur5e: a real UR5e (or the fake-ur emulator) through ur_rtde."""
     host: str = "127.0.0.1"
     """Controller address for ur5e."""
-    base_in_world: Vec3 = (0.0, -0.50, 0.0)
-    """Position of the robot base in the world frame (axes aligned with the world), metres."""
+    base_in_world: Vec3 | Matrix4 = (0.0, -0.50, 0.0)
+    """Pose of the robot base in the world frame: [x, y, z] (metres, base axes aligned with the world's) or a
+    4x4 rigid transform T_world_base (rows; rotation included), as taught for the bin."""
     tool_offset_m: float = 0.12
     """Distance from the flange to the cup's lip along the tool z axis, metres."""
     max_joint_speed: float = 1.0
@@ -51,6 +59,11 @@ class RobotConfig:
     home_q: tuple[float, float, float, float, float, float] = (1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
     """Joint configuration the arm returns to between picks, radians."""
 
+    def T_world_base(self) -> npt.NDArray[np.float64]:  # noqa: N802 - a transform's name
+        """`base_in_world` as a 4x4 transform (a bare position has the world's axes)."""
+        b = np.asarray(self.base_in_world, dtype=np.float64)
+        return b.copy() if b.shape == (4, 4) else translation(b)
+
 
 @dataclass
 class GripperConfig:
@@ -68,12 +81,45 @@ class GripperConfig:
 
 @dataclass
 class CameraConfig:
-    """The RGB-D frame source."""
+    """The RGB-D frame source (docs/cameras.md)."""
 
-    backend: Literal["sim", "replay"] = "sim"
-    """sim: the simulated cell's RGB-D camera; replay: frames of a recording. Real cameras: a later issue."""
+    backend: Literal["sim", "replay", "realsense", "orbbec", "azure-kinect"] = "sim"
+    """sim: the simulated cell's camera; replay: frames of a recording; realsense (pyrealsense2), orbbec
+    (the `orbbec` extra, pyorbbecsdk2) or azure-kinect (the `azure-kinect` extra, pyk4a): a real camera."""
     height_m: float = 0.5
     """Simulated camera height above the bin floor, metres (the paper's 0.5 / 1.0 / 1.5)."""
+    serial: str = ""
+    """Real cameras: the serial number of the camera to open ("": the first one found)."""
+    width: int = 1280
+    """Real cameras: colour image width, pixels; depth is aligned to the colour image."""
+    height: int = 720
+    """Real cameras: colour image height, pixels."""
+    fps: int = 30
+    """Real cameras: frame rate of both streams."""
+    depth_width: int = 0
+    """Real cameras: depth stream width (0: realsense the colour size, orbbec the device's default,
+    azure-kinect 640); azure-kinect and Femto depth modes by size: 640x576 NFOV unbinned, 320x288 NFOV
+    binned, 512x512 WFOV binned, 1024x1024 WFOV unbinned."""
+    depth_height: int = 0
+    """Real cameras: depth stream height (0: with depth_width, the backend's default)."""
+    preset: Literal["", "default", "hand", "high_accuracy", "high_density", "medium_density"] = ""
+    """realsense: the D400 visual preset to load ("": leave the camera's own)."""
+    depth_exposure_us: int = 0
+    """Real cameras: depth (stereo / IR) exposure in microseconds (0: auto exposure)."""
+    color_exposure_us: int = 0
+    """Real cameras: colour exposure in microseconds (0: auto exposure)."""
+    frame_timeout_s: float = 1.0
+    """Real cameras: capture() raises DeviceError ("camera lost") when no frame with advancing timestamps
+    arrives within this; the next capture() reconnects."""
+    max_frame_age_s: float = 0.5
+    """A frame received longer ago than this is too old to act on (calibration refuses it; no plan is made on
+    it)."""
+    playback_file: str = ""
+    """realsense: play this .db3 / .bag recording through librealsense instead of opening a live camera."""
+    T_base_camera: Matrix4 = field(default_factory=list)
+    """Camera pose in the robot base frame, 4x4 rows (OpenCV camera axes), as `seg2grasp calibrate --write`
+    stores it; frames then carry T_world_camera = T_world_base T_base_camera. Empty: the simulator's true
+    pose (sim), none for a real camera (results stay in the camera frame and no pick is planned)."""
 
 
 @dataclass
@@ -88,3 +134,37 @@ class ExecutorConfig:
     """approve-by-exception: automatic only while the target's score is at least this."""
     exception_min_confidence: float = 0.6
     """approve-by-exception: and its label confidence is at least this."""
+
+
+@dataclass
+class CalibrationConfig:
+    """Hand-eye calibration with a ChArUco board (docs/cameras.md)."""
+
+    mode: Literal["eye-to-hand", "eye-in-hand"] = "eye-to-hand"
+    """eye-to-hand: a fixed camera, the board held by the tool; eye-in-hand: the camera on the wrist, the
+    board on the bin floor."""
+    board_squares: tuple[int, int] = (7, 5)
+    """ChArUco squares along x and y (7 x 5: 24 inner corners)."""
+    square_m: float = 0.04
+    """Side of one chessboard square as printed (measure it), metres."""
+    marker_m: float = 0.03
+    """Side of one ArUco marker as printed, metres."""
+    dictionary: str = "DICT_5X5_100"
+    """The ArUco dictionary (a cv2.aruco DICT_* name)."""
+    board_in_tool: Vec3 = (0.0, -0.28, 0.01)
+    """eye-to-hand: where the board's centre sits in the tool (TCP) frame, its face looking back along -z of
+    the tool (up when the tool points down), metres; a rough value (only the pose generator uses it). The
+    default holds it on a bracket 28 cm out, so that the wrist does not hide it from a camera above."""
+    poses: int = 15
+    """How many robot poses to visit (15 to 25 give about 1 mm)."""
+    cone_deg: float = 30.0
+    """Largest angle between the board's normal and the camera's line of sight (eye-in-hand: between the
+    camera's line of sight and vertical)."""
+    distance_m: float = 0.33
+    """Camera to board centre distance of the generated poses, metres."""
+    roll_deg: float = 45.0
+    """The board (eye-in-hand: the camera) turns about the line of sight within +-this."""
+    min_corners: int = 8
+    """A view with fewer detected ChArUco corners is not used."""
+    outlier_factor: float = 3.0
+    """A pose whose residual exceeds this many times the median residual (and 1 mm / 0.2 deg) is dropped."""
