@@ -90,15 +90,16 @@ def frame_dirs(recording: str | Path) -> list[Path]:
 
 
 def read_log(recording: str | Path) -> list[dict[str, Any]]:
-    """Every complete line of a recording's log (a torn last line from a kill is skipped)."""
+    """Every complete line of a recording's log (a torn last line from a kill is skipped, even one cut
+    inside a multi-byte character, and so is any line that is not UTF-8 JSON)."""
     p = Path(recording) / LOG_NAME
     if not p.is_file():
         raise UserError(f"{recording}: not a recording (no {LOG_NAME})")
     out = []
-    for line in p.read_text(encoding="utf-8").splitlines():
+    for line in p.read_bytes().splitlines():
         try:
             out.append(json.loads(line))
-        except json.JSONDecodeError:
+        except ValueError:  # JSONDecodeError and UnicodeDecodeError
             continue
     return out
 

@@ -9,7 +9,8 @@ A frame is a directory:
 - optional ground truth from the simulator: `masks.png` (16-bit instance ids, 0 = background) and
   `objects.json` (`{"<id>": {"category": ..., ...}}`).
 
-`load_frame` validates all of it and raises `FrameError` with one line naming what is wrong.
+`load_frame` validates all of it and raises `FrameError` with one line naming what is wrong; a frame larger
+than `MAX_FRAME_PIXELS` (4096 x 3072) is refused from the PNG headers, before anything is decoded.
 Camera frame convention: OpenCV (x right, y down, z forward along the optical axis).
 """
 
@@ -19,6 +20,7 @@ import json
 import math
 import os
 import shutil
+import struct
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.errors import FrameError
+from core.files import read_bytes, read_text
 from core.transforms import rigid_problem
 
 
@@ -102,6 +105,70 @@ class Frame:
         return out
 
 
+MAX_FRAME_WIDTH, MAX_FRAME_HEIGHT = 4096, 3072
+MAX_FRAME_PIXELS = MAX_FRAME_WIDTH * MAX_FRAME_HEIGHT
+"""The largest frame accepted: 4096 x 3072 pixels (12.6 megapixels, the largest colour mode of the supported
+cameras), in either orientation. A larger PNG is refused from its header, before any decoding."""
+MAX_PNG_BYTES = 8 * MAX_FRAME_PIXELS
+"""A frame's PNG file larger than this is refused before it is read (RGBA at 16 bits per channel)."""
+MAX_JSON_BYTES = 16 * 1024 * 1024
+"""camera.json and objects.json larger than this are refused before they are read."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_GREY = 0
+"""IHDR colour type of a single-channel image."""
+
+
+@dataclass(frozen=True)
+class PngHeader:
+    """What a PNG's IHDR chunk says (read without decoding the image)."""
+
+    path: Path
+    width: int
+    height: int
+    bit_depth: int
+    colour_type: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+
+def png_header(path: str | Path) -> PngHeader:
+    """The PNG's size and pixel format from its first 26 bytes; refuses anything that is not a PNG and a
+    frame larger than MAX_FRAME_PIXELS (or than 4096 x 3072 either way) before it is decoded. Raises
+    FrameError."""
+    p = Path(path)
+    if not p.exists():
+        raise FrameError(f"{p}: not a readable PNG image (no such file)")
+    head = read_bytes(p, MAX_PNG_BYTES, FrameError, "image", prefix=26)
+    if len(head) < 26 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise FrameError(f"{p}: not a PNG image")
+    width, height = struct.unpack(">II", head[16:24])
+    if width * height > MAX_FRAME_PIXELS or max(width, height) > MAX_FRAME_WIDTH:
+        raise FrameError(
+            f"{p}: {width}x{height} pixels is larger than the largest frame accepted, "
+            f"{MAX_FRAME_WIDTH}x{MAX_FRAME_HEIGHT} (W x H)"
+        )
+    return PngHeader(p, width, height, head[24], head[25])
+
+
+def _decode_png(h: PngHeader, flags: int) -> npt.NDArray[Any]:
+    """Decode a checked PNG from memory (no OpenCV warning reaches the console). Raises FrameError."""
+    data = np.frombuffer(read_bytes(h.path, MAX_PNG_BYTES, FrameError, "image"), np.uint8)
+    img = cv2.imdecode(data, flags)
+    if img is None or img.shape[:2] != h.shape:
+        raise FrameError(f"{h.path}: not a readable PNG image (damaged or truncated)")
+    return img
+
+
+def _single_channel(h: PngHeader, bits: tuple[int, ...], what: str) -> None:
+    if h.colour_type != PNG_GREY or h.bit_depth not in bits:
+        raise FrameError(
+            f"{h.path}: expected a {what} single-channel PNG, "
+            f"got {h.bit_depth}-bit colour type {h.colour_type}"
+        )
+
+
 def load_frame(path: str | Path) -> Frame:
     """Load and validate a frame directory. Raises FrameError with one clear line."""
     d = Path(path)
@@ -110,63 +177,68 @@ def load_frame(path: str | Path) -> Frame:
     for name in ("color.png", "depth.png", "camera.json"):
         if not (d / name).is_file():
             raise FrameError(f"{d}: missing {name}")
-    color_bgr = cv2.imread(str(d / "color.png"), cv2.IMREAD_COLOR)
-    if color_bgr is None:
-        raise FrameError(f"{d / 'color.png'}: not a readable PNG image")
-    color = cv2.cvtColor(color_bgr, cv2.COLOR_BGR2RGB)
-    depth_raw = cv2.imread(str(d / "depth.png"), cv2.IMREAD_UNCHANGED)
-    if depth_raw is None:
-        raise FrameError(f"{d / 'depth.png'}: not a readable PNG image")
-    if depth_raw.dtype != np.uint16 or depth_raw.ndim != 2:
+    color_h, depth_h = png_header(d / "color.png"), png_header(d / "depth.png")
+    _single_channel(depth_h, (16,), "16-bit")
+    if color_h.shape != depth_h.shape:
         raise FrameError(
-            f"{d / 'depth.png'}: expected a 16-bit single-channel PNG, got {depth_raw.dtype} "
-            f"with shape {depth_raw.shape}"
+            f"{d}: color.png is {color_h.width}x{color_h.height} but depth.png is "
+            f"{depth_h.width}x{depth_h.height} (W x H)"
         )
-    if color.shape[:2] != depth_raw.shape:
-        raise FrameError(
-            f"{d}: color.png is {color.shape[1]}x{color.shape[0]} but depth.png is "
-            f"{depth_raw.shape[1]}x{depth_raw.shape[0]} (W x H)"
-        )
-    if not np.any(depth_raw):
-        raise FrameError(f"{d / 'depth.png'}: every depth pixel is 0 (no readings)")
-    intrinsics, pose = _read_camera(d / "camera.json", depth_raw.shape)
-    gt_masks = None
-    if (d / "masks.png").is_file():
-        gt_masks = cv2.imread(str(d / "masks.png"), cv2.IMREAD_UNCHANGED)
-        if gt_masks is None or gt_masks.ndim != 2 or gt_masks.shape != depth_raw.shape:
+    masks_h = png_header(d / "masks.png") if (d / "masks.png").is_file() else None
+    if masks_h is not None:
+        _single_channel(masks_h, (8, 16), "8- or 16-bit")
+        if masks_h.shape != depth_h.shape:
             raise FrameError(
-                f"{d / 'masks.png'}: expected a 16-bit image of the depth image's size "
-                f"{depth_raw.shape[1]}x{depth_raw.shape[0]}"
+                f"{masks_h.path}: expected a 16-bit image of the depth image's size "
+                f"{depth_h.width}x{depth_h.height}"
             )
-        gt_masks = gt_masks.astype(np.uint16)
+    intrinsics, pose = _read_camera(d / "camera.json", depth_h.shape)
     gt_objects = None
     if (d / "objects.json").is_file():
         gt_objects = _read_json(d / "objects.json")
         if not isinstance(gt_objects, dict):
             raise FrameError(f"{d / 'objects.json'}: expected a JSON object (id -> properties)")
+    depth_raw = _decode_png(depth_h, cv2.IMREAD_UNCHANGED)
+    if not np.any(depth_raw):
+        raise FrameError(f"{d / 'depth.png'}: every depth pixel is 0 (no readings)")
+    color = cv2.cvtColor(_decode_png(color_h, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    gt_masks = None if masks_h is None else _decode_png(masks_h, cv2.IMREAD_UNCHANGED).astype(np.uint16)
     depth = depth_raw.astype(np.float32) / 1000.0
     return Frame(color, depth, intrinsics, pose, gt_masks, gt_objects, {"path": str(d)})
 
 
 def load_masks(path: str | Path, shape: tuple[int, int]) -> npt.NDArray[np.uint16]:
-    """Load a 16-bit instance-id PNG and check it matches an (H, W) shape. Raises FrameError."""
-    p = Path(path)
-    m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise FrameError(f"{p}: not a readable PNG image")
-    if m.ndim != 2:
-        raise FrameError(f"{p}: expected a single-channel instance-id image, got shape {m.shape}")
-    if m.shape != tuple(shape):
+    """Load an 8- or 16-bit instance-id PNG and check it matches an (H, W) shape. Raises FrameError."""
+    h = png_header(path)
+    if h.colour_type != PNG_GREY:
         raise FrameError(
-            f"{p}: masks are {m.shape[1]}x{m.shape[0]} but the frame is {shape[1]}x{shape[0]} (W x H)"
+            f"{h.path}: expected a single-channel instance-id image, got colour type {h.colour_type}"
         )
-    return m.astype(np.uint16)
+    if h.shape != tuple(shape):
+        raise FrameError(
+            f"{h.path}: masks are {h.width}x{h.height} but the frame is {shape[1]}x{shape[0]} (W x H)"
+        )
+    return _decode_png(h, cv2.IMREAD_UNCHANGED).astype(np.uint16)
+
+
+def check_png_destination(path: str | Path) -> Path:
+    """Where a PNG may be written: a name ending in .png in a directory that exists (check it before the
+    work whose result it will hold). Raises FrameError."""
+    p = Path(path)
+    if p.is_dir():
+        raise FrameError(f"{p}: is a directory: give a file name ending in .png")
+    if p.suffix.lower() != ".png":
+        raise FrameError(f"{p}: the file name must end in .png")
+    if not p.parent.is_dir():
+        raise FrameError(f"{p}: could not write the PNG: no directory {p.parent}")
+    return p
 
 
 def save_masks(masks: npt.NDArray[np.integer], path: str | Path) -> None:
     """Write instance ids, shape (H, W), as a 16-bit PNG."""
-    if not cv2.imwrite(str(path), masks.astype(np.uint16)):
-        raise FrameError(f"{path}: could not write the masks PNG")
+    p = check_png_destination(path)
+    if not cv2.imwrite(str(p), masks.astype(np.uint16)):
+        raise FrameError(f"{p}: could not write the masks PNG")
 
 
 def save_frame(frame: Frame, path: str | Path) -> Path:
@@ -202,11 +274,9 @@ def save_frame(frame: Frame, path: str | Path) -> Path:
 
 
 def _read_json(p: Path) -> Any:
-    """A JSON file's value. Raises FrameError for bytes that are not UTF-8 JSON."""
+    """A JSON file's value. Raises FrameError for a file that is too large or is not UTF-8 JSON."""
     try:
-        return json.loads(p.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as e:
-        raise FrameError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+        return json.loads(read_text(p, MAX_JSON_BYTES, FrameError))
     except json.JSONDecodeError as e:
         raise FrameError(f"{p}: not valid JSON: {e}") from None
     except RecursionError:

@@ -100,9 +100,16 @@ def compare(recording: str | Path, cfg: Any, weights: Weights | None, tol_mm: fl
     return rows
 
 
+MAX_TOLERANCE_MM = 1000.0
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     weights = parse_weights(args.weights) if args.weights else None
+    if not 0.0 <= args.tolerance_mm <= MAX_TOLERANCE_MM:  # also refuses nan
+        raise UserError(
+            f"--tolerance-mm must lie in [0, {MAX_TOLERANCE_MM:g}] millimetres, got {args.tolerance_mm}"
+        )
     if not Path(args.dir).is_dir():
         raise UserError(f"recording not found: {args.dir}")
     rows = compare(args.dir, cfg, weights, args.tolerance_mm)

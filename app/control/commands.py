@@ -19,6 +19,7 @@ from typing import Any, ClassVar, Literal
 
 from app.auth import Role
 from core.config import Category
+from core.config.ranges import RANGES
 from pipeline.result import Weights
 
 Mode = Literal["manual", "automatic", "exception"]
@@ -148,7 +149,13 @@ class SetWeights(Command):
             raise Invalid(str(e)) from None
 
 
-GRASP_RANGES = {"cup_radius_m": (0.003, 0.1), "phi_deg": (0.0, 90.0), "delta_deg": (0.0, 89.0)}
+def ranged(v: Any, name: str, key: str) -> float:
+    """A number within the cell file's range for `key` (`core.config.ranges`: the API and the file agree).
+    Raises Invalid naming `name`."""
+    x = number(v, name)
+    if problem := RANGES[key].problem(name, x):
+        raise Invalid(problem)
+    return x
 
 
 @register("grasp", "integrator")
@@ -162,11 +169,12 @@ class SetGrasp(Command):
     psi: int | None = None
 
     def __post_init__(self) -> None:
-        for name, (lo, hi) in GRASP_RANGES.items():
+        for name in ("cup_radius_m", "phi_deg", "delta_deg"):
             if getattr(self, name) is not None:
-                number(getattr(self, name), name, lo, hi)
+                ranged(getattr(self, name), name, f"grasp.{name}")
         if self.psi is not None:
-            integer(self.psi, "psi", 0, 37)
+            psi = RANGES["grasp.psi"]
+            integer(self.psi, "psi", int(psi.lo), int(psi.hi))
 
     def changes(self) -> dict[str, float | int]:
         return {k: v for k, v in asdict(self).items() if v is not None}
@@ -394,7 +402,7 @@ def parse_categories(raw: Any) -> tuple[Category, ...]:
         place = c.get("place", (0.0, -0.45, 0.15))
         if not isinstance(place, (list, tuple)) or len(place) != 3:
             raise Invalid(f"categories[{i}].place must be [x, y, z]")
-        xyz = tuple(number(v, f"categories[{i}].place", -3.0, 3.0) for v in place)
+        xyz = tuple(ranged(v, f"categories[{i}].place", "vocabulary.categories.place") for v in place)
         out.append(Category(name.strip(), list(prompts), xyz))  # type: ignore[arg-type]
     names = [c.name for c in out]
     if len(set(names)) != len(names):

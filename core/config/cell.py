@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import sys
 import tomllib
 import types
@@ -39,6 +40,7 @@ from core.config.perception import (
     VocabularyConfig,
     WorkspaceConfig,
 )
+from core.config.ranges import RANGES
 from core.config.robot import (
     CalibrationConfig,
     CameraConfig,
@@ -48,6 +50,7 @@ from core.config.robot import (
     RobotConfig,
 )
 from core.errors import ConfigError
+from core.files import read_text
 from core.transforms import rigid_problem
 
 
@@ -82,18 +85,23 @@ def load_config(path: str | Path | None = None) -> CellConfig:
     if path is None:
         return CellConfig()
     p = Path(path)
+    text = read_text(p, MAX_CONFIG_BYTES, ConfigError, "configuration file")
     try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"configuration file not found: {p}") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: not valid TOML: nested too deeply") from None
     data.pop("source", None)
     _rename_deprecated(data, p)
     cfg = _build(CellConfig, data, prefix="")
     cfg.source = str(p)
     validate(cfg)
     return cfg
+
+
+MAX_CONFIG_BYTES = 1024 * 1024
+"""A cell file larger than this is refused before it is read (the documented one is about 20 kB)."""
 
 
 DEPRECATED_KEYS: dict[str, dict[str, str]] = {
@@ -123,69 +131,84 @@ def _rename_deprecated(data: dict[str, Any], path: Path) -> None:
 
 
 def validate(cfg: CellConfig) -> None:
-    """Range checks that types alone do not catch. Raises ConfigError naming the field."""
+    """Every number against its range (`core.config.ranges`, checked once here), then the rules that tie
+    fields together. Raises ConfigError naming the field."""
+    for f in dataclasses.fields(cfg):
+        section = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(section):
+            _check_ranges(section, f.name, f.name)
     g = cfg.grasp
-    weights = (g.w_theta, g.w_d, g.w_g)
-    if any(not math.isfinite(w) or w < 0 for w in weights) or sum(weights) <= 0:
-        raise ConfigError("grasp weights must be finite, non-negative and not all zero")
-    for name in ("cup_radius_m",):
-        if not getattr(g, name) > 0:
-            raise ConfigError(f"grasp.{name} must be positive")
-    if not 0 < g.phi_deg <= 90:
-        raise ConfigError("grasp.phi_deg must lie in (0, 90]")
-    if not 0 <= g.delta_deg < 90:
-        raise ConfigError("grasp.delta_deg must lie in [0, 90)")
-    if not 0 <= g.psi <= 37:
-        raise ConfigError("grasp.psi must lie in [0, 37] (the cup disc has 37 samples)")
-    if g.candidate_stride_px < 1:
-        raise ConfigError("grasp.candidate_stride_px must be at least 1")
+    if g.w_theta + g.w_d + g.w_g <= 0:
+        raise ConfigError("grasp weights must not all be zero (w_theta, w_d, w_g)")
     if not all(a < b for a, b in zip(cfg.workspace.min, cfg.workspace.max, strict=True)):
         raise ConfigError("workspace.min must be below workspace.max on every axis")
     names = [c.name for c in cfg.vocabulary.categories]
     if len(set(names)) != len(names):
         raise ConfigError("vocabulary.categories: category names must be unique")
-    if not 0.0 <= cfg.classification.min_confidence <= 1.0:
-        raise ConfigError("classification.min_confidence must lie in [0, 1]")
-    if not 0.0 <= cfg.classification.exemplar_weight <= 1.0:
-        raise ConfigError("classification.exemplar_weight must lie in [0, 1]")
-    if cfg.classification.top_k < 1:
-        raise ConfigError("classification.top_k must be at least 1")
     if isinstance(cfg.robot.base_in_world, list) and (problem := rigid_problem(cfg.robot.base_in_world)):
         raise ConfigError(f"robot.base_in_world {problem}")
     _validate_camera(cfg.camera)
     _validate_calibration(cfg.calibration)
+    _validate_app(cfg.app)
+
+
+def _check_ranges(obj: Any, key: str, label: str) -> None:
+    """Each number of a configuration dataclass (and of its lists of dataclasses) against `RANGES[key]`;
+    `label` names the field in the message (with list indices: `vocabulary.categories[2].place`)."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        k, name = f"{key}.{f.name}", f"{label}.{f.name}"
+        if isinstance(value, list) and value and all(dataclasses.is_dataclass(v) for v in value):
+            for i, item in enumerate(value):
+                _check_ranges(item, k, f"{name}[{i}]")
+            continue
+        for x in _numbers(value):
+            if problem := RANGES[k].problem(name, x):
+                raise ConfigError(problem)
+
+
+def _numbers(value: Any) -> list[float]:
+    """The numbers in a field's value (itself, or inside lists and tuples); booleans are not numbers."""
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, (int, float)):
+        return [value]
+    if isinstance(value, (list, tuple)):
+        return [x for v in value for x in _numbers(v)]
+    return []
 
 
 def _validate_camera(c: CameraConfig) -> None:
-    for name in ("width", "height", "fps"):
-        if getattr(c, name) < 1:
-            raise ConfigError(f"camera.{name} must be at least 1")
-    if c.depth_width < 0 or c.depth_height < 0 or (c.depth_width == 0) != (c.depth_height == 0):
+    if (c.depth_width == 0) != (c.depth_height == 0):
         raise ConfigError("camera.depth_width and camera.depth_height must both be 0 or both positive")
-    if c.depth_exposure_us < 0 or c.color_exposure_us < 0:
-        raise ConfigError("camera exposures must be 0 (auto) or positive microseconds")
-    for name in ("frame_timeout_s", "max_frame_age_s"):
-        if not getattr(c, name) > 0:
-            raise ConfigError(f"camera.{name} must be positive")
     if c.T_base_camera and (problem := rigid_problem(c.T_base_camera)):
         raise ConfigError(f"camera.T_base_camera {problem}")
 
 
 def _validate_calibration(c: CalibrationConfig) -> None:
-    if min(c.board_squares) < 2:
-        raise ConfigError("calibration.board_squares must be at least 2 x 2")
-    if not 0 < c.marker_m < c.square_m:
+    if not c.marker_m < c.square_m:
         raise ConfigError("calibration.marker_m must be positive and smaller than calibration.square_m")
     if not c.dictionary.startswith("DICT_"):
         raise ConfigError(f"calibration.dictionary: {c.dictionary!r} is not a cv2.aruco DICT_* name")
-    if c.poses < 3:
-        raise ConfigError("calibration.poses must be at least 3 (hand-eye solvers need 3 motions)")
-    if not 0 <= c.cone_deg < 80 or not 0 <= c.roll_deg <= 180:
-        raise ConfigError("calibration.cone_deg must lie in [0, 80) and calibration.roll_deg in [0, 180]")
-    if not c.distance_m > 0 or c.min_corners < 4 or not c.outlier_factor > 1:
-        raise ConfigError(
-            "calibration.distance_m must be positive, min_corners at least 4 and outlier_factor above 1"
-        )
+
+
+HOST_NAME_RE = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]{0,252})$")
+
+
+def _validate_app(a: AppConfig) -> None:
+    if not a.host.strip():
+        raise ConfigError("app.host must name an address (127.0.0.1, 0.0.0.0, a host name)")
+    for i, h in enumerate(a.allowed_hosts):
+        if not HOST_NAME_RE.match(h):
+            raise ConfigError(f"app.allowed_hosts[{i}]: {h!r} is not a host name (no scheme, port or path)")
+    names = [u.name for u in a.users]
+    for i, u in enumerate(a.users):
+        if not u.name.strip() or len(u.name) > 100:
+            raise ConfigError(f"app.users[{i}].name must be 1-100 characters")
+    if len(set(names)) != len(names):
+        raise ConfigError("app.users: user names must be unique")
+    if a.login_backoff_max_s < a.login_backoff_s:
+        raise ConfigError("app.login_backoff_max_s must be at least app.login_backoff_s")
 
 
 def to_dict(cfg: Any) -> Any:

@@ -7,7 +7,8 @@ Examples:
     seg2grasp detect FRAME --segmenter mask2former --config cell.toml
 
 Without --json a readable table is printed. Bad input (a missing file, mismatched masks, bad weights, a bad
-configuration) prints one `error:` line and exits with status 2.
+configuration, a frame larger than the largest accepted, 4096 x 3072 pixels, refused from the PNG headers
+before decoding) prints one `error:` line and exits with status 2.
 """
 
 from __future__ import annotations
@@ -18,14 +19,24 @@ import math
 
 from core.config import load_config
 from core.errors import UserError
-from core.frame import load_frame, load_masks, save_masks
+from core.frame import (
+    MAX_FRAME_HEIGHT,
+    MAX_FRAME_WIDTH,
+    check_png_destination,
+    load_frame,
+    load_masks,
+    save_masks,
+)
 from pipeline.ranking import Ranking, rank
 from pipeline.result import Weights
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "frame", metavar="FRAME_DIR", help="frame directory (color.png, depth.png, camera.json)"
+        "frame",
+        metavar="FRAME_DIR",
+        help="frame directory (color.png, depth.png, camera.json), "
+        f"at most {MAX_FRAME_WIDTH}x{MAX_FRAME_HEIGHT} pixels",
     )
     parser.add_argument(
         "--masks", metavar="MASKS_PNG", help="16-bit instance ids to use instead of segmenting"
@@ -66,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
         cfg.segmentation.backend = args.segmenter
     if args.target_rule:
         cfg.filtering.target_rule = args.target_rule
+    if args.save_masks:
+        check_png_destination(args.save_masks)  # before the work whose result it would hold
     frame = load_frame(args.frame)
     masks = load_masks(args.masks, frame.shape) if args.masks else None
     with Pipeline(cfg) as pipeline:
