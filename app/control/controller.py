@@ -13,7 +13,8 @@ Every change comes in as a typed command (`app.control.commands`) through `submi
 thread (viser's callback pool, uvicorn's threads, tests): the role is checked there, and the command is
 queued for the controller thread, which dispatches it (`_dispatch`) and answers with a `Reply`. `Stop` is
 the one exception to the queue: `submit` calls `Executor.stop` at once in the caller's thread (motion must
-stop even while the controller is busy with a frame), then queues it for the log.
+stop even while the controller is busy with a frame), queues it for the log and answers without waiting
+for the controller thread.
 
 Frame loop (controller thread): capture -> `Pipeline.run` -> `rank` (weights, failure memory, override,
 skips) -> `Executor.offer` for the target -> `Executor.new_frame` -> publish a `Snapshot` to the listeners
@@ -184,16 +185,22 @@ class Controller:
         self.recordings.close()
 
     def submit(self, cmd: Command, who: Principal | None, timeout: float = 15.0) -> Reply:
-        """Check the role, queue `cmd` for the controller thread and wait for its reply.
+        """Check the role, queue `cmd` for the controller thread and wait for its reply (`Stop`: act and
+        answer at once, see the module docstring).
 
         `who=None` is the application itself (start-up, tests acting as the system). Any thread.
         """
         if who is not None and not allowed(who.role, cmd.ROLE):
             return Reply(403, f"{cmd.NAME} needs the {cmd.ROLE} role; {who.name} is a {who.role}")
+        on_controller = threading.current_thread() is self._thread
         if isinstance(cmd, cmds.Stop):
-            # Stop acts at once from the caller's thread: motion must not wait behind a frame.
+            # Stop acts at once from the caller's thread: motion must not wait behind a frame, and the
+            # caller's answer must not wait behind a busy controller (it logs and republishes later).
             self.executor.stop(who.name if who else "system")
-        if threading.current_thread() is self._thread:
+            if not on_controller:
+                self._q.put(_Queued(cmd, who))
+                return Reply(200, "stopped")
+        if on_controller:
             return self._handle(cmd, who)
         item = _Queued(cmd, who)
         self._q.put(item)
