@@ -5,13 +5,14 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 LOCK := requirements.lock
-APT_PACKAGES := libusb-1.0-0 libosmesa6 chromium
+APT_PACKAGES := libusb-1.0-0 libosmesa6 chromium openssl
 export MUJOCO_GL := osmesa
 export PYOPENGL_PLATFORM := osmesa
 
 .PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean extra-orbbec extra-azure-kinect
 
-# Debian packages: open3d imports libusb, MuJoCo renders offscreen through OSMesa, the browser tests drive Chromium.
+# Debian packages: open3d imports libusb, MuJoCo renders offscreen through OSMesa, the browser tests drive Chromium,
+# the TLS test makes a certificate with openssl.
 system-deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \

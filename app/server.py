@@ -4,8 +4,9 @@ FastAPI, served by uvicorn on the public port.
 Threads and who owns what:
 - main thread (or the caller's): builds everything; `serve_forever` runs uvicorn's event loop here
   (`start` runs it on a background thread instead: tests and benchmarks);
-- uvicorn's loop: HTTP handlers and the websocket pass-through; blocking calls go to Starlette's workers;
-- viser's own thread and loop (127.0.0.1, an ephemeral port) plus its 32-thread callback pool;
+- uvicorn's loop: HTTP handlers and the websocket pass-through; blocking calls go to Starlette's workers,
+  password checks to the auth's hasher pool (two threads);
+- viser's own thread and loop (a private Unix socket, `app.gui.guard`) plus its 32-thread callback pool;
 - the controller thread: the only owner of the cell's state (`app.control.controller`);
 - the executor thread: the only code that moves the arm (`robot.executor`);
 - the twin thread: redraws the UR5e twin from joint states (`app.gui`);
@@ -15,7 +16,9 @@ Threads and who owns what:
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import socket
+import ssl
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +31,7 @@ import uvicorn
 from app.auth import Auth
 from app.control.controller import Controller
 from app.gui import Dashboard
+from app.gui.guard import MAX_CLIENT_FRAME
 from app.recording import RecordingCamera
 from app.web import make_app
 from core.config import CellConfig
@@ -87,7 +91,8 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
 
 class DashboardServer:
     """Everything of one dashboard process. `start()` serves in a background thread; `serve_forever()`
-    on the caller's thread; `close()` stops it all (threads joined, devices released)."""
+    on the caller's thread; `close()` stops it all (threads joined, devices released). With `tls_cert` and
+    `tls_key` (PEM files) the public port serves HTTPS (uvicorn's TLS) and cookies are Secure."""
 
     def __init__(
         self,
@@ -99,13 +104,16 @@ class DashboardServer:
         pipeline: Any = None,
         camera_period_s: float = 1.0,
         ground_truth_masks: bool = False,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
     ) -> None:
         from pipeline.run import Pipeline
         from robot.executor import Executor
 
         self.cfg = cfg
         self.cell = cell
-        self.auth = Auth(cfg.app.users, token)
+        self.tls = check_tls(tls_cert, tls_key)
+        self.auth = Auth(cfg.app, token)
         self.pipeline = pipeline if pipeline is not None else Pipeline(cfg)
         self.executor = Executor(cell.arm, cell.gripper, cfg)
         self.controller = Controller(
@@ -118,7 +126,9 @@ class DashboardServer:
             ground_truth_masks=ground_truth_masks,
         )
         self.dashboard = Dashboard(self.controller, cfg, joint_states=cell.joint_states)
-        self.app = make_app(self.controller, self.dashboard, self.auth)
+        self.app = make_app(
+            self.controller, self.dashboard, self.auth, tls=self.tls, allowed_hosts=cfg.app.allowed_hosts
+        )
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -132,7 +142,14 @@ class DashboardServer:
         self.host = host
         self.port = self.sock.getsockname()[1]
         self.uvicorn = uvicorn.Server(
-            uvicorn.Config(self.app, log_level="warning", ws_max_size=64 * 1024 * 1024, lifespan="off")
+            uvicorn.Config(
+                self.app,
+                log_level="warning",
+                ws_max_size=4 * MAX_CLIENT_FRAME,  # larger client frames close the socket (none is needed)
+                lifespan="off",
+                ssl_certfile=tls_cert if self.tls else None,
+                ssl_keyfile=tls_key if self.tls else None,
+            )
         )
         self._thread: threading.Thread | None = None
         self.executor.start()
@@ -140,7 +157,7 @@ class DashboardServer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        return f"{'https' if self.tls else 'http'}://{self.host}:{self.port}"
 
     @property
     def login_link(self) -> str:
@@ -163,9 +180,34 @@ class DashboardServer:
         self.controller.close()
         self.executor.close()
         self.dashboard.close()
+        self.auth.close()
         with contextlib.suppress(Exception):
             self.pipeline.close()
         for fn in self.cell.closers:
             with contextlib.suppress(Exception):
                 fn()
         self.sock.close()
+
+
+def plain_http_beyond_loopback(host: str, tls: bool) -> bool:
+    """Whether listening on `host` lets other machines in without TLS (passwords, cookies and the token
+    would cross the network in clear): `seg2grasp serve` warns then."""
+    if tls:
+        return False
+    try:
+        return not ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host != "localhost"
+
+
+def check_tls(cert: str | None, key: str | None) -> bool:
+    """Whether to serve TLS: both PEM files given and loadable. Raises UserError naming the problem."""
+    if cert is None and key is None:
+        return False
+    if cert is None or key is None:
+        raise UserError("--tls-cert and --tls-key go together: give both PEM files")
+    try:
+        ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER).load_cert_chain(cert, key)
+    except (OSError, ssl.SSLError) as e:
+        raise UserError(f"--tls-cert {cert} / --tls-key {key}: cannot load them: {e}") from None
+    return True

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -31,13 +33,29 @@ def dashboard_config(tmp_path: Path) -> CellConfig:
 
 
 def make_server(
-    tmp_path: Path, seed: int = 1, n_objects: int = 6, start: bool = True, time_scale: float = 0.0
+    tmp_path: Path,
+    seed: int = 1,
+    n_objects: int = 6,
+    start: bool = True,
+    time_scale: float = 0.0,
+    configure: Callable[[CellConfig], None] | None = None,
+    **server_kwargs: Any,
 ) -> DashboardServer:
-    """A dashboard on 127.0.0.1 (ephemeral port) whose camera only captures when asked or after a pick."""
+    """A dashboard on 127.0.0.1 (ephemeral port) whose camera only captures when asked or after a pick;
+    `configure` edits the configuration first, `server_kwargs` go to DashboardServer (tls_cert, ...)."""
     cfg = dashboard_config(tmp_path)
+    if configure is not None:
+        configure(cfg)
     cell = build_cell(cfg, level="easy", seed=seed, n_objects=n_objects, time_scale=time_scale)
     server = DashboardServer(
-        cfg, cell, host="127.0.0.1", port=0, token=TOKEN, camera_period_s=1e6, ground_truth_masks=True
+        cfg,
+        cell,
+        host="127.0.0.1",
+        port=0,
+        token=TOKEN,
+        camera_period_s=1e6,
+        ground_truth_masks=True,
+        **server_kwargs,
     )
     if start:
         server.start()

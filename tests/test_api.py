@@ -9,7 +9,7 @@ import time
 
 import httpx
 import pytest
-from dashboard_helpers import PASSWORDS, TOKEN, make_server, teach_ground_truth, wait_for
+from dashboard_helpers import PASSWORDS, ROLES, TOKEN, make_server, teach_ground_truth, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -85,9 +85,7 @@ def test_login_and_roles(server):
     bearer = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {TOKEN}"})
     assert bearer.get("/api/whoami").json() == {"name": "token", "role": "integrator"}
     assert httpx.get(f"{server.url}/api/status", headers={"Authorization": "Bearer nope"}).status_code == 401
-    link = client(server).get(f"/?token={TOKEN}", follow_redirects=False)
-    assert link.status_code == 303 and "seg2grasp_session" in link.headers["set-cookie"]
-    assert "openapi" in client(server).get("/openapi.json").text
+    assert "openapi" in integrator.get("/openapi.json").text  # signed in (tests/test_security.py: not else)
 
 
 BAD = [
@@ -107,6 +105,14 @@ BAD = [
     ("PUT", "/api/grasp", {"psi": 38}),
     ("PUT", "/api/grasp", {"cup_radius_m": -0.01}),
     ("PUT", "/api/grasp", {"phi_deg": 1000}),
+    ("PUT", "/api/grasp", {"phi_deg": 0}),
+    # Booleans are not numbers, ids or counts.
+    ("PUT", "/api/weights", {"w_theta": True, "w_d": 1, "w_g": 1}),
+    ("PUT", "/api/grasp", {"delta_deg": True}),
+    ("PUT", "/api/grasp", {"psi": False}),
+    ("POST", "/api/target", {"object_id": True}),
+    ("PUT", "/api/vocabulary", {"categories": [{"name": "a", "place": [True, 0, 0]}]}),
+    ("POST", "/api/replay/step", {"n": True}),
     ("POST", "/api/target", {"object_id": "three"}),
     ("POST", "/api/target", {"object_id": 99999}),
     ("POST", "/api/target", {}),
@@ -252,7 +258,8 @@ def test_vocabulary_round_trip_and_recordings(server):
 
 
 def test_serve_command_prints_a_working_login_link(tmp_path):
-    """`seg2grasp serve` as a user starts it: the printed link's token works; Ctrl-C stops it cleanly."""
+    """`seg2grasp serve` as a user starts it, with the token in the environment (not in `ps`): the printed
+    link signs a browser in once and its token works for scripts; Ctrl-C stops it cleanly."""
     import os
     import re
     import signal
@@ -264,11 +271,13 @@ def test_serve_command_prints_a_working_login_link(tmp_path):
         f'[app]\nrecordings_dir = "{tmp_path / "rec"}"\n'
         f'[classification]\nexemplar_file = "{tmp_path / "ex.json"}"\n'
     )
+    fixed = "a-token-from-the-environment"
     proc = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "serve", "--config", str(cfg), "--port", "0"],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
+        env={**os.environ, "SEG2GRASP_TOKEN": fixed},
     )
     try:
         link = None
@@ -285,6 +294,13 @@ def test_serve_command_prints_a_working_login_link(tmp_path):
         assert not any("viser" in ln or "ws://" in ln or "Websocket" in ln for ln in printed), printed
         assert sum("http://" in ln for ln in printed) == 1, printed
         base, token = link.group(1), link.group(2)
+        assert token == fixed
+        browser = httpx.Client(base_url=base, timeout=30)
+        assert browser.get(f"/?token={token}", follow_redirects=False).headers["location"] == "/"
+        assert browser.get("/api/whoami").json()["role"] == "integrator"
+        assert (
+            httpx.get(f"{base}/?token={token}", follow_redirects=False).headers["location"].endswith("used")
+        )
         c = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=30)
         wait_for(lambda: c.get("/api/status").json()["frame_id"] >= 1, 60, "the first frame")
         st = c.get("/api/status").json()
@@ -342,6 +358,8 @@ def test_stop_interrupts_a_pick_at_once_and_acknowledge_clears_it(tmp_path):
         assert op.post("/api/robot/acknowledge").status_code == 200
         wait_for(lambda: s.executor.state not in ("stopped", "fault"), 5, "the acknowledge")
         assert s.controller.stats.attempts == 1 and s.controller.stats.successes == 0
+        # A stop says nothing about the suction point: only grasp outcomes enter the failure memory.
+        assert s.controller.memory.failures == [] and s.controller.memory.attempts == 0
     finally:
         s.close()
 
@@ -364,9 +382,30 @@ def _raw_viser_socket(server, user: str | None):
     )
 
 
+def _behind_the_pass_through(server, user: str):
+    """A websocket straight to viser's socket as `user`, as if the pass-through had let every message by:
+    what the server itself checks."""
+    import viser
+    import websockets.sync.client
+
+    from app.auth import Principal
+    from app.gui.guard import SECRET_HEADER
+
+    nonce = server.dashboard.register(Principal(user, ROLES[user]))
+    up = server.dashboard.upstream
+    return websockets.sync.client.unix_connect(
+        up.path,
+        uri=f"ws://localhost/c/{nonce}",
+        additional_headers={SECRET_HEADER: up.secret},
+        subprotocols=[f"viser-v{viser.__version__}"],
+        max_size=None,
+        open_timeout=20,
+    )
+
+
 def test_raw_websocket_messages_are_checked_by_the_server(server):
-    """viser runs a callback for whatever a client sends (even a disabled button's press): the server
-    checks the role and the value itself."""
+    """viser runs a callback for whatever a client sends (even a disabled button's press): behind the
+    pass-through's allow-list (tests/test_security.py), the server checks the role and the value itself."""
     import msgspec
     import websockets
 
@@ -403,10 +442,10 @@ def test_raw_websocket_messages_are_checked_by_the_server(server):
         ws.send(msgspec.msgpack.encode(cam))
 
     def panel_of(name: str):
-        wait_for(lambda: any(p.who.name == name for p in server.dashboard.panels.values()), 20, "the panel")
-        return next(p for p in server.dashboard.panels.values() if p.who.name == name)
+        wait_for(lambda: any(p.who.name == name for p in server.dashboard.panel_list()), 20, "the panel")
+        return next(p for p in server.dashboard.panel_list() if p.who.name == name)
 
-    with _raw_viser_socket(server, "vera") as ws:
+    with _behind_the_pass_through(server, "vera") as ws:
         hello(ws)
         p = panel_of("vera")
         assert p.pick.approve.disabled

@@ -2,18 +2,29 @@
 
     seg2grasp serve                                  # simulated cell, weight-free pipeline, 127.0.0.1:8080
     seg2grasp serve --config cell.toml --port 8090   # the backends the cell file names
-    seg2grasp serve --host 0.0.0.0                   # listen on every interface (the login still applies)
+    seg2grasp serve --host 0.0.0.0 --tls-cert cert.pem --tls-key key.pem   # other machines: HTTPS only
+    SEG2GRASP_TOKEN_FILE=~/.cell-token seg2grasp serve                     # a fixed token for scripts
 
-Prints the login link `http://HOST:PORT/?token=...` (integrator; the token also works as
-`Authorization: Bearer <token>`). Ctrl-C stops the dashboard, the arm and the devices.
+Prints the login link `http://HOST:PORT/?token=...`: it signs a browser in as integrator once (then the
+link is spent) until the token expires (`app.token_ttl_s`, 12 h); the same token works for scripts as
+`Authorization: Bearer <token>`. The token is random per start unless one is given: `--token-file FILE`
+(or `SEG2GRASP_TOKEN_FILE`) or the `SEG2GRASP_TOKEN` environment variable; `--token` works too but shows
+in `ps`. Listening beyond loopback without TLS prints a warning. Ctrl-C stops the dashboard, the arm and
+the devices.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 from core.config import CellConfig, load_config
+from core.errors import UserError
+from core.files import read_text
 from pipeline.classify import Classifier
+
+TOKEN_ENV, TOKEN_FILE_ENV = "SEG2GRASP_TOKEN", "SEG2GRASP_TOKEN_FILE"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,14 +33,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=None, help="public port (default: app.port, 8080)")
     parser.add_argument("--level", default="easy", help="simulated cell: heap level (easy, medium, hard)")
     parser.add_argument("--seed", type=int, default=0, help="simulated cell: heap seed")
-    parser.add_argument("--token", default=None, help="start-up token (default: a random one)")
+    parser.add_argument(
+        "--token-file",
+        default=None,
+        help=f"read the start-up token from this file's first line (or ${TOKEN_FILE_ENV}; ${TOKEN_ENV} "
+        "holds the token itself; default: a random one)",
+    )
+    parser.add_argument(
+        "--token", default=None, help="the start-up token (visible in `ps`: prefer --token-file)"
+    )
+    parser.add_argument(
+        "--tls-cert", default=None, help="serve HTTPS with this PEM certificate (with --tls-key)"
+    )
+    parser.add_argument("--tls-key", default=None, help="the PEM private key of --tls-cert")
+
+
+def start_up_token(args: argparse.Namespace) -> str | None:
+    """The token given by --token, --token-file, $SEG2GRASP_TOKEN_FILE or $SEG2GRASP_TOKEN (in that
+    order), or None for a random one. Raises UserError for an unreadable or empty file."""
+    if args.token is not None:
+        print(
+            "warning: --token shows in `ps` to every user of this machine: use --token-file", file=sys.stderr
+        )
+        return args.token
+    path = args.token_file or os.environ.get(TOKEN_FILE_ENV)
+    if path:
+        lines = read_text(path, 4096, UserError, "token file").splitlines()
+        token = lines[0].strip() if lines else ""
+        if not token:
+            raise UserError(f"{path}: the token file's first line is empty")
+        return token
+    return os.environ.get(TOKEN_ENV) or None
 
 
 def run(args: argparse.Namespace, replay: str | None = None) -> int:
-    from app.server import DashboardServer, build_cell
+    from app.auth import Auth
+    from app.server import DashboardServer, build_cell, check_tls, plain_http_beyond_loopback
     from pipeline.run import Pipeline
 
     cfg = load_config(args.config)
+    token = start_up_token(args)
+    check_tls(args.tls_cert, args.tls_key)  # bad input fails before the cell is built
+    Auth.check(cfg.app, token)
     host = args.host or cfg.app.host
     port = cfg.app.port if args.port is None else args.port
     sim_kwargs = {"level": args.level, "seed": args.seed} if cfg.robot.backend == "sim" else {}
@@ -37,7 +82,23 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
     pipeline = Pipeline(cfg)
     # Taught before the controller starts: its first frames must not be classified by an empty store.
     _teach_untaught_sim_classifier(cfg, pipeline.classifier, replay)
-    server = DashboardServer(cfg, cell, host=host, port=port, token=args.token, pipeline=pipeline)
+    server = DashboardServer(
+        cfg,
+        cell,
+        host=host,
+        port=port,
+        token=token,
+        pipeline=pipeline,
+        tls_cert=args.tls_cert,
+        tls_key=args.tls_key,
+    )
+    if plain_http_beyond_loopback(host, server.tls):
+        print(
+            f"warning: serving plain HTTP on {host}: passwords, session cookies and the token cross "
+            "the network unencrypted; use --tls-cert and --tls-key",
+            file=sys.stderr,
+            flush=True,
+        )
     print(f"Seg2Grasp dashboard: {server.login_link}", flush=True)
     try:
         server.serve_forever()

@@ -1,13 +1,14 @@
 """The dashboard's viser server: the shared status, camera image and chart, per-client controls by role
 (`app.gui.panel`), scene clicks and the UR5e twin.
 
-viser listens on 127.0.0.1 only (share button off); browsers reach it through the FastAPI pass-through
-(`app.web`), which registers each websocket's `Principal` under a one-time nonce and connects upstream to
-`/c/<nonce>`. `on_client_connect` reads that path back to know who the client is and builds its controls
-(`Panel`) in `client.gui`: everybody gets every control so that they see the cell's values, but controls
-above the client's role are disabled, and every callback checks the role on the server again (viser
-accepts whatever a browser sends) through `Controller.submit`. A client that connects straight to the
-loopback port without a nonce is a viewer.
+viser listens on a private Unix socket that only the FastAPI pass-through (`app.web`) can open, and can
+never open a share tunnel (`app.gui.guard`). The pass-through registers each websocket's `Principal` under
+a one-time nonce and connects upstream to `/c/<nonce>`; `on_client_connect` reads that path back to know
+who the client is (and remembers its viser client id under the nonce, `client_of`, for the pass-through's
+check of GUI updates) and builds its controls (`Panel`) in `client.gui`: everybody gets every control so
+that they see the cell's values, but controls above the client's role are disabled, and every callback
+checks the role on the server again (through `Controller.submit`). The shared status area ends with a
+*Sign out* form (a same-origin POST to `/logout`).
 
 Threads: `Panel` callbacks and `_on_click` run on viser's thread pool: they build a typed command, hand it
 to the controller thread (`Controller.submit`) and show its reply. `_on_snapshot` runs on the controller
@@ -31,6 +32,7 @@ import viser.uplot
 from app.auth import Principal
 from app.control.controller import Controller, Snapshot
 from app.drawing import overlay_image
+from app.gui.guard import start_sealed_viser
 from app.gui.panel import Panel
 from app.scene import Scene
 from core.config import CellConfig
@@ -38,6 +40,12 @@ from core.config import CellConfig
 ANONYMOUS = Principal("anonymous", "viewer")
 ORDER_STATUS, ORDER_CAMERA, ORDER_CHART = 1.0, 2e6, 3e6
 """Side-panel order of the shared folders (each client's tabs sit between them, `app.gui.panel`)."""
+SIGN_OUT_HTML = (
+    '<form method="post" action="/logout" style="margin:0.25em 0">'
+    '<button type="submit" style="padding:0.2em 0.8em;cursor:pointer">Sign out</button></form>'
+)
+"""A plain form: the browser posts it to the dashboard's /logout, which ends the session, closes its
+websockets and sends the browser to the sign-in page."""
 
 
 class Dashboard:
@@ -48,19 +56,16 @@ class Dashboard:
         controller: Controller,
         cfg: CellConfig,
         joint_states: Callable[[], Any] | None = None,
-        port: int = 0,
     ) -> None:
         self.controller = controller
         self.cfg = cfg
-        # viser prints a banner with its loopback URL whatever `verbose` says; users must only see the
-        # dashboard's login link (viser is reachable through the pass-through only), so it is swallowed.
-        with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        self.server, self.upstream = start_sealed_viser()
         self.started_t = time.time()
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
         self._principals: dict[str, Principal] = {}
+        self._client_ids: dict[str, int] = {}
         self._lock = threading.Lock()
         self._build_status()
         self.server.on_client_connect(self._on_connect)
@@ -72,10 +77,6 @@ class Dashboard:
         self._twin = threading.Thread(target=self._twin_loop, name="twin", daemon=True)
         self._twin.start()
 
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
     def register(self, who: Principal) -> str:
         """A one-time nonce naming `who` for the pass-through's upstream path `/c/<nonce>` (any thread)."""
         nonce = secrets.token_urlsafe(16)
@@ -84,18 +85,33 @@ class Dashboard:
         return nonce
 
     def principal_of(self, client: viser.ClientHandle) -> Principal:
-        """Who a viser client is, from the path its (pass-through) websocket asked for."""
+        """Who a viser client is, from the path its (pass-through) websocket asked for (viser's pool)."""
         conn = self.server._websock_server._live_connections.get(client.client_id)  # noqa: SLF001
         path = getattr(getattr(conn, "request", None), "path", "") or ""
         nonce = path.rsplit("/c/", 1)[-1] if "/c/" in path else ""
         with self._lock:
+            if nonce in self._principals:
+                self._client_ids[nonce] = client.client_id
             return self._principals.pop(nonce, ANONYMOUS)
+
+    def client_of(self, nonce: str) -> int | None:
+        """The viser client id of the connection registered under `nonce`, once viser knows it (any
+        thread)."""
+        with self._lock:
+            return self._client_ids.get(nonce)
+
+    def forget(self, nonce: str) -> None:
+        """The pass-through's connection for `nonce` closed (any thread)."""
+        with self._lock:
+            self._principals.pop(nonce, None)
+            self._client_ids.pop(nonce, None)
 
     def close(self) -> None:
         self._stop.set()
         self._twin.join(timeout=2)
         with contextlib.redirect_stdout(io.StringIO()):  # viser's "(viser) Server stopped"
             self.server.stop()
+        self.upstream.remove()
 
     # viser thread pool
 
@@ -149,6 +165,7 @@ class Dashboard:
         gui = self.server.gui
         with gui.add_folder("Status", order=ORDER_STATUS):
             self.status_md = gui.add_markdown("Starting...")
+            gui.add_html(SIGN_OUT_HTML)
         with gui.add_folder("Camera and masks", order=ORDER_CAMERA):
             self.image = gui.add_image(np.zeros((36, 40, 3), np.uint8), label=None, format="jpeg")
         with gui.add_folder("Picks over time", order=ORDER_CHART):
