@@ -28,6 +28,10 @@ NAME_RE = re.compile(r"^[A-Za-z0-9_.-]{1,40}$")
 """Names of profiles and recordings: 1-40 letters, digits, '-', '_' or '.'."""
 PLAN_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 MAX_CATEGORIES = 200
+MAX_CATEGORY_NAME, MAX_PROMPTS, MAX_PROMPT_CHARS = 60, 20, 200
+MAX_OBJECT_ID = 65535
+MAX_STEP = 100_000
+"""Limits of the commands' arguments (the API's schema documents the same, `app.web.bodies`)."""
 
 
 @dataclass
@@ -102,7 +106,7 @@ def integer(v: Any, name: str, lo: int, hi: int) -> int:
 
 
 def _object_id(v: Any, name: str = "object_id") -> int:
-    return integer(v, name, 1, 65535)
+    return integer(v, name, 1, MAX_OBJECT_ID)
 
 
 def _name(v: Any, what: str) -> str:
@@ -372,7 +376,7 @@ class Step(Command):
     n: int = 1
 
     def __post_init__(self) -> None:
-        integer(self.n, "n", -100_000, 100_000)
+        integer(self.n, "n", -MAX_STEP, MAX_STEP)
 
 
 def parse_categories(raw: Any) -> tuple[Category, ...]:
@@ -388,17 +392,26 @@ def parse_categories(raw: Any) -> tuple[Category, ...]:
         if not isinstance(c, dict):
             raise Invalid(f"categories[{i}] must be an object")
         name = c.get("name")
-        if not isinstance(name, str) or not name.strip() or len(name) > 60 or name.strip() == "unknown":
+        if (
+            not isinstance(name, str)
+            or not name.strip()
+            or len(name) > MAX_CATEGORY_NAME
+            or name.strip() == "unknown"
+        ):
             raise Invalid(
-                f"categories[{i}].name must be a non-empty name (not 'unknown'), at most 60 characters"
+                f"categories[{i}].name must be a non-empty name (not 'unknown'), "
+                f"at most {MAX_CATEGORY_NAME} characters"
             )
         prompts = c.get("prompts", [])
         if (
             not isinstance(prompts, (list, tuple))
-            or len(prompts) > 20
-            or not all(isinstance(p, str) and len(p) <= 200 for p in prompts)
+            or len(prompts) > MAX_PROMPTS
+            or not all(isinstance(p, str) and len(p) <= MAX_PROMPT_CHARS for p in prompts)
         ):
-            raise Invalid(f"categories[{i}].prompts must be a list of at most 20 strings")
+            raise Invalid(
+                f"categories[{i}].prompts must be a list of at most {MAX_PROMPTS} strings "
+                f"of at most {MAX_PROMPT_CHARS} characters"
+            )
         place = c.get("place", (0.0, -0.45, 0.15))
         if not isinstance(place, (list, tuple)) or len(place) != 3:
             raise Invalid(f"categories[{i}].place must be [x, y, z]")
