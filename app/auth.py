@@ -50,8 +50,6 @@ from core.errors import UserError
 Role = Literal["viewer", "operator", "integrator"]
 ROLES: tuple[Role, ...] = ("viewer", "operator", "integrator")
 _RANK = {r: i for i, r in enumerate(ROLES)}
-ITERATIONS = 200_000
-"""Iterations of the former pbkdf2 form (what `hash_password(..., iterations=None)` wrote before argon2)."""
 SESSION_TTL_S = 12 * 3600.0
 MIN_TOKEN_CHARS = 16
 ARGON2 = argon2.PasswordHasher(time_cost=2, memory_cost=19456, parallelism=1)

@@ -91,6 +91,7 @@ def test_login_and_roles(server):
 BAD = [
     ("PUT", "/api/weights", {"w_theta": -1, "w_d": 1, "w_g": 1}),
     ("PUT", "/api/weights", {"w_theta": 1e308, "w_d": 1e308, "w_g": 1}),
+    ("PUT", "/api/weights", {"angle": 1e308, "distance": 1e308, "count": 1}),
     ("PUT", "/api/weights", {"w_theta": 1, "w_d": 1, "w_g": 1, "angle": 1}),
     ("PUT", "/api/weights", {"w_theta": 1, "w_d": 1, "count": 1}),
     ("PUT", "/api/weights", {"angle": -1, "distance": 1, "count": 1}),

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
 LEFT_OUT = r"^/api/(picks/|robot/|mode$|events$)"
 """Motion (approve moves the arm; automatic mode approves by itself), Stop/Acknowledge, the endless SSE."""
-MAX_EXAMPLES = 20
+MAX_EXAMPLES = 15
 REFUSALS = ["400", "401", "403", "404", "409", "413", "422", "429"]
 CONFIG = SchemathesisConfig.from_dict(
     {

@@ -365,6 +365,10 @@ def test_login_is_throttled_per_user_and_per_address(server):
         status_s.append(time.perf_counter() - t0)
     for t in threads:
         t.join()
+    print(
+        f"\n50 concurrent wrong logins: {codes.count(429)} answered 429 at once, GET /api/status meanwhile: "
+        f"median {statistics.median(status_s) * 1e3:.0f} ms, max {max(status_s) * 1e3:.0f} ms"
+    )
     assert codes.count(429) >= 40 and set(codes) <= {401, 429}, codes
     assert max(status_s) < 1.0, status_s
 
@@ -406,6 +410,7 @@ def test_password_hashes_and_an_unknown_user_takes_as_long():
         return statistics.median(times)
 
     known, unknown = seconds("otto"), seconds("nobody")
+    print(f"\nwrong password, argon2id: known user {known * 1e3:.0f} ms, unknown user {unknown * 1e3:.0f} ms")
     assert 0.5 < unknown / known < 2.0, (known, unknown)
     auth.close()
 

@@ -70,7 +70,7 @@ class Gate:
         self.app = app
         self.auth = auth
         self.tls = tls
-        names = {"localhost", socket.gethostname(), socket.getfqdn(), *allowed_hosts}
+        names = {"localhost", socket.gethostname(), *allowed_hosts}  # (no DNS lookup: it may hang offline)
         self.names = {n.lower() for n in names if n}
 
     def host_problem(self, host_header: str | None) -> str:
