@@ -59,6 +59,7 @@ def files(tmp_path_factory) -> Path:
         "weights.toml": b"[grasp]\nw_theta = 1e308\nw_d = 1e308\n",
         "bool.toml": b"[grasp]\npsi = true\n",
         "nested.toml": b"a = " + b"[" * 5000 + b"]" * 5000 + b"\n",
+        "hash.toml": b"[[app.users]]\nname = 'a'\nrole = 'viewer'\npassword_hash = 'plain'\n",
     }
     for name, data in cells.items():
         (root / name).write_bytes(data)
@@ -98,6 +99,10 @@ CASES = [
     (["detect", "huge"], "8000x8000 pixels is larger than the largest frame accepted, 4096x3072"),
     (["detect", "frame/camera.json"], "frame directory not found"),
     (["serve", "--config", "voxel0.toml"], "app.cloud_voxel_m must lie in [0.001, 0.1], got 0"),
+    (["serve", "--config", "hash.toml"], "app.users[0].password_hash must be an argon2id hash"),
+    (["serve", "--token-file", "no-such-file"], "token file not found: no-such-file"),
+    (["serve", "--tls-cert", "frame/camera.json"], "--tls-cert and --tls-key go together"),
+    (["serve", "--tls-cert", "latin1.toml", "--tls-key", "latin1.toml"], "cannot load them"),
     (["rerun", "recording", "--tolerance-mm", "nan"], "--tolerance-mm must lie in [0, 1000]"),
     (["rerun", "recording"], "recording: the recording holds no frames"),
     (["export-ply", "huge", "--out", "huge.ply"], "larger than the largest frame accepted"),
