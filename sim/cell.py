@@ -5,6 +5,16 @@ small white box), place trays at the vocabulary's `place` locations, and a heap 
 waves (seeded, `sim.levels`). Its devices implement the robot interfaces, so the application cannot tell
 them from real ones: `cell.camera` (`SimCamera`), `cell.arm` (`SimArm`), `cell.gripper` (`SimGripper`).
 
+The heap build (`_drop_waves`): the level's waves in order; objects that land on the bare floor are
+released BUILD_BATCH at a time, those that land on the heap one at a time, and each release settles before
+the next. An object gets a random orientation (EASY's grid: a resting pose on its grid cell, or a free place
+on the floor when the cell would overlap a neighbour); its bounding box in that pose lies inside the walls,
+and it is released BUILD_CLEARANCE_M above the highest point of the heap under that box (ray cast), the
+lowest of BUILD_TRIES random poses. While the heap is built, object speeds are capped at BUILD_SPEED_CAP
+(never during picks); the build ends with an uncapped settle. Objects that still leave the bin (a heap
+larger than a small bin holds) are parked and are not part of the heap: `remaining_objects()` right after
+the build is the heap the bench counts.
+
 Threads: every access to the MuJoCo model and data holds `cell.lock` (a re-entrant lock).
 - `camera.capture()`, `joint_states()`, `remaining_objects()`, the device `state()` snapshots and `seal_test`
   may be called from any thread (the dashboard's controller thread captures while the arm moves).
@@ -67,6 +77,23 @@ EDGE_JUMP_M = 0.012
 """A depth step above this (plus 1 % of depth) within 3x3 pixels is a depth edge: readings drop out there."""
 EDGE_DROP_P, DARK_DROP_P, DARK_LUMA = 0.6, 0.7, 30
 
+
+BUILD_BATCH = 3
+"""Objects that land on the bare floor are released this many at a time (those that land on the heap one at
+a time); each release settles before the next."""
+BUILD_TRIES = 4
+"""Random drop poses tried per object: the one released lowest wins (hollows fill before the heap rises)."""
+BUILD_CLEARANCE_M = 0.005
+"""An object is released this far above the heap (or floor) under its footprint: a low drop, not a throw."""
+BUILD_WALL_MARGIN_M = 0.005
+"""A released object's bounding box stays this far inside the walls."""
+BUILD_SPEED_CAP = 0.15
+"""While a heap is built (never during picks), object speeds are capped at this, m/s: parts slide and roll
+into place instead of gaining speed down the heap's slopes and leaving the bin."""
+BUILD_REST_SPEED = 0.005
+"""The build ends with an uncapped settle until every object moves slower than this, m/s (at most 3 s)."""
+_BUILD_RAY_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+"""The build's rays see geom group 0: the table, the bin, the trays and the objects."""
 
 PRELOAD_N, PRELOAD_S = 15.0, 0.04
 """A cup that touches a part without sealing presses it with this force for this long (the approach's
@@ -133,9 +160,15 @@ class SimCell:
         n_objects: int | None = None,
         time_scale: float = 1.0,
         heap: list[tuple[ObjectSpec, int]] | None = None,
+        drop_jitter_m: float = 0.0,
     ) -> None:
         """`time_scale`: simulated seconds per wall second for arm motions (0: as fast as possible).
-        `heap` replaces the level's seeded heap (tests build small scenes this way)."""
+        `heap` replaces the level's seeded heap (tests build small scenes this way). `drop_jitter_m`: every
+        drop position of a heap build is moved by a seeded uniform offset of up to this (metres; 0: none):
+        a 1e-9 m jitter stands in for another CPU's floating-point order (the reproducibility check)."""
+        if not 0.0 <= drop_jitter_m <= 0.01:
+            raise ValueError(f"drop jitter {drop_jitter_m} m is outside 0..0.01 m")
+        self.drop_jitter_m = float(drop_jitter_m)
         self.cfg = cfg
         self.lock = threading.RLock()
         self.time_scale = time_scale
@@ -210,6 +243,7 @@ class SimCell:
         self.weld = m.equality("suction").id
         self.cam_id = m.camera("rgbd").id
         self.active = np.zeros(n, dtype=bool)
+        self.obj_hull = [self._geom_points(m, int(b)) for b in self.obj_body]
 
     def _light(self) -> None:
         """Lighting variation per heap: key light direction and intensity."""
@@ -226,44 +260,124 @@ class SimCell:
         self.active[i] = False
 
     def _drop_waves(self) -> None:
+        """Build the heap: the level's waves in order, every object released from just above the heap under
+        its footprint, inside the walls, with speeds capped (build only). Objects that land on the bare floor
+        are released BUILD_BATCH at a time, those that land on the heap one at a time; each release settles
+        before the next (EASY's grid: the whole layer at once). Then an uncapped settle. Parts that left the
+        bin are parked: they are not part of the heap (`remaining_objects()`)."""
         lv = level_def(self.level)
         lx, ly, _ = scene.bin_spec(self.bin).inner
         rng = np.random.default_rng([self.seed, 11])
-        waves = sorted({w for _, w in self.heap})
-        for wave in waves:
+        jitter = np.random.default_rng([self.seed, 13])
+        for wave in sorted({w for _, w in self.heap}):
             idx = [i for i, (_, w) in enumerate(self.heap) if w == wave]
-            placed: list[tuple[npt.NDArray[np.float64], float]] = []
-            top = self._heap_top()
             grid = lv.layout == "grid" and wave == 0
             cells = self._grid_cells(len(idx), lx, ly, rng) if grid else None
+            pending = 0
             for k, i in enumerate(idx):
-                spec = self.specs[i]
-                rad = 0.5 * float(np.linalg.norm(spec.size_m))
-                if cells is not None:
-                    xy = cells[k]
-                    quat = self._flat_quat(spec, rng)
-                    z = self._resting_half_height(spec, quat) + 0.003
-                else:
-                    mx, my = max(0.02, lx / 2 - rad), max(0.02, ly / 2 - rad)
-                    xy = rng.uniform([-mx, -my], [mx, my])
-                    quat = Rotation.random(random_state=rng.integers(1 << 31)).as_quat(scalar_first=True)
-                    z = top + rad + 0.01
-                    for p, r in placed:  # rise above anything already placed in this wave
-                        if np.linalg.norm(p[:2] - xy) < r + rad:
-                            z = max(z, p[2] + r + rad + 0.005)
-                pos = np.array([xy[0], xy[1], z])
-                placed.append((pos, rad))
+                pos, quat, base = self._drop_pose(i, rng, cells[k] if cells is not None else None)
+                if self.drop_jitter_m > 0:
+                    pos = pos + jitter.uniform(-self.drop_jitter_m, self.drop_jitter_m, 3)
                 qa = self.obj_qpos[i]
                 self.d.qpos[qa : qa + 3] = pos
                 self.d.qpos[qa + 3 : qa + 7] = quat
                 self.d.qvel[self.obj_dof[i] : self.obj_dof[i] + 6] = 0.0
                 self.m.body_gravcomp[self.obj_body[i]] = 0.0
                 self.active[i] = True
-            self._settle(max_s=2.5 if not grid else 1.0)
-        for i in range(len(self.specs)):  # anything that bounced out of the bin is not part of the heap
-            if self.active[i] and not self._in_bin(i):
-                self._park(i)
+                mujoco.mj_kinematics(self.m, self.d)  # the next drop's rays see this object
+                pending += 1
+                last = k == len(idx) - 1
+                on_floor = base <= BUILD_CLEARANCE_M + 1e-6
+                if last or (not grid and (pending >= BUILD_BATCH or not on_floor)):
+                    self._settle(1.5, 0.1, rest_speed=0.02, speed_cap=BUILD_SPEED_CAP, building=True)
+                    pending = 0
+        self._settle(3.0, 0.1, rest_speed=BUILD_REST_SPEED, building=True)
         mujoco.mj_forward(self.m, self.d)
+
+    def _drop_pose(
+        self, i: int, rng: np.random.Generator, cell: npt.NDArray[np.float64] | None = None
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]:
+        """Where object i is released: (position, quaternion wxyz, height of its lowest point). A random
+        orientation (for a grid `cell`:
+        a resting pose with a random yaw), its bounding box in that pose BUILD_WALL_MARGIN_M inside the walls,
+        its lowest point BUILD_CLEARANCE_M above the highest point of the heap or floor under that box. Of
+        BUILD_TRIES random poses the one released lowest wins. On a grid the first try is the cell; later
+        tries (random places) are made only while the object would overlap a neighbour: one layer where the
+        floor has room."""
+        lx, ly, _ = scene.bin_spec(self.bin).inner
+        best: tuple[float, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
+        for k in range(BUILD_TRIES):
+            if cell is not None:
+                quat = self._flat_quat(self.specs[i], rng)
+            else:
+                quat = Rotation.random(random_state=rng.integers(1 << 31)).as_quat(scalar_first=True)
+            lo, hi = self._extent(i, Rotation.from_quat(quat, scalar_first=True).as_matrix())
+            half, mid = (hi - lo)[:2] / 2, (hi + lo)[:2] / 2
+            free = np.maximum(0.0, np.array([lx, ly]) / 2 - BUILD_WALL_MARGIN_M - half)
+            centre = np.clip(cell, -free, free) if cell is not None and k == 0 else rng.uniform(-free, free)
+            base = max(0.0, self._local_top(centre - half, centre + half)) + BUILD_CLEARANCE_M
+            if best is None or base < best[0]:
+                best = (base, np.array([*(centre - mid), base - lo[2]]), quat)
+            if cell is not None and base <= BUILD_CLEARANCE_M + 1e-6:
+                break  # on the floor
+        assert best is not None
+        return best[1], best[2], best[0]
+
+    def _extent(
+        self, i: int, rot: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Object i's axis-aligned bounding box when rotated by `rot` (3x3): (lo, hi) relative to its body
+        origin, (3,) each, from its geoms' bounding points."""
+        pts, rad = self.obj_hull[i]
+        w = pts @ rot.T
+        return (w - rad[:, None]).min(axis=0), (w + rad[:, None]).max(axis=0)
+
+    def _local_top(self, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64]) -> float:
+        """The highest point of the floor, walls and objects in the bin under the xy box [lo, hi], metres
+        (a 5 x 5 grid of rays straight down; parked objects are far away, the cup and twin are not hit)."""
+        gid = np.zeros(1, np.int32)
+        top0 = scene.bin_spec(self.bin).inner[2] + 1.0
+        top = -math.inf
+        down = np.array([0.0, 0.0, -1.0])
+        for x in np.linspace(lo[0], hi[0], 5):
+            for y in np.linspace(lo[1], hi[1], 5):
+                dist = mujoco.mj_ray(
+                    self.m, self.d, np.array([x, y, top0]), down, _BUILD_RAY_GROUPS, 1, -1, gid
+                )
+                if dist >= 0:
+                    top = max(top, top0 - dist)
+        return top
+
+    @staticmethod
+    def _geom_points(m: mujoco.MjModel, body: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Points (body frame, (K, 3)) and radii (K,) whose spheres bound the body's geoms: box corners,
+        cylinder rims (24 points each, within 0.9 % of the radius), sphere and capsule centres with their
+        radius, mesh vertices."""
+        pts, rad = [], []
+        for g in range(m.body_geomadr[body], m.body_geomadr[body] + m.body_geomnum[body]):
+            t, s = m.geom_type[g], m.geom_size[g]
+            if t == mujoco.mjtGeom.mjGEOM_BOX:
+                loc = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)]) * s
+                r = np.zeros(len(loc))
+            elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
+                a = np.linspace(0.0, 2 * math.pi, 24, endpoint=False)
+                ring = np.column_stack([s[0] * np.cos(a), s[0] * np.sin(a)])
+                loc = np.vstack([np.column_stack([ring, np.full(24, z)]) for z in (-s[1], s[1])])
+                r = np.zeros(len(loc))
+            elif t == mujoco.mjtGeom.mjGEOM_SPHERE:
+                loc, r = np.zeros((1, 3)), np.array([s[0]])
+            elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                loc, r = np.array([[0.0, 0.0, -s[1]], [0.0, 0.0, s[1]]]), np.full(2, s[0])
+            elif t == mujoco.mjtGeom.mjGEOM_MESH:
+                adr, num = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
+                loc = m.mesh_vert[adr : adr + num].astype(float)
+                r = np.zeros(len(loc))
+            else:
+                raise ValueError(f"object geom type {t} has no bounding points")
+            rot = Rotation.from_quat(m.geom_quat[g], scalar_first=True).as_matrix()
+            pts.append(m.geom_pos[g] + loc @ rot.T)
+            rad.append(r)
+        return np.vstack(pts), np.concatenate(rad)
 
     @staticmethod
     def _grid_cells(n: int, lx: float, ly: float, rng: np.random.Generator) -> list[npt.NDArray[np.float64]]:
@@ -285,32 +399,42 @@ class SimCell:
             yaw = yaw * Rotation.from_euler("x", math.pi / 2)  # a can lying on its side
         return yaw.as_quat(scalar_first=True)
 
-    @staticmethod
-    def _resting_half_height(spec: ObjectSpec, quat: npt.NDArray[np.float64]) -> float:
-        r = Rotation.from_quat(quat, scalar_first=True).as_matrix()
-        half = np.asarray(spec.size_m) / 2
-        return float(np.abs(r[2]) @ half)
-
-    def _heap_top(self) -> float:
-        if not np.any(self.active):
-            return 0.0
-        tops = [
-            self.d.xpos[self.obj_body[i], 2] + 0.5 * float(np.linalg.norm(self.specs[i].size_m))
-            for i in np.flatnonzero(self.active)
-        ]
-        return float(max(tops))
-
-    def _settle(self, max_s: float, min_s: float = 0.3) -> None:
-        """Step until the active objects rest (speed < 3 cm/s) or `max_s` passed."""
+    def _settle(
+        self,
+        max_s: float,
+        min_s: float = 0.3,
+        rest_speed: float = 0.03,
+        speed_cap: float | None = None,
+        building: bool = False,
+    ) -> None:
+        """Step until the active objects rest (speed < `rest_speed`, m/s) or `max_s` passed. `speed_cap`
+        (the heap build only): after every step, an object faster than this is slowed to it (m/s).
+        `building`: objects outside the bin do not count for the rest test, and are parked at the end."""
         steps, chunk = 0, 50
+        lin = self.obj_dof[np.flatnonzero(self.active)][:, None] + np.arange(3)[None, :]
         while steps * scene.TIMESTEP < max_s:
-            self._step(chunk)
+            if speed_cap is None:
+                self._step(chunk)
+            else:
+                for _ in range(chunk):
+                    self._step(1)
+                    v = self.d.qvel[lin]
+                    speed = np.linalg.norm(v, axis=1, keepdims=True)
+                    self.d.qvel[lin] = v * np.minimum(1.0, speed_cap / np.maximum(speed, 1e-12))
             steps += chunk
-            if steps * scene.TIMESTEP >= min_s and self._max_speed() < 0.03:
+            if steps * scene.TIMESTEP >= min_s and self._max_speed(in_bin_only=building) < rest_speed:
                 break
+        if building:
+            for i in range(len(self.specs)):  # a part that left the bin is not part of the heap
+                if self.active[i] and not self._in_bin(i):
+                    self._park(i)
 
-    def _max_speed(self) -> float:
+    def _max_speed(self, in_bin_only: bool = False) -> float:
+        """The fastest active object's speed, m/s; `in_bin_only`: of those in the bin (a part that fell out
+        and rolls on the table does not keep a heap build waiting)."""
         idx = np.flatnonzero(self.active)
+        if in_bin_only:
+            idx = np.array([i for i in idx if self._in_bin(int(i))], dtype=int)
         if len(idx) == 0:
             return 0.0
         dofs = self.obj_dof[idx][:, None] + np.arange(3)[None, :]
