@@ -258,17 +258,30 @@ class Bench:
         oracle_masks: bool = False,
         failure_memory: bool = True,
         log: list[dict[str, Any]] | None = None,
+        drop_jitter_m: float = 0.0,
     ) -> dict[str, Any]:
         """One episode; returns its per-set record. `oracle_masks`: the pipeline is given the true visible
         masks instead of its segmenter's (isolates grasping from segmentation; sr is then 1).
         `failure_memory`: steer every planner away from recently failed points and on to the next
         object after repeated failures (`pipeline.memory.FailureMemory`); False: the plain loop.
-        `log`: when given, one record per attempt is appended (object, reason, approach tilt, ...)."""
+        `log`: when given, one record per attempt is appended (object, reason, approach tilt, ...).
+        `drop_jitter_m`: `SimCell`'s perturbation of the heap build (the reproducibility check).
+        The record's `objects` counts the objects in the bin when the set starts (a part of the heap that
+        did not stay in the bin during the build is not an object of the set)."""
         from pipeline.run import Pipeline
         from sim.cell import SimCell
 
         t0 = time.perf_counter()
-        cell = SimCell(self.cfg, level, seed, bin, camera_height, n_objects=n_objects, time_scale=0.0)
+        cell = SimCell(
+            self.cfg,
+            level,
+            seed,
+            bin,
+            camera_height,
+            n_objects=n_objects,
+            time_scale=0.0,
+            drop_jitter_m=drop_jitter_m,
+        )
         cfg = copy.deepcopy(self.cfg)
         cfg.workspace = cell.workspace()
         pipe = Pipeline(cfg, classifier=self.classifier)
@@ -345,6 +358,7 @@ class Bench:
             "bin": bin,
             "camera_height": cell.camera_height,
             "objects": objects,
+            "heap_objects": len(cell.specs),
             "attempts": attempts,
             "successes": successes,
             "removed": removed,

@@ -41,6 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="retry without steering away from failed points (the plain loop; default: pipeline.memory)",
     )
+    parser.add_argument(
+        "--drop-jitter-m",
+        type=float,
+        default=0.0,
+        help="move every drop position of the heap build by a seeded offset of up to this, m (1e-9: another "
+        "CPU's floating-point order; the reproducibility check in docs/sim.md)",
+    )
     parser.add_argument("--json", action="store_true", help="print the JSON document")
     parser.add_argument("--paper", action="store_true", help="Table I and both studies, one Markdown report")
     parser.add_argument("--out", default="bench/paper.md", help="--paper: where the report goes")
@@ -51,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sets < 1:
         raise UserError("--sets must be at least 1")
+    if not 0.0 <= args.drop_jitter_m <= 0.01:
+        raise UserError(f"--drop-jitter-m {args.drop_jitter_m}: must lie between 0 and 0.01 m")
     cfg = cell_config(args)
     bench = Bench(cfg)
     try:
@@ -67,11 +76,13 @@ def run(args: argparse.Namespace) -> int:
                 max_attempts=args.max_attempts,
                 oracle_masks=args.oracle_masks,
                 failure_memory=not args.no_failure_memory,
+                drop_jitter_m=args.drop_jitter_m,
             )
             for k in range(args.sets)
         ]
         doc = summarise(args.level, sets)
         doc["planner"] = args.planner
+        doc["drop_jitter_m"] = args.drop_jitter_m
         doc["wall_s"] = round(time.perf_counter() - t0, 1)
     finally:
         bench.close()
@@ -119,6 +130,7 @@ def _paper(bench: Any, args: argparse.Namespace) -> int:
                         max_attempts=args.max_attempts,
                         oracle_masks=args.oracle_masks,
                         failure_memory=not args.no_failure_memory,
+                        drop_jitter_m=args.drop_jitter_m,
                     )
                 )
                 bar.update(1)
