@@ -15,6 +15,7 @@ import pytest
 from app.cli import main
 from pipeline.config import CellConfig
 from sim.bench import clamp_tilt, cycle_time_s, segmentation_counts
+from sim.levels import make_heap
 from sim.suction import BreakRule
 
 
@@ -66,7 +67,8 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
     s = doc["per_set"][0]
     assert 1 <= doc["attempts"] <= 3 and doc["attempts"] == s["attempts"]
     assert doc["successes"] <= doc["attempts"] and doc["removed"] == doc["successes"]
-    assert 9 <= doc["objects"] <= 10 and doc["objects"] == s["objects"]
+    # EASY is one layer released at rest inside the walls: every object of the heap is in the bin at the start
+    assert doc["objects"] == s["objects"] == s["heap_objects"] == len(make_heap("easy", 0))
     assert doc["pr"] == pytest.approx(doc["successes"] / doc["attempts"], abs=1e-3)
     assert doc["or"] == pytest.approx(doc["removed"] / doc["objects"], abs=1e-3)
     assert 0.0 <= doc["sr"] <= 1.0 and s["visible"] >= doc["attempts"]
@@ -77,6 +79,30 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
 def test_bench_rejects_bad_flags(capsys) -> None:
     assert main(["bench", "--sets", "0"]) == 2
     assert "--sets" in capsys.readouterr().err
+    assert main(["bench", "--drop-jitter-m", "0.5"]) == 2
+    assert "--drop-jitter-m" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_set_counts_the_objects_in_the_bin_when_it_starts() -> None:
+    # A MEDIUM heap can hold more than the small white box: `objects` is what the bin held when the set
+    # started, the same count as the same heap built again on this machine (a build is reproducible here).
+    from sim.bench import Bench
+    from sim.cell import SimCell
+
+    cfg = CellConfig()
+    bench = Bench(cfg)
+    try:
+        rec = bench.run_set("medium", 4, bin="white", max_attempts=1)
+    finally:
+        bench.close()
+    cell = SimCell(cfg, "medium", 4, "white", time_scale=0.0)
+    try:
+        in_bin = len(cell.remaining_objects())
+    finally:
+        cell.close()
+    assert rec["heap_objects"] == len(make_heap("medium", 4)) and rec["objects"] == in_bin
+    assert rec["attempts"] == 1 and rec["or"] == pytest.approx(rec["removed"] / in_bin, abs=1e-3)
 
 
 def test_the_baselines_skip_points_near_a_remembered_failure() -> None:

@@ -15,9 +15,10 @@ from app.cli import main
 from pipeline.config import CellConfig
 from pipeline.frame import load_frame
 from robot.interfaces import NotConnectedError
-from sim.cell import SimCell
+from sim.cell import BUILD_BATCH, SimCell
 from sim.levels import LEVEL_DEFS, make_heap
 from sim.objects import ObjectSpec, Part
+from sim.scene import BINS, park_position
 from sim.suction import BreakRule
 
 pytestmark = pytest.mark.slow
@@ -266,11 +267,54 @@ def test_reset_builds_a_new_seeded_heap_in_another_bin(cfg: CellConfig) -> None:
         cell.reset("medium", 4, bin="white")
         assert cell.bin == "white" and cell.level == "medium"
         assert [s.name for s in cell.specs] == [s.name for s, _ in make_heap("medium", 4)] != first
-        remaining = cell.remaining_objects()
-        assert 15 <= len(remaining) <= len(cell.specs)  # a few may bounce out of the small box
+        # A MEDIUM heap can hold more than the small white box does (docs/sim.md): every part lies in the box
+        # (within its footprint, on the floor or on the heap) or is parked away, out of the heap.
+        remaining = set(cell.remaining_objects())
+        lx, ly, h = BINS["white"].inner
+        for i, body in enumerate(cell.obj_body):
+            p = cell.d.xpos[body]
+            if i + 1 in remaining:
+                assert abs(p[0]) <= lx / 2 and abs(p[1]) <= ly / 2 and -0.02 <= p[2] <= h + 0.3, i
+            else:
+                assert not cell.active[i] and np.allclose(p, park_position(i)), i
+        # The first batch lands on the empty floor and is buried by the rest: it cannot leave the box.
+        assert set(range(1, BUILD_BATCH + 1)) <= remaining
         ws = cell.workspace()
         assert ws.max[0] == pytest.approx(0.17) and ws.max[1] == pytest.approx(0.12)
         frame = cell.render()
-        assert {int(k) for k in frame.gt_objects or {}} <= set(remaining)
+        assert {int(k) for k in frame.gt_objects or {}} <= remaining
+        # One layer released at rest inside the walls, below the rim: every part of the heap stays in the box.
+        cell.reset("easy", 4)
+        assert cell.bin == "white" and cell.remaining_objects() == list(range(1, len(cell.specs) + 1))
     finally:
         cell.close()
+
+
+def test_a_heap_that_fits_keeps_every_part_in_the_bin(cfg: CellConfig) -> None:
+    # A MEDIUM heap fills the yellow bin to well below its rim (solid volume at most half the bin's): released
+    # from just above the heap, inside the walls and with speeds capped, no part can climb over a wall.
+    cell = SimCell(cfg, "medium", seed=1, time_scale=0.0)
+    try:
+        assert cell.remaining_objects() == list(range(1, len(cell.specs) + 1))
+        lx, ly, _ = BINS["yellow"].inner
+        for body in cell.obj_body:
+            assert abs(cell.d.xpos[body, 0]) < lx / 2 and abs(cell.d.xpos[body, 1]) < ly / 2
+    finally:
+        cell.close()
+
+
+def test_a_drop_jitter_perturbs_the_heap_build(cfg: CellConfig) -> None:
+    def poses(jitter: float) -> np.ndarray:
+        cell = SimCell(cfg, "easy", seed=2, time_scale=0.0, drop_jitter_m=jitter)
+        try:
+            assert cell.remaining_objects() == list(range(1, len(cell.specs) + 1))
+            return cell.d.xpos[cell.obj_body].copy()
+        finally:
+            cell.close()
+
+    plain = poses(0.0)
+    assert np.array_equal(plain, poses(0.0))  # one machine, one seed: the same heap, bit for bit
+    jittered = poses(1e-9)
+    assert not np.array_equal(plain, jittered)  # another "CPU's" float order: a slightly different settle
+    with pytest.raises(ValueError, match="jitter"):
+        SimCell(cfg, "easy", seed=2, drop_jitter_m=-1e-9)
