@@ -83,6 +83,8 @@ BUILD_BATCH = 3
 a time); each release settles before the next."""
 BUILD_TRIES = 4
 """Random drop poses tried per object: the one released lowest wins (hollows fill before the heap rises)."""
+BUILD_FLOOR_TRIES = 16
+"""EASY's grid: floor places tried for an object whose cell overlaps a neighbour (then it goes on top)."""
 BUILD_CLEARANCE_M = 0.005
 """An object is released this far above the heap (or floor) under its footprint: a low drop, not a throw."""
 BUILD_WALL_MARGIN_M = 0.005
@@ -90,6 +92,8 @@ BUILD_WALL_MARGIN_M = 0.005
 BUILD_SPEED_CAP = 0.15
 """While a heap is built (never during picks), object speeds are capped at this, m/s: parts slide and roll
 into place instead of gaining speed down the heap's slopes and leaving the bin."""
+BUILD_SETTLE_S = 1.5
+"""A release settles until every object in the bin moves slower than 2 cm/s, or this long (s)."""
 BUILD_REST_SPEED = 0.005
 """The build ends with an uncapped settle until every object moves slower than this, m/s (at most 3 s)."""
 _BUILD_RAY_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
@@ -262,9 +266,9 @@ class SimCell:
     def _drop_waves(self) -> None:
         """Build the heap: the level's waves in order, every object released from just above the heap under
         its footprint, inside the walls, with speeds capped (build only). Objects that land on the bare floor
-        are released BUILD_BATCH at a time, those that land on the heap one at a time; each release settles
-        before the next (EASY's grid: the whole layer at once). Then an uncapped settle. Parts that left the
-        bin are parked: they are not part of the heap (`remaining_objects()`)."""
+        are released BUILD_BATCH at a time (EASY's grid: the whole layer at once), those that land on the heap
+        one at a time; each release settles before the next. Then an uncapped settle. Parts that left the bin
+        are parked: they are not part of the heap (`remaining_objects()`)."""
         lv = level_def(self.level)
         lx, ly, _ = scene.bin_spec(self.bin).inner
         rng = np.random.default_rng([self.seed, 11])
@@ -288,8 +292,8 @@ class SimCell:
                 pending += 1
                 last = k == len(idx) - 1
                 on_floor = base <= BUILD_CLEARANCE_M + 1e-6
-                if last or (not grid and (pending >= BUILD_BATCH or not on_floor)):
-                    self._settle(1.5, 0.1, rest_speed=0.02, speed_cap=BUILD_SPEED_CAP, building=True)
+                if last or not on_floor or (not grid and pending >= BUILD_BATCH):
+                    self._settle(BUILD_SETTLE_S, 0.1, 0.02, speed_cap=BUILD_SPEED_CAP, building=True)
                     pending = 0
         self._settle(3.0, 0.1, rest_speed=BUILD_REST_SPEED, building=True)
         mujoco.mj_forward(self.m, self.d)
@@ -301,12 +305,12 @@ class SimCell:
         orientation (for a grid `cell`:
         a resting pose with a random yaw), its bounding box in that pose BUILD_WALL_MARGIN_M inside the walls,
         its lowest point BUILD_CLEARANCE_M above the highest point of the heap or floor under that box. Of
-        BUILD_TRIES random poses the one released lowest wins. On a grid the first try is the cell; later
-        tries (random places) are made only while the object would overlap a neighbour: one layer where the
-        floor has room."""
+        BUILD_TRIES random poses the one released lowest wins. On a grid the first try is the cell; up to
+        BUILD_FLOOR_TRIES - 1 more (random places and yaws) are made only while the object would overlap a
+        neighbour: one layer where the floor has room."""
         lx, ly, _ = scene.bin_spec(self.bin).inner
         best: tuple[float, npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None
-        for k in range(BUILD_TRIES):
+        for k in range(BUILD_TRIES if cell is None else BUILD_FLOOR_TRIES):
             if cell is not None:
                 quat = self._flat_quat(self.specs[i], rng)
             else:
