@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/heap_retention.py --seeds 20          # seeds 0..19, every bin and level
     .venv/bin/python bench/heap_retention.py --seeds 5 --bins white --levels hard,hard25
+    .venv/bin/python bench/heap_retention.py --seeds 20 --bins white --drop-jitter-m 1e-9   # another "CPU"
 
 For each bin (yellow, basket, white) and composition (easy, medium, hard, and `hard25`: the studies' HARD
 composition with 25 objects) it builds the heaps of seeds S..S+N-1 with `SimCell` and counts the objects
@@ -47,14 +48,16 @@ def solid_volume(spec: ObjectSpec) -> float:
     return total
 
 
-def measure(bin_name: str, comp: str, seeds: list[int], after_s: float) -> dict[str, float | int | str]:
+def measure(
+    bin_name: str, comp: str, seeds: list[int], after_s: float, jitter: float = 0.0
+) -> dict[str, float | int | str]:
     """Build one heap per seed; the retention figures of one (bin, composition) row."""
     level, n = COMPOSITIONS[comp]
     cfg = CellConfig()
     bin_l = float(np.prod(scene.bin_spec(bin_name).inner)) * 1e3
     kept, sizes, times, left_later, fill = [], [], [], 0, []
     for seed in seeds:
-        cell = SimCell(cfg, level, seed, bin_name, n_objects=n, time_scale=0.0)
+        cell = SimCell(cfg, level, seed, bin_name, n_objects=n, time_scale=0.0, drop_jitter_m=jitter)
         try:
             kept.append(len(cell.remaining_objects()))
             sizes.append(len(cell.specs))
@@ -85,6 +88,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20, help="number of seeds (S..S+N-1)")
     ap.add_argument("--start", type=int, default=0, help="first seed S")
     ap.add_argument("--after", type=float, default=2.0, help="seconds of free physics after the build")
+    ap.add_argument(
+        "--drop-jitter-m", type=float, default=0.0, help="SimCell's build perturbation (1e-9: another CPU)"
+    )
     ap.add_argument("--bins", default=",".join(BINS), help="comma-separated bins")
     ap.add_argument(
         "--levels", default=",".join(COMPOSITIONS), help="comma-separated: " + ", ".join(COMPOSITIONS)
@@ -98,7 +104,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for b in args.bins.split(","):
         for comp in args.levels.split(","):
-            r = measure(b, comp, seeds, args.after)
+            r = measure(b, comp, seeds, args.after, args.drop_jitter_m)
             print(
                 f"| {r['bin']} | {r['level']} | {r['min']} | {r['mean']} | {r['retained_pct']} % "
                 f"| {r['lost']} | {r['left_later']} | {r['fill']} "
