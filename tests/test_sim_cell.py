@@ -277,15 +277,16 @@ def test_reset_builds_a_new_seeded_heap_in_another_bin(cfg: CellConfig) -> None:
                 assert abs(p[0]) <= lx / 2 and abs(p[1]) <= ly / 2 and -0.02 <= p[2] <= h + 0.3, i
             else:
                 assert not cell.active[i] and np.allclose(p, park_position(i)), i
-        # The first batch lands on the empty floor and is buried by the rest: it cannot leave the box.
+        # The first batch lands on the empty floor inside the walls, under the rest: it cannot climb out.
         assert set(range(1, BUILD_BATCH + 1)) <= remaining
         ws = cell.workspace()
         assert ws.max[0] == pytest.approx(0.17) and ws.max[1] == pytest.approx(0.12)
         frame = cell.render()
         assert {int(k) for k in frame.gt_objects or {}} <= remaining
-        # One layer released at rest inside the walls, below the rim: every part of the heap stays in the box.
-        cell.reset("easy", 4)
-        assert cell.bin == "white" and cell.remaining_objects() == list(range(1, len(cell.specs) + 1))
+        # Back in the yellow bin, EASY is one layer released at rest on the floor inside the walls: every
+        # part of the heap stays in the bin.
+        cell.reset("easy", 4, bin="yellow")
+        assert cell.bin == "yellow" and cell.remaining_objects() == list(range(1, len(cell.specs) + 1))
     finally:
         cell.close()
 
