@@ -1,23 +1,20 @@
 """Times the RealSense backend on a librealsense playback: record N sets (640x480 z16 + rgb8) through a
 software device, then capture them through `RealSenseCamera` (align, conversion, Frame). Run:
-`.venv/bin/python bench/bench_cameras.py [--sets 30]`."""
+`.venv/bin/python -m bench.bench_cameras [--sets 30]`."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from realsense_fixture import Geometry, record, scene  # noqa: E402
-
-from core.config import CameraConfig  # noqa: E402
-from robot.cameras.realsense import RealSenseCamera  # noqa: E402
-from robot.interfaces import DeviceError  # noqa: E402
+from core.config import CameraConfig
+from robot.cameras.realsense import RealSenseCamera
+from robot.cameras.recorder import Geometry, record, scene
+from robot.interfaces import DeviceError
 
 
 def main() -> None:
