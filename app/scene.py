@@ -70,16 +70,23 @@ class Scene:
         self.last_render_ms = 0.0
         self._lock = threading.RLock()
         self._handles: dict[str, Any] = {}
+        self._drawn: dict[str, Any] = {}
+        """What each part of the scene was last drawn from (`_unchanged`): a redraw sends only changes."""
         self._mesh_v, self._mesh_f = octahedron(0.003)
         ws = cfg.workspace
         server.scene.set_up_direction("+z")
+        # No shadows: they add nothing to reading a bin, and a browser without a GPU (software WebGL) spends
+        # most of each frame on them, which makes every control of the page answer late.
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         # The first view looks over the bin from the side opposite the robot (its base is at
         # robot.base_in_world, y < 0 by default), so the twin stands behind the bin, not in front of it.
         server.initial_camera.position, server.initial_camera.look_at = initial_view(cfg)
         server.scene.add_line_segments(
             "/workspace", box_edges(ws.min, ws.max), (60, 160, 60), thickness=0.003
         )
-        server.scene.add_grid("/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001))
+        server.scene.add_grid(
+            "/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001), shadow_opacity=0.0
+        )
         self.robot_handle: Any = None
         self.T_world_base = cfg.robot.T_world_base()
         """The robot base in the world (plans and joint frames are in the base frame)."""
@@ -222,8 +229,19 @@ class Scene:
             lod="off",
         )
 
+    def _unchanged(self, part: str, key: Any) -> bool:
+        """Whether `part` was last drawn with `key` (then nothing is sent); else remember `key`."""
+        if self._drawn.get(part) == key:
+            return True
+        self._drawn[part] = key
+        return False
+
     def _draw_choice(self, snap: Any) -> None:
         target = snap.ranking.object(snap.target)
+        pickable = target is not None and target.pickable
+        key = (snap.frame_id, snap.target, target.best if pickable else None, snap.grasp.cup_radius_m)
+        if self._unchanged("choice", key):
+            return
         if target is None or not target.pickable:
             for n in ("/chosen/point", "/chosen/normal", "/chosen/cup"):
                 self._hide(n)
@@ -247,11 +265,15 @@ class Scene:
         )
 
     def _draw_labels(self, snap: Any) -> None:
-        for o in snap.ranking.objects:
-            text = object_label(o, o.id == snap.target)
-            pos = o.object.centroid + np.array([0, 0, 0.03])
-            self._handles[f"/labels/{o.id}"] = self.server.scene.add_label(
-                f"/labels/{o.id}", text, position=tuple(float(x) for x in pos)
+        labels = {
+            o.id: (object_label(o, o.id == snap.target), tuple(float(x) for x in o.centroid + (0, 0, 0.03)))
+            for o in snap.ranking.objects
+        }
+        if self._unchanged("labels", labels):
+            return
+        for oid, (text, pos) in labels.items():
+            self._handles[f"/labels/{oid}"] = self.server.scene.add_label(
+                f"/labels/{oid}", text, position=pos
             )
         # Labels of objects from an earlier frame are removed.
         keep = {f"/labels/{o.id}" for o in snap.ranking.objects}
@@ -260,6 +282,8 @@ class Scene:
 
     def _draw_plan(self, snap: Any) -> None:
         plan = snap.plan
+        if self._unchanged("plan", plan.id if plan is not None else None):
+            return
         if plan is None or not getattr(plan, "waypoints", None):
             self._hide("/plan")
             return
@@ -320,7 +344,7 @@ class Scene:
         flange = frames[-1]
         tcp = self._world(flange[:3, 3] + flange[:3, 2] * self.cfg.robot.tool_offset_m)
         tool = np.array([[origins[-1], tcp]], np.float32)
-        with self._lock:
+        with self._lock, self.server.atomic():  # links, tool and marker in one websocket frame
             if self.robot_handle is None:
                 self.robot_handle = self.server.scene.add_line_segments(
                     "/robot", segs, (70, 110, 200), thickness=0.03

@@ -38,6 +38,7 @@ from app.control import commands as cmds
 from app.control.commands import Command, Invalid, Reply
 from app.control.controller import Controller
 from app.gui import Dashboard
+from app.stop_control import with_stop_control
 
 COOKIE = "seg2grasp_session"
 STATIC = Path(__file__).resolve().parent.parent / "static"
@@ -191,9 +192,10 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
             resp = RedirectResponse("/", status_code=303)
             _set_cookie(resp, auth.new_session(who))
             return resp
-        if auth.session(request.cookies.get(COOKIE)) is None:
+        who = auth.session(request.cookies.get(COOKIE))
+        if who is None:
             return RedirectResponse("/login", status_code=303)
-        return HTMLResponse(VISER_CLIENT.read_text(encoding="utf-8"))
+        return HTMLResponse(with_stop_control(VISER_CLIENT.read_text(encoding="utf-8"), who.role))
 
     @app.get("/favicon.ico", include_in_schema=False)
     async def favicon() -> Any:

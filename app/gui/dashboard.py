@@ -36,6 +36,8 @@ from app.scene import Scene
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
+CHART_PERIOD_S = 10.0
+"""Without a new outcome, the Picks chart is re-sent at most this often (its time axis runs on)."""
 ORDER_STATUS, ORDER_CAMERA, ORDER_CHART = 1.0, 2e6, 3e6
 """Side-panel order of the shared folders (each client's tabs sit between them, `app.gui.panel`)."""
 
@@ -57,6 +59,7 @@ class Dashboard:
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.started_t = time.time()
+        self._chart_points, self._chart_t = -1, 0.0
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
@@ -191,7 +194,12 @@ class Dashboard:
         if st.get("error"):
             lines.append(f"**Last error** {st['error']}")
         self.status_md.content = "  \n".join(lines)
-        self.chart.data = chart_data(list(self.controller.stats.history), self.started_t, time.time())
+        history = list(self.controller.stats.history)
+        if len(history) != self._chart_points or time.time() - self._chart_t > CHART_PERIOD_S:
+            # The chart steps at outcomes; between them only its time axis runs on, so it is re-sent at
+            # an outcome or every CHART_PERIOD_S, not at every status change of a pick.
+            self.chart.data = chart_data(history, self.started_t, time.time())
+            self._chart_points, self._chart_t = len(history), time.time()
         if (
             snap.changed in ("frame", "rerank", "plan")
             and snap.frame is not None

@@ -1,5 +1,6 @@
-"""The Pick tab: the offered plan, Approve / Skip / Stop / Acknowledge, the mode, the target override, and
-what is under a click (with the planner's dry run for that object).
+"""The Pick tab: the offered plan, Approve / Skip / Acknowledge, the mode, the target override, and what is
+under a click (with the planner's dry run for that object). Stop is not here: it is the page's own fixed
+control (`app.stop_control`), which does not wait for viser's client and never moves.
 
 Threads: callbacks and `clicked` run on viser's thread pool; `sync` on the controller thread.
 """
@@ -34,7 +35,6 @@ class PickTab:
         )
         self.approve = gui.add_button("Approve pick", color="green", disabled=not can(cmds.Approve))
         self.skip = gui.add_button("Skip", disabled=not can(cmds.Reject))
-        self.stop = gui.add_button("Stop", color="red", disabled=not can(cmds.Stop))
         self.ack = gui.add_button("Acknowledge fault", disabled=not can(cmds.Acknowledge))
         self.capture = gui.add_button("New capture", disabled=not can(cmds.Capture))
         self.target = gui.add_dropdown(
@@ -48,7 +48,6 @@ class PickTab:
         on(self.mode, lambda: act(lambda: cmds.SetMode(self.mode.value)))
         on(self.approve, lambda: act(lambda: cmds.Approve(self.shown_plan_id or "")))
         on(self.skip, lambda: act(lambda: cmds.Reject(self.shown_plan_id or "")))
-        on(self.stop, lambda: act(cmds.Stop()))
         on(self.ack, lambda: act(cmds.Acknowledge()))
         on(self.capture, lambda: act(cmds.Capture()))
         on(self.target, self._target_changed)
