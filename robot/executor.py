@@ -42,7 +42,7 @@ import numpy as np
 
 from core.config import CellConfig
 from pipeline.ranking import Ranking
-from robot.interfaces import Arm, DeviceError, VacuumGripper
+from robot.interfaces import Arm, DeviceError, GripperState, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
 log = logging.getLogger(__name__)
@@ -690,10 +690,10 @@ class Executor:
                 self.arm.stop()
                 raise _Abort("stopped", f"stopped during {w.name}")
             self._check_arm()
-            if watch_part and self.gripper.state().object in ("lost", "none"):
+            if watch_part and (gs := self.gripper.state()).object in ("lost", "none"):
                 self.arm.stop()
                 self.gripper.release()
-                raise _Abort("failed", f"part_lost: the part dropped during {w.name}")
+                raise _Abort("failed", f"part_lost: the part dropped during {w.name}{_why(gs)}")
             status = self.arm.motion_status()
             if status == "done":
                 return
@@ -720,6 +720,7 @@ class Executor:
                 self._emit("gripping", "grip confirmed", plan.id, "executor")
                 return
             time.sleep(POLL_S)
+        why = _why(self.gripper.state())
         self.gripper.release()
         # Back off the surface along the approach line (at the final approach's speed) before reporting.
         back, contact = plan.waypoint("approach"), plan.waypoint("contact")
@@ -728,7 +729,9 @@ class Executor:
         )
         self._set("moving", "back off after a failed grip", plan.id, "executor")
         self._move(plan, retreat, watch_part=False)
-        raise _Abort("failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s")
+        raise _Abort(
+            "failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s{why}"
+        )
 
     def _release(self, plan: PickPlan) -> None:
         """Vacuum off; the release must be confirmed (no object) within gripper.grip_timeout_s."""
@@ -743,3 +746,9 @@ class Executor:
         raise _Abort(
             "failed", f"release_not_confirmed: the part still held after {self.cfg.gripper.grip_timeout_s} s"
         )
+
+
+def _why(state: GripperState) -> str:
+    """The gripper's own words for a failure, as a suffix (" (the part slid ...)"), or ""."""
+    why = state.extra.get("why")
+    return f" ({why})" if why else ""

@@ -169,6 +169,8 @@ class GripperState:
     pressure_kpa: float = 0.0
     fault: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    """Backend details; `extra["why"]`, when a backend knows it, says in words why a grip failed or a part
+    was lost (the executor adds it to the pick's reason)."""
 
 
 class VacuumGripper(Device):

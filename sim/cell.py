@@ -62,7 +62,7 @@ from robot.interfaces import (
 from sim import scene
 from sim.levels import level_def, make_heap
 from sim.objects import ObjectSpec
-from sim.suction import BreakReason, BreakRule, SealResult, seal_test
+from sim.suction import IN_WORDS, BreakReason, BreakRule, SealResult, seal_test
 
 TICK_S = 0.01
 """The motion thread sets arm targets and checks the suction every tick (5 physics steps)."""
@@ -965,6 +965,9 @@ class SimGripper(InProcessDevice, VacuumGripper):
         if self.last_seal is not None:
             extra["seal"] = round(self.last_seal.score, 3)
             extra["seal_reason"] = self.last_seal.reason
+        why = self.cell.last_break if obj == "lost" else (self.last_seal.reason if self.last_seal else None)
+        if why in IN_WORDS:
+            extra["why"] = IN_WORDS[why]  # what the executor puts in a failed pick's reason
         kpa = self.cell.cfg.gripper.vacuum_kpa if held else (2.0 if self._vacuum else 0.0)
         return GripperState(self._active, self._vacuum, obj, kpa, 0, extra)  # type: ignore[arg-type]
 

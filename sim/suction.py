@@ -35,6 +35,18 @@ BENDING_KAPPA = 10.0
 
 SealReason = Literal["sealed", "no_object", "leak", "two_bodies", "poke", "poor_fit"]
 BreakReason = Literal["friction", "torsion", "bending", "vacuum"]
+IN_WORDS: dict[str, str] = {
+    "no_object": "the cup found no part under it",
+    "leak": "the cup did not seal: air leaks in past an edge or a hole",
+    "two_bodies": "the cup sat across two parts and could not seal",
+    "poke": "something pokes up inside the cup's rim",
+    "poor_fit": "the surface is too uneven for the cup to seal",
+    "friction": "the part slid sideways out of the cup (friction)",
+    "torsion": "the part twisted in the cup (torsion)",
+    "bending": "the part tipped off the cup (bending moment too large)",
+    "vacuum": "the part is too heavy for the vacuum",
+}
+"""The seal and break reasons in words, as the dashboard shows a failed pick."""
 
 _GEOMGROUP = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
 """Rays see groups 0 and 1 (environment and objects), never the cup or the arm twin (group 2)."""
