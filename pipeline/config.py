@@ -133,7 +133,14 @@ class ClassificationConfig:
     clip_model: str = "ViT-B-32"
     """open_clip model name, or a local model-config JSON file (registered with open_clip before loading)."""
     clip_checkpoint: str = ""
-    """Local path of the open_clip checkpoint (never downloaded)."""
+    """Local path of the open_clip checkpoint, or a pretrained tag of clip_model ("laion2b_s34b_b79k",
+    "openai") found in clip_cache_dir. Never downloaded."""
+    clip_cache_dir: str = ""
+    """Where pretrained tags are looked up, in open_clip's cache layout (the Hugging Face hub cache, or the
+    download URL's file name); Hugging Face tokenizers are read from here too. "": open_clip's defaults."""
+    mask_prompts: str = ""
+    """clip: tuned Mask-CLIP prompt tokens (`seg2grasp train-classifier`), loaded with the checkpoint; "":
+    plain CLIP on the masked crop."""
     exemplar_weight: float = 0.5
     """clip+exemplar: weight alpha of the exemplar's probabilities; its "none of the taught" mass goes to
     CLIP (p = (1 - alpha) p_clip + alpha (p_exemplar + novel_mass p_clip))."""

@@ -116,12 +116,12 @@ def test_mask_clip_input_blanks_the_background():
     color[mask] = (10, 200, 90)
     fill = (0.48145466, 0.4578275, 0.40821073)
     side = int(np.ceil(30 * 1.2))  # the bounding box is 31 x 25 pixels, so no resampling at size 37
-    crop = mask_clip_input(color, mask, side + 1, fill)
+    crop, inside = mask_clip_input(color, mask, side + 1, fill)
     assert crop.shape == (side + 1, side + 1, 3) and crop.dtype == np.float32
     np.testing.assert_allclose(crop[0, 0], fill, atol=1e-6)  # outside the disc: the mean colour
     np.testing.assert_allclose(crop[side // 2, -1], fill, atol=1e-6)  # beyond the image border
     np.testing.assert_allclose(crop[side // 2, side // 2], np.array([10, 200, 90]) / 255, atol=1e-6)
-    small = mask_clip_input(color, mask, 16, fill)  # resized: background still exactly the fill colour
+    small, _ = mask_clip_input(color, mask, 16, fill)  # resized: background still exactly the fill colour
     np.testing.assert_allclose(small[0, 0], fill, atol=1e-6)
     # every random background value is gone: only the object colour, the fill and their blends remain
     obj = np.array([10, 200, 90]) / 255
@@ -203,4 +203,133 @@ def test_bad_checkpoints_give_one_clear_line(weights, tmp_path):
     cfg = config()
     cfg.classification.clip_model = "no-such-model"
     with pytest.raises(UserError, match="'no-such-model' is not an open_clip architecture"):
+        make_classifier(cfg, base_dir=weights)
+
+
+@pytest.fixture
+def no_network(monkeypatch):
+    """Any attempt to open a network connection fails the test."""
+    import socket
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"network access attempted: {args}")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(socket, "create_connection", refuse)
+
+
+def hub_cache(root: Path, repo: str, files: dict[str, bytes | Path]) -> Path:
+    """A Hugging Face hub cache entry as the hub's client writes it: models--org--name/refs/main and
+    snapshots/<commit>/<files>. Returns the snapshot folder."""
+    entry = root / ("models--" + repo.replace("/", "--"))
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    snap = entry / "snapshots" / commit
+    snap.mkdir(parents=True)
+    (entry / "refs").mkdir()
+    (entry / "refs" / "main").write_text(commit)
+    for name, content in files.items():
+        if isinstance(content, Path):
+            (snap / name).write_bytes(content.read_bytes())
+        else:
+            (snap / name).write_bytes(content)
+    return snap
+
+
+@pytest.mark.parametrize(
+    ("tag", "repo"),
+    [
+        ("laion2b_s34b_b79k", "laion/CLIP-ViT-B-32-laion2B-s34B-b79K"),
+        ("openai", "timm/vit_base_patch32_clip_224.openai"),
+    ],
+)
+def test_pretrained_tags_resolve_from_the_cache_only(tmp_path, no_network, tag, repo):
+    from pipeline.classify.clip import cached_pretrained
+
+    tag_cfg = open_clip.get_pretrained_cfg("ViT-B-32", tag)
+    with pytest.raises(UserError, match=f"pretrained '{tag}' of ViT-B-32 is not in {tmp_path}") as e:
+        cached_pretrained("ViT-B-32", tag, tag_cfg, str(tmp_path))
+    assert "never downloaded" in str(e.value) and "\n" not in str(e.value)
+    # an open_clip tag is not a file path any more: the message names the cache, not a missing file
+    cfg = CellConfig(
+        classification=ClassificationConfig(backend="clip", clip_checkpoint=tag, clip_cache_dir=str(tmp_path))
+    )
+    with pytest.raises(UserError, match="is not in"):
+        make_classifier(cfg)
+    snap = hub_cache(tmp_path, repo, {"open_clip_pytorch_model.bin": b"weights"})
+    assert cached_pretrained("ViT-B-32", tag, tag_cfg, str(tmp_path)) == snap / "open_clip_pytorch_model.bin"
+    (snap / "open_clip_model.safetensors").write_bytes(b"safer")  # preferred, as open_clip does
+    assert cached_pretrained("ViT-B-32", tag, tag_cfg, str(tmp_path)) == snap / "open_clip_model.safetensors"
+
+
+def test_a_tiny_models_pretrained_tag_loads_offline(weights, tmp_path, monkeypatch, no_network):
+    from open_clip import pretrained
+
+    monkeypatch.setitem(
+        pretrained._PRETRAINED,
+        "tiny-test-clip",
+        {
+            "testtag": pretrained._pcfg(
+                hf_hub="test-org/tiny-test-clip/", mean=(0.5, 0.5, 0.5), std=(0.25,) * 3
+            )
+        },
+    )
+    hub_cache(
+        tmp_path / "cache", "test-org/tiny-test-clip", {"open_clip_pytorch_model.bin": weights / "tiny.pt"}
+    )
+    cfg = config(checkpoint="testtag")
+    cfg.classification.clip_cache_dir = "cache"
+    (tmp_path / "tiny-test-clip.json").write_text(json.dumps(TINY))
+    clf = make_classifier(cfg, base_dir=tmp_path)
+    assert isinstance(clf, ClipClassifier)
+    saved = torch.load(weights / "tiny.pt")
+    assert all(torch.equal(v, saved[k]) for k, v in clf.model.state_dict().items())
+    assert clf.clip.mean == (0.5, 0.5, 0.5) and clf.clip.std == (0.25, 0.25, 0.25)  # the tag's preprocessing
+
+
+def test_hugging_face_tokenizers_load_from_the_local_cache_only(weights, tmp_path, no_network):
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    vocab = {
+        t: i
+        for i, t in enumerate(["[PAD]", "[UNK]", "[CLS]", "[SEP]", "a", "photo", "of", "box", "can", "."])
+    }
+    backend = Tokenizer(models.WordLevel(vocab, unk_token="[UNK]"))
+    backend.pre_tokenizer = pre_tokenizers.Whitespace()
+    fast = PreTrainedTokenizerFast(
+        tokenizer_object=backend, pad_token="[PAD]", unk_token="[UNK]", cls_token="[CLS]", sep_token="[SEP]"
+    )
+    hf = json.loads(json.dumps(TINY))
+    hf["text_cfg"].update(vocab_size=64, hf_tokenizer_name="test-org/tiny-tok")
+    (tmp_path / "tiny-hf-tok.json").write_text(json.dumps(hf))
+    open_clip.add_model_config(tmp_path / "tiny-hf-tok.json")
+    torch.save(open_clip.create_model("tiny-hf-tok").state_dict(), tmp_path / "hf.pt")
+    cfg = config(checkpoint="hf.pt")
+    cfg.classification.clip_model = "tiny-hf-tok.json"
+    cfg.classification.clip_cache_dir = "cache"
+    with pytest.raises(UserError, match="tokenizer 'test-org/tiny-tok' is not in .*cache") as e:
+        make_classifier(cfg, base_dir=tmp_path)
+    assert "never downloaded" in str(e.value) and "\n" not in str(e.value)
+
+    snap = hub_cache(tmp_path / "cache", "test-org/tiny-tok", {"config.json": b"{}"})
+    fast.save_pretrained(snap)
+    clf = make_classifier(cfg, base_dir=tmp_path)
+    assert isinstance(clf, ClipClassifier)
+    assert clf.clip.tokenizer(["a photo of a box ."])[0, :6].tolist() == [4, 5, 6, 4, 7, 9]
+    frame, masks = frame_with_objects()
+    names, probs = clf.probabilities(frame, masks, frame.points_camera())
+    assert names == ["box", "can"] and np.allclose(probs.sum(axis=1), 1.0)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cuda_without_a_gpu_is_one_line(weights):
+    cfg = config()
+    cfg.classification.device = "cuda"
+    with pytest.raises(
+        UserError, match="classification.device = 'cuda', but this machine has no usable CUDA GPU"
+    ) as e:
+        make_classifier(cfg, base_dir=weights)
+    assert "\n" not in str(e.value)
+    cfg.classification.device = "gpu0"
+    with pytest.raises(UserError, match="'gpu0' is not a torch device"):
         make_classifier(cfg, base_dir=weights)

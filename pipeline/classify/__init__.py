@@ -18,7 +18,6 @@ import numpy as np
 import numpy.typing as npt
 
 from pipeline.config import Category, CellConfig
-from pipeline.errors import UserError
 from pipeline.frame import Frame
 
 UNKNOWN = "unknown"
@@ -73,7 +72,8 @@ def make_classifier(cfg: CellConfig, base_dir: Path | None = None) -> Classifier
     """The classifier named by `cfg.classification.backend`; relative paths resolve against `base_dir`
     (default: the configuration file's directory, or the current directory for the built-in defaults).
 
-    Raises UserError (one line) for a missing or unreadable checkpoint or exemplar store.
+    Raises UserError (one line) for a missing or unreadable checkpoint, mask prompts file or exemplar
+    store, and for a device this machine does not have.
     """
     c = cfg.classification
     categories = cfg.vocabulary.categories
@@ -84,17 +84,9 @@ def make_classifier(cfg: CellConfig, base_dir: Path | None = None) -> Classifier
         exemplar = ExemplarClassifier(c, categories, resolve_path(c.exemplar_file, cfg, base_dir))
         if c.backend == "exemplar":
             return exemplar
-    from pipeline.classify.clip import ClipClassifier, CombinedClassifier
+    from pipeline.classify.clip import ClipClassifier, CombinedClassifier, load_clip
 
-    if not c.clip_checkpoint:
-        raise UserError(
-            f"classification.clip_checkpoint is not set: the {c.backend} backend needs a local open_clip "
-            "checkpoint file"
-        )
-    model_cfg = resolve_path(c.clip_model, cfg, base_dir) if c.clip_model.endswith(".json") else None
-    clip = ClipClassifier(
-        c, categories, resolve_path(c.clip_checkpoint, cfg, base_dir), model_config=model_cfg
-    )
+    clip = ClipClassifier(c, categories, load_clip(cfg, base_dir))
     if exemplar is None:
         return clip
     return CombinedClassifier(clip, exemplar, c.exemplar_weight)
