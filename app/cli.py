@@ -23,6 +23,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-ply": ("app.commands.export_ply", "write a frame's or a recording's point cloud as PLY"),
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
+    "dataset": ("sim.commands.dataset", "write a training data set from the simulated cell"),
+    "train-classifier": (
+        "pipeline.commands.train_classifier",
+        "tune Mask-CLIP's mask prompts (or fine-tune CLIP) on a mask-category folder",
+    ),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
     "serve": ("app.commands.serve", "run the operator dashboard"),
     "replay": ("app.commands.replay", "serve a recording in the dashboard as if it were the camera"),

@@ -1,0 +1,89 @@
+"""`seg2grasp dataset`: training data from the simulated cell.
+
+Examples:
+    seg2grasp dataset --mask-category --out /data/mask-category              # 72 views of every object
+    seg2grasp dataset --mask-category --out /tmp/mc --views 12 --instances 2 --seed 1 --workers 2
+
+Modes (each one generator module; the options common to all come first):
+- `--mask-category` (`sim.mask_category`): the paper's mask-category set, masked images of every object
+  of the catalogue, one folder per category, from many poses, lights and camera heights; the input of
+  `seg2grasp train-classifier`.
+
+A mode is one entry of MODES: its flag, a function adding its options to its own argument group and the
+function that runs it; DEFAULT_MODE, if set, runs when no mode flag is given. The folder is never
+overwritten: --out must not exist yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from pipeline.config import load_config
+from pipeline.errors import UserError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder to write (must not exist)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the whole data set (reproducible)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes")
+    parser.add_argument("--config", metavar="CELL_TOML", help="cell configuration file (default: built-in)")
+    for flag, (help_text, add_mode_arguments, _run) in MODES.items():
+        parser.add_argument(f"--{flag}", action="store_true", help=help_text)
+        add_mode_arguments(parser.add_argument_group(f"--{flag}"))
+
+
+def run(args: argparse.Namespace) -> int:
+    chosen = [flag for flag in MODES if getattr(args, flag.replace("-", "_"))]
+    if not chosen and DEFAULT_MODE is not None:
+        chosen = [DEFAULT_MODE]
+    if len(chosen) != 1:
+        raise UserError("choose one kind of data set: " + " or ".join(f"--{f}" for f in MODES))
+    return MODES[chosen[0]][2](args)
+
+
+def _mask_category_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--views", type=int, default=72, help="views per object (the paper: 72)")
+    group.add_argument("--instances", type=int, default=8, help="random instances per procedural kind")
+
+
+def _mask_category(args: argparse.Namespace) -> int:
+    from sim.mask_category import generate
+
+    cfg = load_config(args.config)
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
+    with tqdm(desc="objects", unit="object", file=sys.stderr) as bar:
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        index = generate(cfg, Path(args.out), args.views, args.instances, args.seed, args.workers, progress)
+    counts: dict[str, int] = {}
+    for rel in index["images"]:
+        counts[rel.split("/", 1)[0]] = counts.get(rel.split("/", 1)[0], 0) + 1
+    print(
+        f"{args.out}: {len(index['images'])} masked views of {index['objects']} objects "
+        f"({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}) in {time.perf_counter() - t0:.0f} s"
+    )
+    return 0
+
+
+MODES: dict[
+    str,
+    tuple[str, Callable[[argparse._ArgumentGroup], None], Callable[[argparse.Namespace], int]],
+] = {
+    "mask-category": (
+        "masked images of every catalogue object, one folder per category (train-classifier's input)",
+        _mask_category_arguments,
+        _mask_category,
+    ),
+}
+"""flag -> (help, add its arguments to its group, run it). A new mode is one more entry."""
+DEFAULT_MODE: str | None = None
+"""The mode run when no mode flag is given (none yet: every mode so far is chosen by its flag)."""
