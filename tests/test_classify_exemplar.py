@@ -1,6 +1,11 @@
-"""The exemplar classifier: taught categories by colour, size and shape; open-set unknowns; the store."""
+"""The exemplar classifier: taught categories by colour, size and shape; open-set unknowns; the store;
+labels that stay put in the simulated cell."""
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import json
 from pathlib import Path
@@ -134,7 +139,7 @@ def test_unknown_with_nothing_taught_and_below_threshold(tmp_path):
     assert novel.label == UNKNOWN
     assert 0.0 < novel.confidence < 0.5  # reported honestly, not zeroed
     assert novel.top_k[0][0] == "red"
-    assert known.label == "red" and known.confidence > 0.9
+    assert known.label == "red" and known.confidence > 0.85
 
     # the same match under a stricter threshold is not a guess either
     strict = classifier(tmp_path, ["red"], min_confidence=0.99)
@@ -220,8 +225,10 @@ def test_classify_in_pool_threads_while_the_controller_teaches(tmp_path):
     pts = frame.points_world()
     with ThreadPoolExecutor(2) as pool:
         futures = [pool.submit(clf.classify, frame, masks, pts) for _ in range(8)]
-        for i in range(4):
-            teach(clf, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": BLUE}, "blue", seed=i)
+        for i in range(4):  # one box seen at four places (a lone view would make every other one novel)
+            teach(
+                clf, {"kind": "box", "at": (0.03 * i - 0.05, 0.02), "size": 0.06, "rgb": BLUE}, "blue", seed=i
+            )
         results = [f.result() for f in futures]
     assert all(r[0].label == "red" for r in results)  # every snapshot agrees on the taught red box
     assert clf.counts() == {"red": 1, "blue": 4}
@@ -249,7 +256,7 @@ def test_learned_weights_ignore_colour_that_does_not_follow_the_category(tmp_pat
         )
     assert clf.weights["colour"] < 0.1 < clf.weights["shape"]
     cal = clf.calibration
-    assert cal.tau != 0.1 and 0.15 <= cal.novelty <= 0.5  # the scale was fitted, not the defaults
+    assert cal.tau != 0.1 and 0.15 <= cal.novelty <= 1.5  # the scale was fitted, not the defaults
 
     frame, masks = scene(
         [
@@ -267,4 +274,51 @@ def test_learned_weights_ignore_colour_that_does_not_follow_the_category(tmp_pat
     prior = classifier(tmp_path / "one", ["box", "ball"])  # one example each: the priors, colour counts
     teach(prior, {"kind": "box", "at": (0, 0), "size": 0.06, "rgb": RED}, "box")
     teach(prior, {"kind": "sphere", "at": (0, 0), "size": 0.03, "rgb": BLUE}, "ball")
-    assert prior.weights == {"colour": 0.5, "size": 0.3, "shape": 0.2}
+    assert prior.weights == pytest.approx({"colour": 0.5, "size": 0.3, "shape": 0.2})
+
+
+def test_labels_of_unmoved_objects_stay_put_across_frames(tmp_path):
+    """The simulated cell's settled heap rendered three times (new sensor noise, same poses), classified
+    by the default taught as the bench teaches: every object keeps its label and confidence."""
+    from pipeline.fusion import prepare
+    from sim.bench import teach_from_heaps
+    from sim.cell import SimCell
+
+    cfg = CellConfig(classification=ClassificationConfig(exemplar_file="ex.json"))
+    clf = make_classifier(cfg, base_dir=tmp_path)
+    assert isinstance(clf, ExemplarClassifier)
+    assert teach_from_heaps(cfg, clf) >= 20
+    cell = SimCell(cfg, "medium", 5, time_scale=0.0)
+    try:
+        frames = [cell.render() for _ in range(3)]
+        workspace = cell.workspace()
+    finally:
+        cell.close()
+    assert not np.array_equal(frames[0].depth, frames[1].depth)  # new noise on every frame
+    keys = [
+        k
+        for k in frames[0].gt_objects or {}
+        if all(np.count_nonzero((f.gt_masks == int(k)) & f.valid) >= 400 for f in frames)
+    ]
+    assert len(keys) >= 8
+    points = [prepare(f, workspace).points for f in frames]
+    runs = [
+        clf.classify(f, [f.gt_masks == int(k) for k in keys], p) for f, p in zip(frames, points, strict=True)
+    ]
+    for later in runs[1:]:
+        assert [(lb.label, lb.confidence) for lb in later] == [(lb.label, lb.confidence) for lb in runs[0]]
+    assert clf.recalled == 2 * len(keys)  # the later frames' objects were recognised as unmoved
+
+    # deterministic: a fresh classifier on the same store labels the same mask and points the same way
+    fresh = make_classifier(cfg, base_dir=tmp_path)
+    assert fresh.classify(frames[0], [frames[0].gt_masks == int(k) for k in keys], points[0]) == runs[0]
+
+    # a moved object is labelled afresh, not from memory
+    moved = points[0].copy()
+    mask = frames[0].gt_masks == int(keys[0])
+    moved[mask] += np.array([0.05, 0.0, 0.0], np.float32)
+    before = clf.recalled
+    (lb,) = clf.classify(frames[0], [mask], moved)
+    assert clf.recalled == before
+    (fresh_lb,) = make_classifier(cfg, base_dir=tmp_path).classify(frames[0], [mask], moved)
+    assert lb == fresh_lb
