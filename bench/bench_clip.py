@@ -2,10 +2,12 @@
 
     .venv/bin/python bench/bench_clip.py                 # ViT-B-32, batches of 1, 8 and 20 objects
     .venv/bin/python bench/bench_clip.py --model ViT-B-16 --batches 20 --repeats 5
+    .venv/bin/python bench/bench_clip.py --prompt-depth 12          # with mask prompts (deep: 12 sets)
 
 Builds the model with random weights, saves its state dict to a temporary file and loads it through
 `make_classifier` (the application's path), then times `classify` on a 640x576 frame with N square objects:
 Mask-CLIP crops, one image-tower batch, cached text embeddings. Prints the median over the repeats.
+`--prompt-depth N` adds random mask prompts of depth N (`classification.mask_prompts`) to time the hooks.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import open_clip
 import torch
 
 from pipeline.classify import make_classifier
+from pipeline.classify.mask_prompts import MaskPrompts
 from pipeline.config import CellConfig, ClassificationConfig
 from pipeline.frame import Frame, Intrinsics
 
@@ -31,6 +34,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 8, 20])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--prompt-depth", type=int, default=0, help="mask prompt sets (0: none)")
     args = ap.parse_args()
 
     h, w = 576, 640
@@ -39,10 +43,22 @@ def main() -> None:
     frame = Frame(color, np.full((h, w), 0.6, np.float32), Intrinsics(w, h, 500.0, 500.0, w / 2, h / 2))
     with tempfile.TemporaryDirectory() as d:
         ckpt = Path(d) / "random.pt"
-        torch.save(open_clip.create_model(args.model).state_dict(), ckpt)
+        model = open_clip.create_model(args.model)
+        torch.save(model.state_dict(), ckpt)
+        prompts = ""
+        if args.prompt_depth:
+            prompts = str(Path(d) / "prompts.safetensors")
+            size, patch = model.visual.image_size[0], model.visual.patch_size[0]
+            MaskPrompts.for_model(model.visual, args.prompt_depth).save(
+                Path(prompts), args.model, size, patch
+            )
         cfg = CellConfig(
             classification=ClassificationConfig(
-                backend="clip", clip_model=args.model, clip_checkpoint=str(ckpt), device=args.device
+                backend="clip",
+                clip_model=args.model,
+                clip_checkpoint=str(ckpt),
+                device=args.device,
+                mask_prompts=prompts,
             )
         )
         t0 = time.perf_counter()

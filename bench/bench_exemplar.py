@@ -2,7 +2,9 @@
 
     .venv/bin/python bench/bench_exemplar.py
     .venv/bin/python bench/bench_exemplar.py --teach-scenes 1 --test-scenes 10
-    .venv/bin/python bench/bench_exemplar.py --sim      # the MuJoCo cell's heaps instead (about 20 s)
+    .venv/bin/python bench/bench_exemplar.py --sim                         # the MuJoCo cell's heaps
+    .venv/bin/python bench/bench_exemplar.py --sim --seeds 0-2,200-202     # other heaps (held out)
+    .venv/bin/python bench/bench_exemplar.py --mask-category DIR            # top-1/top-3 on its split
 
 Teaches every ground-truth object of `--teach-scenes` synthetic scenes (seeds 1000...), then classifies
 all objects of `--test-scenes` other scenes (seeds 1...) and prints the share right, wrong and "unknown",
@@ -10,7 +12,14 @@ the calibration learned, and the median time of one `classify` call for 20 objec
 `pipeline.synthetic` do not follow the category, so shape and size must decide.
 
 `--sim`: teach exactly as `seg2grasp bench` does (`sim.bench.Bench`: one heap per level), then classify
-the ground-truth masks (at least 400 depth pixels) of two heaps per level (seeds 1, 2), without picking.
+the ground-truth masks (at least 400 depth pixels) of every heap of `--seeds` (default 100-109, the seeds
+the descriptor was tuned on) at each level, without picking, and print per level the share right, wrong
+and "unknown" and the share whose best category is right. Picking favours the top of the heap, so
+`seg2grasp bench`'s label_accuracy (over picked objects) differs from these shares.
+
+`--mask-category DIR` (a folder of `seg2grasp dataset --mask-category`, with depth): the held-out split of
+`seg2grasp train-classifier` (--heldout, --seed; by object), every `--teach-every`-th training view taught,
+top-1 and top-3 of the held-out views printed (the table `train-classifier` prints for CLIP).
 """
 
 from __future__ import annotations
@@ -32,9 +41,17 @@ def main() -> None:
     ap.add_argument("--teach-scenes", type=int, default=3)
     ap.add_argument("--test-scenes", type=int, default=6)
     ap.add_argument("--sim", action="store_true", help="use the MuJoCo cell's heaps")
+    ap.add_argument("--seeds", default="100-109", help="--sim: heap seeds, e.g. 0-2,200-202")
+    ap.add_argument("--mask-category", metavar="DIR", help="evaluate on a mask-category folder's split")
+    ap.add_argument("--heldout", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--teach-every", type=int, default=6, help="--mask-category: teach every k-th view")
     args = ap.parse_args()
     if args.sim:
-        sim_heaps()
+        sim_heaps(parse_seeds(args.seeds))
+        return
+    if args.mask_category:
+        mask_category(Path(args.mask_category), args.heldout, args.seed, args.teach_every)
         return
     with tempfile.TemporaryDirectory() as d:
         clf = make_classifier(CellConfig(), base_dir=Path(d))
@@ -74,7 +91,73 @@ def main() -> None:
         )
 
 
-def sim_heaps() -> None:
+def mask_category(root: Path, heldout: float, seed: int, every: int) -> None:
+    import json
+
+    import numpy as np
+
+    from pipeline.classify.dataset import read_folder, split, top_k_accuracy
+    from pipeline.classify.exemplar import labels_from_probabilities
+    from pipeline.config import Category, ClassificationConfig, VocabularyConfig
+
+    names, items = read_folder(root)
+    train, held = split(items, heldout, seed)
+    with tempfile.TemporaryDirectory() as d:
+        cfg = CellConfig(
+            classification=ClassificationConfig(exemplar_file="ex.json"),
+            vocabulary=VocabularyConfig([Category(n) for n in names]),
+        )
+        clf = make_classifier(cfg, base_dir=Path(d))
+        assert isinstance(clf, ExemplarClassifier)
+        taught = 0
+        t0 = time.perf_counter()
+        for it in train[::every]:
+            view = it.rgbd()
+            if view is None:
+                raise SystemExit(f"{it.path}: no depth or camera; --mask-category needs the sim's folder")
+            frame, mask = view
+            clf.teach(frame, mask, frame.points_world(), it.category)
+            taught += 1
+        rows, truth = [], []
+        for it in held:
+            frame, mask = it.rgbd()  # type: ignore[misc]
+            rows.append(clf.probabilities(frame, [mask], frame.points_world())[1][0])
+            truth.append(names.index(it.category))
+        probs, y = np.array(rows), np.array(truth)
+        report = {
+            "data": str(root),
+            "taught_views": taught,
+            "heldout_views": len(held),
+            "heldout_objects": len({(i.category, i.group) for i in held}),
+            "top1": round(top_k_accuracy(probs, y, 1), 4),
+            "top3": round(top_k_accuracy(probs, y, 3), 4),
+            "labelled_right": round(  # with the default threshold 0.5: "unknown" counts as wrong
+                float(
+                    np.mean(
+                        [
+                            labels_from_probabilities(r, names, 0.5, 1).label == names[t]
+                            for r, t in zip(probs, y, strict=True)
+                        ]
+                    )
+                ),
+                4,
+            ),
+            "weights": {k: round(v, 3) for k, v in clf.weights.items()},
+            "seconds": round(time.perf_counter() - t0, 1),
+        }
+    print(json.dumps(report))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """ "0-2,200" -> [0, 1, 2, 200]."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        seeds += list(range(int(lo), int(hi or lo) + 1))
+    return seeds
+
+
+def sim_heaps(seeds: list[int]) -> None:
     import os
     from collections import Counter
 
@@ -94,9 +177,10 @@ def sim_heaps() -> None:
         + ", ".join(f"{k} {v:.2f}" for k, v in clf.weights.items())
         + f"; tau {cal.tau:.3f}, novelty {cal.novelty:.3f}"
     )
-    outcome: Counter[str] = Counter()
+    times = []
     for level in ("easy", "medium", "hard"):
-        for seed in (1, 2):
+        outcome: Counter[str] = Counter()
+        for seed in seeds:
             cell = SimCell(bench.cfg, level, seed, time_scale=0.0)
             try:
                 frame = cell.render()
@@ -107,7 +191,9 @@ def sim_heaps() -> None:
                     for k in frame.gt_objects
                     if np.count_nonzero((frame.gt_masks == int(k)) & frame.valid) >= 400
                 ]
+                t0 = time.perf_counter()
                 labels = clf.classify(frame, [frame.gt_masks == int(k) for k in keys], prep.points)
+                times.append(1000 * (time.perf_counter() - t0) / max(1, len(keys)))
                 for k, lb in zip(keys, labels, strict=True):
                     truth = frame.gt_objects[k]["category"]
                     outcome[
@@ -116,12 +202,13 @@ def sim_heaps() -> None:
                     outcome["top-1 right"] += bool(lb.top_k) and lb.top_k[0][0] == truth
             finally:
                 cell.close()
-    n = outcome["right"] + outcome["wrong"] + outcome["unknown"]
-    print(
-        f"{n} objects in 6 heaps: {outcome['right'] / n:.0%} right, {outcome['wrong'] / n:.0%} wrong, "
-        f"{outcome['unknown'] / n:.0%} unknown; best category right (ignoring the threshold) "
-        f"{outcome['top-1 right'] / n:.0%}"
-    )
+        n = outcome["right"] + outcome["wrong"] + outcome["unknown"]
+        print(
+            f"{level}: {n} objects in {len(seeds)} heaps: {outcome['right'] / n:.0%} right, "
+            f"{outcome['wrong'] / n:.0%} wrong, {outcome['unknown'] / n:.0%} unknown; best category right "
+            f"(ignoring the threshold) {outcome['top-1 right'] / n:.0%}"
+        )
+    print(f"classify: median {statistics.median(times):.1f} ms per object")
 
 
 if __name__ == "__main__":
