@@ -169,15 +169,19 @@ def generate(
     seed: int = 0,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    only: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Write the mask-category folder `out` (it must not exist yet; it appears complete or not at all) and
-    return its index. `progress(done_objects, total_objects)` is called after each object."""
+    return its index. `only`: keep the catalogue entries whose key starts with one of these ("can",
+    "ycb-013"); empty: all. `progress(done_objects, total_objects)` is called after each object."""
     if views < 1 or instances < 0 or workers < 1:
         raise UserError("--views and --workers must be at least 1, --instances at least 0")
     if out.exists():
         raise UserError(f"--out: {out} already exists (a data set is never overwritten: name a new folder)")
+    entries = [e for e in catalogue(instances, seed) if not only or e.key.startswith(only)]
+    if not entries:
+        raise UserError(f"--only {','.join(only)}: no catalogue object's name starts with that")
     out.parent.mkdir(parents=True, exist_ok=True)
-    entries = catalogue(instances, seed)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         jobs = [(cfg, e, views, seed, tmp) for e in entries]

@@ -3,6 +3,7 @@
 Examples:
     seg2grasp dataset --mask-category --out /data/mask-category              # 72 views of every object
     seg2grasp dataset --mask-category --out /tmp/mc --views 12 --instances 2 --seed 1 --workers 2
+    seg2grasp dataset --mask-category --out /tmp/cans --views 6 --only can,ycb-002   # a subset
 
 Modes (each one generator module; the options common to all come first):
 - `--mask-category` (`sim.mask_category`): the paper's mask-category set, masked images of every object
@@ -48,6 +49,12 @@ def run(args: argparse.Namespace) -> int:
 def _mask_category_arguments(group: argparse._ArgumentGroup) -> None:
     group.add_argument("--views", type=int, default=72, help="views per object (the paper: 72)")
     group.add_argument("--instances", type=int, default=8, help="random instances per procedural kind")
+    group.add_argument(
+        "--only",
+        default="",
+        metavar="PREFIXES",
+        help="objects whose name starts with one of these (can,ycb-013)",
+    )
 
 
 def _mask_category(args: argparse.Namespace) -> int:
@@ -63,7 +70,10 @@ def _mask_category(args: argparse.Namespace) -> int:
             bar.total = total
             bar.update(done - bar.n)
 
-        index = generate(cfg, Path(args.out), args.views, args.instances, args.seed, args.workers, progress)
+        only = tuple(p for p in args.only.split(",") if p)
+        index = generate(
+            cfg, Path(args.out), args.views, args.instances, args.seed, args.workers, progress, only
+        )
     counts: dict[str, int] = {}
     for rel in index["images"]:
         counts[rel.split("/", 1)[0]] = counts.get(rel.split("/", 1)[0], 0) + 1
