@@ -166,6 +166,9 @@ def test_store_persists_atomically_and_reloads(tmp_path):
     store.write_text("{not json")
     with pytest.raises(UserError, match="ex.json: not a readable exemplar store"):
         classifier(tmp_path, ["red", "blue"])
+    store.write_text(json.dumps({"version": 1, "examples": []}))
+    with pytest.raises(UserError, match="version 1 \\(an earlier descriptor\\): remove it and teach again"):
+        classifier(tmp_path, ["red", "blue"])
 
 
 def test_vocabulary_rename_and_remove(tmp_path):

@@ -666,6 +666,10 @@ class ExemplarClassifier:
             return []
         try:
             data = json.loads(p.read_text())
+            if isinstance(data, dict) and data.get("version") == 1:
+                raise UserError(
+                    f"{p}: an exemplar store of version 1 (an earlier descriptor): remove it and teach again"
+                )
             if not isinstance(data, dict) or data.get("version") != STORE_VERSION:
                 raise ValueError(f"expected an object with version {STORE_VERSION}")
             return [
