@@ -279,7 +279,7 @@ def shape_numbers(
 
     u, v, w = local[:, 0], local[:, 1], local[:, 2]
     design = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=1)
-    coef, *_ = np.linalg.lstsq(design, w, rcond=None)
+    coef = _least_squares(design, w)
     hessian = np.array([[2 * coef[0], coef[1]], [coef[1], 2 * coef[2]]])
     k = np.sort(np.abs(np.linalg.eigvalsh(hessian)))[::-1]
     bend = np.clip(k * float(ext[:2].sum()) / 4.0, 0.0, 2.0)
@@ -367,16 +367,24 @@ def _solidity(uv: npt.NDArray[np.float64], length: float) -> float:
     return float(min(1.0, occ.sum() / area))
 
 
+def _least_squares(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """argmin |a x - b| for a tall (N, k) `a` through the normal equations (k <= 6: far cheaper than an
+    SVD), with a relative ridge of 1e-12 so that a degenerate point set still gives an answer."""
+    ata = a.T @ a
+    ridge = 1e-12 * max(float(np.trace(ata)), 1e-30) / ata.shape[0]
+    return np.linalg.solve(ata + ridge * np.eye(ata.shape[0]), a.T @ b)
+
+
 def _sphere_fit(p: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], float]:
     design = np.concatenate([2.0 * p, np.ones((p.shape[0], 1))], axis=1)
-    sol, *_ = np.linalg.lstsq(design, (p * p).sum(axis=1), rcond=None)
+    sol = _least_squares(design, (p * p).sum(axis=1))
     centre = sol[:3]
     return centre, math.sqrt(max(float(sol[3] + centre @ centre), 1e-12))
 
 
 def _circle_fit(q: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], float]:
     design = np.concatenate([2.0 * q, np.ones((q.shape[0], 1))], axis=1)
-    sol, *_ = np.linalg.lstsq(design, (q * q).sum(axis=1), rcond=None)
+    sol = _least_squares(design, (q * q).sum(axis=1))
     centre = sol[:2]
     return centre, math.sqrt(max(float(sol[2] + centre @ centre), 1e-12))
 
