@@ -205,7 +205,8 @@ class ClipModel:
     ) -> tuple[Any, Any]:
         """The normalised Mask-CLIP batch, (N, 3, S, S) float32, and the masks' coverage (N, S, S), both
         tensors on the model's device."""
-        torch = _torch()
+        import torch
+
         pairs = [mask_clip_input(color, m, self.image_size, self.mean) for m in masks]
         crops = np.stack([p[0] for p in pairs])
         x = (crops - np.asarray(self.mean, np.float32)) / np.asarray(self.std, np.float32)
@@ -224,7 +225,8 @@ class ClipModel:
     def encode_texts(self, texts: list[list[str]]) -> Any:
         """One normalised text embedding per list of prompts (the mean of their normalised embeddings,
         normalised again), (K, D), without gradients. Any thread."""
-        torch = _torch()
+        import torch
+
         if not texts:
             return torch.zeros((0, 1))
         owner = torch.tensor([k for k, t in enumerate(texts) for _ in t], device=self.device)
@@ -233,12 +235,6 @@ class ClipModel:
             f = self.model.encode_text(tokens, normalize=True).float()
             sums = torch.zeros((len(texts), f.shape[1]), device=f.device).index_add_(0, owner, f)
             return sums / sums.norm(dim=1, keepdim=True).clamp_min(1e-12)
-
-
-def _torch() -> Any:
-    import torch
-
-    return torch
 
 
 def load_clip(cell: CellConfig, base_dir: Path | None = None, with_prompts: bool = True) -> ClipModel:
@@ -381,7 +377,8 @@ class ClipClassifier:
         (an empty mask's row is all zero, so it is labelled "unknown").
 
         Any thread."""
-        torch = _torch()
+        import torch
+
         names, text = self.text_embeddings()
         if not masks or not names:
             return names, np.zeros((len(masks), len(names)))

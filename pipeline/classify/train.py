@@ -71,11 +71,12 @@ class TrainReport:
 
 def _batches(clip: ClipModel, items: list[MaskImage], size: int) -> Any:
     """(images, coverage, item indices) batches in the given order, loaded from disk as needed."""
+    import torch
+
     for start in range(0, len(items), size):
         chunk = items[start : start + size]
         pairs = [it.load() for it in chunk]
         tensors = [clip.image_batch(rgb, [mask]) for rgb, mask in pairs]
-        torch = _torch()
         yield (
             torch.cat([t[0] for t in tensors]),
             torch.cat([t[1] for t in tensors]),
@@ -83,17 +84,12 @@ def _batches(clip: ClipModel, items: list[MaskImage], size: int) -> Any:
         )
 
 
-def _torch() -> Any:
-    import torch
-
-    return torch
-
-
 def evaluate(
     clip: ClipModel, text: Any, items: list[MaskImage], labels: list[int], batch_size: int = 64
 ) -> dict[str, float]:
     """Top-1 and top-3 accuracy of `clip` on `items` against the category text embeddings `text` (K, D)."""
-    torch = _torch()
+    import torch
+
     scores = []
     with torch.inference_mode():
         for batch, coverage, _ in _batches(clip, items, batch_size):
