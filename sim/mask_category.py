@@ -183,6 +183,7 @@ def generate(
         raise UserError(f"--only {','.join(only)}: no catalogue object's name starts with that")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    tmp.chmod(0o755)  # mkdtemp's folder is private; the data set is not
     try:
         jobs = [(cfg, e, views, seed, tmp) for e in entries]
         images: dict[str, Any] = {}

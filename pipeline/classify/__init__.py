@@ -1,7 +1,9 @@
 """Open-vocabulary classification behind one interface (paper: Object Classification).
 
 Backends: `exemplar` (categories taught by example, no weights; `pipeline.classify.exemplar`), `clip`
-(Mask-CLIP input with open_clip; `pipeline.classify.clip`) and `clip+exemplar` (both combined).
+(Mask-CLIP with open_clip, optionally with tuned mask prompts; `pipeline.classify.clip`,
+`pipeline.classify.mask_prompts`) and `clip+exemplar` (both combined). `pipeline.classify.train` tunes the
+prompts on a mask-category folder (`pipeline.classify.dataset`).
 An object whose best score is below `classification.min_confidence` is labelled "unknown", never a guess.
 
 Thread ownership: `classify` runs in the pipeline's classification thread pool, in parallel with
