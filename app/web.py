@@ -236,6 +236,13 @@ def make_app(controller: Controller, dashboard: Dashboard, auth: Auth) -> FastAP
         """Mode, robot, gripper, camera rate, frame id and pick counters."""
         return JSONResponse(_finite(controller.status()))
 
+    @app.get("/api/picks", tags=["state"])
+    async def picks(who: Principal = Depends(caller)) -> JSONResponse:
+        """The latest picks, newest first: `[{"plan_id", "time", "object", "label", "score", "outcome",
+        "reason", "duration_s", "frame"}]` (`outcome` "success" or how it failed: grasp, failed, refused,
+        stopped, fault; `reason` in words; `frame` the recording's frame id while recording, else null)."""
+        return JSONResponse(_finite(controller.stats.recent()))
+
     @app.get("/api/detections/latest", tags=["state"])
     async def detections(who: Principal = Depends(caller)) -> JSONResponse:
         """The `detect --json` document of the latest frame plus frame_id and the offered plan."""

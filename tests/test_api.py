@@ -159,6 +159,14 @@ def test_reused_and_stale_approvals_are_refused(server):
     )
     st = op.get("/api/status").json()["stats"]
     assert st["attempts"] >= 1
+    # The History: newest first, the fields of the contract, this pick's plan.
+    wait_for(lambda: op.get("/api/picks").json(), 20, "the pick in the history")
+    rows = op.get("/api/picks").json()
+    fields = {"plan_id", "time", "object", "label", "score", "outcome", "reason", "duration_s", "frame"}
+    assert set(rows[0]) == fields and rows[0]["plan_id"] == pid
+    assert rows[0]["outcome"] in ("success", "grasp", "failed") and rows[0]["duration_s"] > 0
+    assert (rows[0]["outcome"] == "success") == (rows[0]["reason"] == "")
+    assert client(server).get("/api/picks").status_code == 401
 
 
 def test_concurrent_approvals_of_one_plan_exactly_one_accepted(server):

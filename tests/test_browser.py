@@ -149,7 +149,10 @@ def test_integrator_tunes_overrides_and_approves_a_pick(browser, server):
     assert c.stats.attempts >= 1
     wait_for(lambda: c.frame_id >= snap.frame_id + 1, 60, "a new frame after the pick")
     wait_for(lambda: len(c.result.objects) < remaining, 30, "one object fewer in the bin")
-    page.wait_for_function("() => document.body.innerText.includes('successes 1')", timeout=30000)
+    # Every browser hears how the pick ended; the History lists it; the Status counts it.
+    page.locator(".mantine-Notification-root", has_text=f"Picked object {other.id}").wait_for(timeout=30000)
+    page.wait_for_function("() => document.body.innerText.includes('1 of 1 attempts')", timeout=30000)
+    assert "success" in server.dashboard.status.history_md.content
     page.close()
 
 

@@ -188,12 +188,12 @@ def test_the_picks_chart_runs_on_the_wall_clock(server):
     import time
 
     server.controller.submit(cmds.Capture(), None)  # a frame redraws the status
-    t = np.asarray(server.dashboard.chart.data[0], float)
+    t = np.asarray(server.dashboard.status.chart.data[0], float)
     now = time.time()
     assert len(t) >= 2 and np.all(np.diff(t) >= 0)
-    assert abs(t[0] - server.dashboard.started_t) < 1e-6 and now - 3600 < t[0] <= now
+    assert abs(t[0] - server.dashboard.status.started_t) < 1e-6 and now - 3600 < t[0] <= now
     assert now - 60 < t[-1] <= now + 1
-    from app.gui.dashboard import chart_data
+    from app.gui.status import chart_data
 
     tt, a, s = chart_data([(now - 5, 1, 0), (now - 2, 2, 1)], now - 10, now)
     assert list(tt) == [now - 10, now - 5, now - 5, now - 2, now - 2, now]  # steps, not ramps
@@ -230,11 +230,11 @@ def test_a_stopped_recording_is_listed_and_chosen_for_replay(server):
     assert p.last_reply.code == 409 and "choose a recording" in p.last_reply.message
     press(p.record.rec_start)
     assert p.last_reply.code == 200, p.last_reply
-    assert "**Recording**" in server.dashboard.status_md.content
+    assert "**Recording**" in server.dashboard.status.status_md.content
     press(p.record.rec_stop)
     name = p.last_reply.data["name"]
     assert name in p.record.recording.options and p.record.recording.value == name
-    assert "**Recording**" not in server.dashboard.status_md.content
+    assert "**Recording**" not in server.dashboard.status.status_md.content
 
 
 def test_a_viewer_cannot_change_the_shared_colour_mode(server):

@@ -1,4 +1,4 @@
-"""The dashboard's viser server: the shared status, camera image and chart, per-client controls by role
+"""The dashboard's viser server: the shared folders (`app.gui.status`), per-client controls by role
 (`app.gui.panel`), scene clicks and the UR5e twin.
 
 viser listens on 127.0.0.1 only (share button off); browsers reach it through the FastAPI pass-through
@@ -20,7 +20,6 @@ import contextlib
 import io
 import secrets
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -30,16 +29,12 @@ import viser.uplot
 
 from app.auth import Principal
 from app.control.controller import Controller, Snapshot
-from app.drawing import overlay_image
 from app.gui.panel import Panel
+from app.gui.status import StatusPanels
 from app.scene import Scene
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
-CHART_PERIOD_S = 10.0
-"""Without a new outcome, the Picks chart is re-sent at most this often (its time axis runs on)."""
-ORDER_STATUS, ORDER_CAMERA, ORDER_CHART = 1.0, 2e6, 3e6
-"""Side-panel order of the shared folders (each client's tabs sit between them, `app.gui.panel`)."""
 
 
 class Dashboard:
@@ -58,14 +53,12 @@ class Dashboard:
         # dashboard's login link (viser is reachable through the pass-through only), so it is swallowed.
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-        self.started_t = time.time()
-        self._chart_points, self._chart_t = -1, 0.0
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
         self._principals: dict[str, Principal] = {}
         self._lock = threading.Lock()
-        self._build_status()
+        self.status = StatusPanels(self)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
@@ -133,7 +126,7 @@ class Dashboard:
     def _on_snapshot(self, snap: Snapshot) -> None:
         self.scene.render(snap)
         self.scene.draw_places(self._places())
-        self._update_status(snap)
+        self.status.update(snap)
         for p in self.panel_list():
             p.sync(snap)
 
@@ -145,67 +138,6 @@ class Dashboard:
         if voc.sort_unknown:
             out.append(("unknown", tuple(voc.unknown_place)))
         return out  # type: ignore[return-value]
-
-    def _build_status(self) -> None:
-        # Order in the side panel: the status text, then each client's tabs (plan, Approve, the clicked
-        # object's info: what an operator needs without scrolling), then the camera image and the chart.
-        gui = self.server.gui
-        with gui.add_folder("Status", order=ORDER_STATUS):
-            self.status_md = gui.add_markdown("Starting...")
-        with gui.add_folder("Camera and masks", order=ORDER_CAMERA):
-            self.image = gui.add_image(np.zeros((36, 40, 3), np.uint8), label=None, format="jpeg")
-        with gui.add_folder("Picks over time", order=ORDER_CHART):
-            self.chart = gui.add_uplot(
-                chart_data([], self.started_t, self.started_t),
-                (
-                    viser.uplot.Series(label="time"),
-                    viser.uplot.Series(label="attempts", stroke="blue", width=2),
-                    viser.uplot.Series(label="successes", stroke="green", width=2),
-                ),
-                scales={"x": viser.uplot.Scale(time=True, auto=True), "y": viser.uplot.Scale(auto=True)},
-                title="Picks (attempts, successes)",
-                aspect=2.0,
-            )
-
-    def _update_status(self, snap: Snapshot) -> None:
-        st = self.controller.status()
-        if not st:
-            return
-        robot, grip, stats = st["robot"], st["gripper"], st["stats"]
-        where = f" ({snap.source})" if snap.dry_run else ""
-        lat = ", ".join(f"{k} {v:.0f}" for k, v in st.get("latency_ms", {}).items())
-        lines = [
-            f"**Mode** {st['mode']}{' (frozen)' if st['frozen'] else ''} | **frame** {st['frame_id']} | "
-            f"**camera** {st['camera']['source']}{where} {st['camera']['fps']:.2f} fps",
-            f"**Robot** {robot['backend']} {'connected' if robot['connected'] else 'DISCONNECTED'}, "
-            f"{robot['state']}, link {robot.get('link', '?')} | **gripper** {grip.get('object', '?')}",
-            f"**Latency ms** {lat}",
-            f"**Picks** attempts {stats['attempts']}, successes {stats['successes']}, pr {stats['pr']:.2f}, "
-            f"or {stats['or']:.2f}, {stats['picks_per_hour']:.0f}/h",
-        ]
-        if robot["state"] in ("stopped", "fault"):
-            lines.insert(
-                0,
-                f"**ROBOT {robot['state'].upper()}**: nothing moves until an "
-                "operator presses *Acknowledge fault* (Pick tab).",
-            )
-        if st.get("recording"):
-            lines.append(f"**Recording** {st['recording']}")
-        if st.get("error"):
-            lines.append(f"**Last error** {st['error']}")
-        self.status_md.content = "  \n".join(lines)
-        history = list(self.controller.stats.history)
-        if len(history) != self._chart_points or time.time() - self._chart_t > CHART_PERIOD_S:
-            # The chart steps at outcomes; between them only its time axis runs on, so it is re-sent at
-            # an outcome or every CHART_PERIOD_S, not at every status change of a pick.
-            self.chart.data = chart_data(history, self.started_t, time.time())
-            self._chart_points, self._chart_t = len(history), time.time()
-        if (
-            snap.changed in ("frame", "rerank", "plan")
-            and snap.frame is not None
-            and snap.ranking is not None
-        ):
-            self.image.image = overlay_image(snap.frame, snap.ranking.result, snap.target)
 
     # twin thread
 
@@ -232,22 +164,3 @@ class Dashboard:
             return js.get("q") if isinstance(js, dict) else js
         arm = self.controller.executor.arm
         return arm.state().q if arm.is_connected else None
-
-
-def chart_data(
-    history: list[tuple[float, int, int]], start_t: float, now: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The "Picks" chart's series: time (seconds since the epoch, what uPlot's time axis expects), the
-    cumulative attempts and successes. Starts at 0 at the session's start, steps up at each outcome of
-    `history` ((time, attempts, successes) rows) and runs on to `now`, so the axis always spans the
-    session in local clock time. Returns three (N,) float64 arrays."""
-    t, a, s = [start_t], [0.0], [0.0]
-    for ht, ha, hs in history:
-        # Counters step at an outcome: the old value up to its time, then the new one (no ramps).
-        t += [float(ht), float(ht)]
-        a += [a[-1], float(ha)]
-        s += [s[-1], float(hs)]
-    t.append(max(float(now), t[-1]))
-    a.append(a[-1])
-    s.append(s[-1])
-    return np.array(t), np.array(a), np.array(s)
