@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dashboard_helpers import make_server, teach_ground_truth
+from dashboard_helpers import make_server, teach_ground_truth, wait_for
 
 from app.auth import Principal
 from app.control import commands as cmds
@@ -360,3 +360,39 @@ def test_a_failed_pick_point_is_not_offered_again(server):
     finally:
         c.memory.clear()
         c.submit(cmds.Reclassify(), None)
+
+
+def test_controls_offer_what_the_server_accepts_and_frame_state_is_dropped_with_its_frame(server):
+    c = server.controller
+    op = panel(server, "operator")
+    assert c.submit(cmds.SetMode("manual"), None).ok  # an earlier test may have left it automatic
+    wait_for(lambda: not c.executor.status().busy, 60, "the cell to be idle")
+    assert c.submit(cmds.Capture(), None).ok
+    wait_for(lambda: c.snapshot().plan is not None, 20, lambda: f"a plan ({c.picking.refusal})")
+    snap = c.snapshot()
+    assert not op.pick.approve.disabled
+    assert not op.pick.skip.disabled and op.pick.ack.disabled
+    assert panel(server, "viewer").pick.approve.disabled  # the role, as before
+    # A click's info belongs to its frame: a new frame replaces it instead of leaving "target set" around.
+    o = next(o for o in snap.ranking.objects if o.best is not None)
+    op.pick.click_target.value = False
+    op.clicked(o.candidates.points[o.best] + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
+    assert op.pick.info.content.startswith(f"Frame {snap.frame_id}:")
+    try:
+        assert c.submit(cmds.Stop(), None).ok
+        wait_for(lambda: c.snapshot().executor.state == "stopped", 10, "the stop")
+        # While stopped: no approval would be accepted, so Approve is off; Acknowledge is what helps.
+        assert op.pick.approve.disabled and op.pick.skip.disabled and not op.pick.ack.disabled
+    finally:
+        assert c.submit(cmds.Acknowledge(), None).ok
+    assert op.pick.ack.disabled
+    assert c.submit(cmds.Capture(), None).ok
+    new = c.snapshot().frame_id
+    assert new > snap.frame_id and op.pick.info.content.startswith(f"Frame {new}: click an object")
+    assert op.vocabulary.clicked_object is None and "click again" in op.vocabulary.clicked_md.content
+    # A new category starts empty, not with the fields of the one shown before.
+    p = panel(server, "integrator")
+    p.vocabulary.category.value = "box"
+    assert p.vocabulary.cat_name.value == "box"
+    p.vocabulary.category.value = "(new)"
+    assert p.vocabulary.cat_name.value == "" and p.vocabulary.cat_prompts.value == ""

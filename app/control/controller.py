@@ -189,7 +189,8 @@ class Controller:
         `who=None` is the application itself (start-up, tests acting as the system). Any thread.
         """
         if who is not None and not allowed(who.role, cmd.ROLE):
-            return Reply(403, f"{cmd.NAME} needs the {cmd.ROLE} role; {who.name} is a {who.role}")
+            article = "an" if who.role[0] in "aeiou" else "a"
+            return Reply(403, f"{cmd.NAME} needs the {cmd.ROLE} role; {who.name} is {article} {who.role}")
         if isinstance(cmd, cmds.Stop):
             # Stop acts at once from the caller's thread: motion must not wait behind a frame.
             self.executor.stop(who.name if who else "system")

@@ -44,6 +44,8 @@ class PickTab:
             "Click sets target", initial_value=can(cmds.SetTarget), disabled=not can(cmds.SetTarget)
         )
         self.info = gui.add_markdown("Click an object or a candidate to inspect it.")
+        self.info_frame: int | None = None
+        """The frame the info text is about (it is cleared when the frame changes)."""
         on, act = panel.on, panel.act
         on(self.mode, lambda: act(lambda: cmds.SetMode(self.mode.value)))
         on(self.approve, lambda: act(lambda: cmds.Approve(self.shown_plan_id or "")))
@@ -72,7 +74,8 @@ class PickTab:
             self.info.content = "Nothing under the pointer."
             return
         oid, point = hit
-        text = describe(snap.ranking, oid, point)
+        self.info_frame = snap.frame_id
+        text = f"Frame {snap.frame_id}: " + describe(snap.ranking, oid, point)
         o = snap.ranking.object(oid) if oid > 0 else None
         if o is None or not o.pickable:
             # Not pickable: the info says why; asking to make it the target would only be refused.
@@ -116,6 +119,21 @@ class PickTab:
             p.show(self.target, want, lambda a, b: a == b)
         self.shown_plan_id = snap.plan.id if snap.plan is not None else None
         self.plan_md.content = plan_text(snap)
+        if self.info_frame is not None and self.info_frame != snap.frame_id:
+            self.info.content = (
+                f"Frame {snap.frame_id}: click an object to inspect it (the last click was on frame "
+                f"{self.info_frame}, which is gone)."
+            )
+            self.info_frame = None
+        # The controls offer what the server would accept now (it checks again when pressed).
+        ex = snap.executor
+        approvable = (
+            snap.plan is not None and not snap.dry_run and ex.state == "planned" and not ex.stop_requested
+        )
+        self.approve.disabled = not (p.can(cmds.Approve) and approvable)
+        self.skip.disabled = not (p.can(cmds.Reject) and approvable)
+        self.ack.disabled = not (p.can(cmds.Acknowledge) and ex.state in ("fault", "stopped"))
+        self.capture.disabled = not p.can(cmds.Capture) or ex.busy
 
 
 def plan_text(snap: Snapshot) -> str:

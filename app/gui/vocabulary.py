@@ -61,6 +61,11 @@ class VocabularyTab:
 
     def _category_selected(self) -> None:
         sel = self.category.value
+        if sel == NEW:  # a new category starts empty, not with the last one's prompts and place
+            self.cat_name.value = ""
+            self.cat_prompts.value = ""
+            self.cat_place.value = DEFAULT_PLACE
+            return
         for c in self._vocab():
             if c["name"] == sel:
                 self.cat_name.value = c["name"]
