@@ -7,6 +7,8 @@ text, and any thread may call them.
 
 from __future__ import annotations
 
+import html
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,11 +36,12 @@ def instance_colors(n: int) -> npt.NDArray[np.uint8]:
 
 
 def score_colors(s: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
-    """A blue (low) to yellow (high) ramp for values in [0, 1], (N,) -> (N, 3) uint8."""
+    """A purple (low) to blue to cyan (high) ramp for values in [0, 1], (N,) -> (N, 3) uint8. It keeps
+    clear of the bin's yellow and of the reason colours (grey, orange, magenta, red)."""
     s = np.clip(np.nan_to_num(np.asarray(s, np.float64)), 0.0, 1.0)[:, None]
-    lo = np.array([40, 40, 160.0])
-    mid = np.array([30, 180, 120.0])
-    hi = np.array([250, 230, 30.0])
+    lo = np.array([90, 20, 120.0])
+    mid = np.array([30, 80, 230.0])
+    hi = np.array([0, 230, 240.0])
     out = np.where(s < 0.5, lo + (mid - lo) * (s / 0.5), mid + (hi - mid) * ((s - 0.5) / 0.5))
     return out.astype(np.uint8)
 
@@ -115,6 +118,12 @@ def wxyz_from_matrix(r: npt.NDArray) -> tuple[float, float, float, float]:
     return (float(w), float(x), float(y), float(z))
 
 
+def md(text: object) -> str:
+    """Text from people or from the cell (labels, category names, user names, reasons) made safe to put in
+    the dashboard's Markdown, which renders raw HTML: HTML and Markdown's special characters escaped."""
+    return re.sub(r"([\\`*_{}\[\]|#~>])", r"\\\1", html.escape(str(text), quote=False))
+
+
 def object_label(o: RankedObject, is_target: bool) -> str:
     """The text above an object: label and confidence, target / skipped / rejected marks."""
     text = f"{o.id}: {o.label} {o.label_confidence:.2f}"
@@ -133,11 +142,11 @@ def describe(ranking: Ranking, object_id: int, point: npt.ArrayLike | None) -> s
     o = ranking.object(object_id)
     if o is None:
         return "Background (no object)."
-    lines = [f"**Object {o.id}**: {o.label} ({o.label_confidence:.2f})"]
+    lines = [f"**Object {o.id}**: {md(o.label)} ({o.label_confidence:.2f})"]
     if o.object.top_k:
-        lines.append("top-k: " + ", ".join(f"{n} {p:.2f}" for n, p in o.object.top_k))
+        lines.append("top-k: " + ", ".join(f"{md(n)} {p:.2f}" for n, p in o.object.top_k))
     if o.rejected:
-        lines.append(f"Not pickable: {o.rejected}")
+        lines.append(f"Not pickable: {md(o.rejected)}")
     cand = o.candidates
     wv = ranking.weights.as_array()
     if len(cand) and point is not None:
@@ -145,29 +154,39 @@ def describe(ranking: Ranking, object_id: int, point: npt.ArrayLike | None) -> s
         reason = REASONS[int(o.reason[i])]
         t = cand.terms[i].astype(float)
         if reason:
-            lines.append(f"Nearest candidate #{i}: rejected, **{reason}**")
+            lines.append(f"Nearest candidate #{i}: rejected, **{md(reason)}**")
             # Rejected and valid candidates lie side by side on an edge: also name the nearest valid one.
             ok = np.nonzero(o.reason == 0)[0]
             if len(ok):
                 dist = np.linalg.norm(cand.points[ok] - np.asarray(point, np.float32), axis=1)
                 j = int(ok[int(np.argmin(dist))])
-                lines.append(
-                    f"Nearest valid candidate #{j} ({1e3 * float(dist.min()):.0f} mm away): "
-                    + _score_text(cand.terms[j].astype(float), wv)
-                )
+                lines.append(f"Nearest valid candidate #{j} ({1e3 * float(dist.min()):.0f} mm away):")
+                lines.append("\n" + score_table(cand.terms[j], wv) + "\n")
         else:
-            lines.append(f"Nearest candidate #{i}: " + _score_text(t, wv))
+            lines.append(f"Nearest candidate #{i}:")
+            lines.append("\n" + score_table(t, wv) + "\n")
     if o.pickable:
         lines.append(f"Best: {o.score(ranking.weights):.3f}")
     return "  \n".join(lines)
 
 
-def _score_text(t: npt.NDArray[np.float64], wv: npt.NDArray[np.float64]) -> str:
-    """FinalScore (Eq. 2) of one candidate with its three weighted terms."""
-    return (
-        f"score {float(t @ wv):.3f} = w_theta*S_theta {wv[0] * t[0]:.3f}"
-        f" + w_d*S_d {wv[1] * t[1]:.3f} + w_g*S_g {wv[2] * t[2]:.3f}"
-    )
+TERM_ROWS = (
+    ("S<sub>θ</sub> surface angle", "w<sub>θ</sub>"),
+    ("S<sub>d</sub> distance to the centroid", "w<sub>d</sub>"),
+    ("S<sub>g</sub> graspable share of the cup", "w<sub>g</sub>"),
+)
+"""Eq. 2's terms as the dashboard names them (HTML subscripts: Markdown would eat `_` and `*`)."""
+
+
+def score_table(t: npt.ArrayLike, w: npt.ArrayLike) -> str:
+    """FinalScore (Eq. 2) of one candidate as a Markdown table: each term S, its weight w and the product,
+    and the sum."""
+    t, w = np.asarray(t, float), np.asarray(w, float)
+    rows = ["| term | S | weight | w·S |", "| --- | --- | --- | --- |"]
+    for (name, wname), s_, w_ in zip(TERM_ROWS, t, w, strict=True):
+        rows.append(f"| {name} | {s_:.3f} | {wname} {w_:.2f} | {s_ * w_:.3f} |")
+    rows.append(f"| **FinalScore** | | | **{float(t @ w):.3f}** |")
+    return "\n".join(rows)
 
 
 def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:

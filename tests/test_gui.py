@@ -126,7 +126,7 @@ def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
     origin = p + np.array([0.0, 0.0, 0.6])
     op.clicked(origin, np.array([0.0, 0.0, -1.0]))
     assert op.vocabulary.clicked_object[0] == o.id
-    assert f"Object {o.id}" in op.pick.info.content and "w_theta*S_theta" in op.pick.info.content
+    assert f"Object {o.id}" in op.pick.info.content and "FinalScore" in op.pick.info.content
     assert "Planner: pickable" in op.pick.info.content
     assert c.override == o.id and c.detections_doc["target"] == o.id
     assert c.snapshot().plan is not None and c.snapshot().plan.object_id == o.id
@@ -159,7 +159,7 @@ def test_teach_by_example_from_a_click(server):
 
 
 def test_a_rejected_candidate_shows_its_reason(server):
-    from app.drawing import describe
+    from app.drawing import describe, md
     from pipeline.result import REASONS
 
     snap = server.controller.snapshot()
@@ -169,12 +169,12 @@ def test_a_rejected_candidate_shows_its_reason(server):
         if len(bad):
             i = int(bad[0])
             text = describe(snap.ranking, o.id, o.candidates.points[i])
-            assert f"rejected, **{REASONS[int(o.candidates.reason[i])]}**" in text
+            assert f"rejected, **{md(REASONS[int(o.candidates.reason[i])])}**" in text
             shown += 1
     assert shown > 0
     unpickable = [o for o in snap.ranking.objects if o.best is None]
     for o in unpickable:
-        assert f"Not pickable: {o.rejected}" in describe(snap.ranking, o.id, None)
+        assert f"Not pickable: {md(o.rejected)}" in describe(snap.ranking, o.id, None)
 
 
 def press(button) -> None:
@@ -313,7 +313,7 @@ def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
         bad = np.nonzero(o.candidates.reason != 0)[0]
         if len(bad) and (o.candidates.reason == 0).any():
             text = describe(snap.ranking, o.id, o.candidates.points[int(bad[0])])
-            assert "Nearest valid candidate #" in text and "w_theta*S_theta" in text
+            assert "Nearest valid candidate #" in text and "| S<sub>θ</sub> surface angle |" in text
             return
     pytest.skip("no object with both rejected and valid candidates")
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from app.control import commands as cmds
 from app.control.commands import MODES
-from app.drawing import describe
+from app.drawing import describe, md
 from robot.planning import Refusal
 
 if TYPE_CHECKING:
@@ -28,7 +28,7 @@ class PickTab:
         who = panel.who
         can = panel.can
         self.shown_plan_id: str | None = None
-        gui.add_markdown(f"Signed in as **{_who_text(who.name)}** ({who.role})")
+        gui.add_markdown(f"Signed in as **{md(_who_text(who.name))}** ({who.role})")
         self.plan_md = gui.add_markdown("No plan yet.")
         self.mode = gui.add_dropdown(
             "Mode", MODES, initial_value=panel.controller.picking.mode, disabled=not can(cmds.SetMode)
@@ -97,9 +97,9 @@ class PickTab:
         try:
             out = ex.preview(snap.ranking, oid, snap.frame_id)
         except Exception as e:  # noqa: BLE001 - an inspection must not fail the click
-            return f"Planner: {type(e).__name__}: {e}"
+            return f"Planner: {type(e).__name__}: {md(e)}"
         if isinstance(out, Refusal):
-            return f"Planner: **refused**: {out.reason}"
+            return f"Planner: **refused**: {md(out.reason)}"
         return f"Planner: pickable (tilt {out.tilt_deg:.0f} deg, {out.duration_s:.1f} s)"
 
     # controller thread
@@ -141,7 +141,7 @@ def plan_text(snap: Snapshot) -> str:
     plan, r = snap.plan, snap.ranking
     if plan is not None:
         o = r.object(plan.object_id) if r is not None else None
-        label = f"{o.label} ({o.label_confidence:.2f})" if o is not None else "?"
+        label = f"{md(o.label)} ({o.label_confidence:.2f})" if o is not None else "?"
         if snap.dry_run:
             return (
                 f"**Dry run** (replay): would pick object {plan.object_id} {label}, frame {snap.frame_id}, "
@@ -153,9 +153,9 @@ def plan_text(snap: Snapshot) -> str:
             f"score {plan.score:.3f}, approvable until {until} (then offered afresh)"
         )
     if snap.refusal:
-        return f"**No plan**: {snap.refusal}"
+        return f"**No plan**: {md(snap.refusal)}"
     if r is not None and r.target is None:
-        why = "; ".join(f"{o.id}: {o.rejected}" for o in r.objects if o.rejected) or "no objects"
+        why = "; ".join(f"{o.id}: {md(o.rejected)}" for o in r.objects if o.rejected) or "no objects"
         return f"**No pickable object** ({why})"
     return "No plan."
 

@@ -16,6 +16,18 @@ if TYPE_CHECKING:
     from app.gui.panel import Panel
 
 
+_RAMP = "purple (0) → blue → cyan (1); grey: no candidate near"
+LEGENDS = {
+    "image": "The camera's colours. Candidates: purple (low score) → cyan (high); rejected ones by reason: "
+    "grey too steep, orange cup off the surface, magenta near the wall, red failed before.",
+    "instance": "One colour per segmented object (the masks); the rest darkened.",
+    "S_theta": f"Each object by S<sub>θ</sub> (level surface) of its nearest candidate: {_RAMP}.",
+    "S_d": f"Each object by S<sub>d</sub> (near the centroid) of its nearest candidate: {_RAMP}.",
+    "S_g": f"Each object by S<sub>g</sub> (cup on the surface) of its nearest candidate: {_RAMP}.",
+}
+"""What each Colour by mode shows."""
+
+
 class RecordTab:
     """The Record tab's controls (see the module docstring)."""
 
@@ -68,6 +80,7 @@ class ViewFolder:
         self.color_mode = gui.add_dropdown(
             "Colour by", COLOR_MODES, initial_value=scene.color_mode, disabled=not panel.can(cmds.Capture)
         )
+        self.legend = gui.add_markdown(LEGENDS[scene.color_mode])
         panel.on(self.color_mode, self._color_mode_changed)
 
     def _color_mode_changed(self) -> None:
@@ -90,6 +103,7 @@ class ViewFolder:
             p.view.show(dash.scene.color_mode)
 
     def show(self, mode: str) -> None:
-        """Show the shared colour mode (any thread)."""
+        """Show the shared colour mode and its legend (any thread)."""
         if self.color_mode.value != mode:
             self.color_mode.value = mode
+        self.legend.content = LEGENDS[mode]

@@ -16,7 +16,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from app.drawing import overlay_image
+from app.drawing import md, overlay_image
 
 if TYPE_CHECKING:
     from app.control.controller import Controller, Snapshot
@@ -167,8 +167,8 @@ class StatusPanels:
             if ev["kind"] != "action":
                 continue
             when = time.strftime("%H:%M:%S", time.localtime(ev["t"]))
-            ok = "" if ev["code"] < 400 else f" (refused: {ev['message']})"
-            self._activity.appendleft(f"{when} **{ev['who']}** {ev['what']}{ok}")
+            ok = "" if ev["code"] < 400 else f" (refused: {md(ev['message'])})"
+            self._activity.appendleft(f"{when} **{md(ev['who'])}** {md(ev['what'])}{ok}")
             words = NOTICE_OTHERS.get(ev["what"])
             if words and ev["code"] < 400 and ev["who"] not in ("system", "auto"):
                 for p in self.dash.panel_list():
@@ -179,7 +179,7 @@ class StatusPanels:
         if self._activity:
             self.activity_md.content = "  \n".join(self._activity)
         users = sorted(
-            {f"{p.who.name} ({p.who.role})" for p in self.dash.panel_list() if p.client is not None}
+            {f"{md(p.who.name)} ({p.who.role})" for p in self.dash.panel_list() if p.client is not None}
         )
         self.users_md.content = "**Connected:** " + (", ".join(users) if users else "nobody")
 
@@ -208,9 +208,9 @@ def status_text(st: dict[str, Any], snap: Snapshot) -> str:
     if snap.dry_run:
         lines.insert(0, "**DRY RUN**: the frames are replayed from a recording; no plan is executed.")
     if st.get("recording"):
-        lines.append(f"**Recording** {st['recording']}")
+        lines.append(f"**Recording** {md(st['recording'])}")
     if st.get("error"):
-        lines.append(f"**Last error** {st['error']}")
+        lines.append(f"**Last error** {md(st['error'])}")
     return "  \n".join(lines)
 
 
@@ -221,9 +221,9 @@ def history_text(rows: list[dict[str, Any]]) -> str:
     out = ["| time | object | score | outcome | s | frame |", "| --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         when = time.strftime("%H:%M:%S", time.localtime(r["time"]))
-        outcome = r["outcome"] if not r["reason"] else f"{r['outcome']}: {r['reason']}"
+        outcome = r["outcome"] if not r["reason"] else f"{r['outcome']}: {md(r['reason'])}"
         frame = "-" if r["frame"] is None else str(r["frame"])
-        obj = f"{r['object']} {r['label']}"
+        obj = f"{r['object']} {md(r['label'])}"
         out.append(f"| {when} | {obj} | {r['score']:.2f} | {outcome} | {r['duration_s']:.1f} | {frame} |")
     return "\n".join(out)
 

@@ -8,10 +8,23 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from app.control import commands as cmds
+from app.drawing import md, score_table
 
 if TYPE_CHECKING:
     from app.control.controller import Snapshot
     from app.gui.panel import Panel
+
+
+HINTS = {
+    "w_theta": "Weight of S_theta: how level the surface under the cup is (1 = facing straight up).",
+    "w_d": "Weight of S_d: how near the point is to the object's centroid C_T (1 = at it).",
+    "w_g": "Weight of S_g: the share of the cup's disc that lies on the surface (1 = all of it).",
+    "cup": "r_suction: the radius of the cup's lip; the disc that must find a surface.",
+    "phi": "phi: a disc point counts as graspable when its normal is within phi of the centre's.",
+    "delta": "delta: a point is a candidate only when its surface rises more than delta above horizontal.",
+    "psi": "psi: the fewest graspable points of the disc's 37 for a candidate (30 = about 80 %).",
+}
+"""A one-line explanation under each control (Alg. 2's and Eq. 2's names)."""
 
 
 def _near(tol: float) -> Any:
@@ -26,13 +39,25 @@ class TuneTab:
         dis = not panel.can(cmds.SetWeights)
         tuning = panel.controller.tuning
         w, g = tuning.weights, tuning.grasp
-        self.w_theta = gui.add_slider("w_theta", 0.0, 1.0, 0.01, round(w.w_theta, 2), disabled=dis)
-        self.w_d = gui.add_slider("w_d", 0.0, 1.0, 0.01, round(w.w_d, 2), disabled=dis)
-        self.w_g = gui.add_slider("w_g", 0.0, 1.0, 0.01, round(w.w_g, 2), disabled=dis)
-        self.cup = gui.add_slider("cup radius (m)", 0.005, 0.05, 0.001, g.cup_radius_m, disabled=dis)
-        self.phi = gui.add_slider("phi (deg)", 1.0, 45.0, 0.5, g.phi_deg, disabled=dis)
-        self.delta = gui.add_slider("delta (deg)", 0.0, 89.0, 0.5, g.delta_deg, disabled=dis)
-        self.psi = gui.add_slider("psi", 0, 37, 1, g.psi, disabled=dis)
+        gui.add_markdown(
+            "FinalScore = w<sub>θ</sub>·S<sub>θ</sub> + w<sub>d</sub>·S<sub>d</sub>"
+            " + w<sub>g</sub>·S<sub>g</sub> (Eq. 2); the weights are kept summing to 1."
+            " The target's point now:"
+        )
+        self.score_md = gui.add_markdown("No target.")
+        self.w_theta = gui.add_slider(
+            "w_theta", 0.0, 1.0, 0.01, round(w.w_theta, 2), disabled=dis, hint=HINTS["w_theta"]
+        )
+        self.w_d = gui.add_slider("w_d", 0.0, 1.0, 0.01, round(w.w_d, 2), disabled=dis, hint=HINTS["w_d"])
+        self.w_g = gui.add_slider("w_g", 0.0, 1.0, 0.01, round(w.w_g, 2), disabled=dis, hint=HINTS["w_g"])
+        self.cup = gui.add_slider(
+            "cup radius (m)", 0.005, 0.05, 0.001, g.cup_radius_m, disabled=dis, hint=HINTS["cup"]
+        )
+        self.phi = gui.add_slider("phi (deg)", 1.0, 45.0, 0.5, g.phi_deg, disabled=dis, hint=HINTS["phi"])
+        self.delta = gui.add_slider(
+            "delta (deg)", 0.0, 89.0, 0.5, g.delta_deg, disabled=dis, hint=HINTS["delta"]
+        )
+        self.psi = gui.add_slider("psi", 0, 37, 1, g.psi, disabled=dis, hint=HINTS["psi"])
         self.freeze = gui.add_checkbox("Freeze frame", initial_value=False, disabled=dis)
         self.reset = gui.add_button("Reset to defaults", disabled=dis)
         self.profile_name = gui.add_text("Profile name", initial_value="default", disabled=dis)
@@ -84,6 +109,14 @@ class TuneTab:
         ):
             p.show(h, v, _near(1e-9))
         p.show(self.freeze, snap.frozen, lambda a, b: a == b)
+        o = snap.ranking.object(snap.target) if snap.ranking is not None else None
+        if o is not None and o.pickable and snap.weights is not None:
+            point = ", ".join(f"{x:+.3f}" for x in o.point()[0])
+            self.score_md.content = f"Object {o.id} {md(o.label)}, point ({point}) m\n\n" + score_table(
+                o.candidates.terms[o.best], snap.weights.as_array()
+            )
+        else:
+            self.score_md.content = "No target on this frame."
         profiles = ("-",) + tuple(p.controller.tuning.profile_names)
         if tuple(self.profile.options) != profiles:
             self.profile.options = profiles

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from app.control import commands as cmds
+from app.drawing import md
 
 if TYPE_CHECKING:
     from app.control.controller import Snapshot
@@ -56,7 +57,7 @@ class VocabularyTab:
         o = snap.ranking.object(oid)
         if o is not None:
             self.clicked_md.content = (
-                f"Clicked object: **{oid}** ({o.label} {o.label_confidence:.2f}, frame {snap.frame_id})"
+                f"Clicked object: **{oid}** ({md(o.label)} {o.label_confidence:.2f}, frame {snap.frame_id})"
             )
 
     def _category_selected(self) -> None:
@@ -136,7 +137,7 @@ class VocabularyTab:
         if tuple(self.category.options) != (NEW,) + names:
             self.category.options = (NEW,) + names
         self.vocab_md.content = "  \n".join(
-            f"**{c['name']}** -> place {tuple(round(x, 2) for x in c['place'])}; "
-            f"prompts: {', '.join(c['prompts']) or '-'}"
+            f"**{md(c['name'])}** -> place {tuple(round(x, 2) for x in c['place'])}; "
+            f"prompts: {md(', '.join(c['prompts'])) or '-'}"
             for c in vocab
         )
