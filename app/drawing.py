@@ -136,6 +136,64 @@ def object_label(o: RankedObject, is_target: bool) -> str:
     return text
 
 
+LABEL_PX = (6.5, 18.0)
+"""A label's size on screen: pixels per character and its height (viser draws labels at a fixed size)."""
+
+
+def project(
+    points: npt.ArrayLike, eye: npt.ArrayLike, look: npt.ArrayLike, fov_y: float, height_px: float
+) -> npt.NDArray[np.float64]:
+    """World points (N, 3) to screen pixels (N, 2) relative to the canvas centre (x right, y down) of a
+    camera at `eye` looking at `look` with +z up."""
+    p, e = np.atleast_2d(np.asarray(points, float)), np.asarray(eye, float)
+    f = np.asarray(look, float) - e
+    f /= np.linalg.norm(f)
+    r = np.cross(f, (0.0, 0.0, 1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = p - e
+    depth = np.maximum(rel @ f, 1e-6)
+    scale = (height_px / 2.0) / np.tan(fov_y / 2.0)
+    return np.stack([(rel @ r) / depth * scale, -(rel @ u) / depth * scale], -1)
+
+
+def declutter(
+    anchors: npt.ArrayLike,
+    texts: list[str],
+    eye: npt.ArrayLike,
+    look: npt.ArrayLike,
+    fixed: list[tuple[npt.ArrayLike, str]] = (),  # type: ignore[assignment]
+    fov_y: float = np.deg2rad(50.0),
+    height_px: float = 800.0,
+    step_m: float = 0.025,
+    max_lift_m: float = 0.2,
+) -> npt.NDArray[np.float64]:
+    """Label positions (N, 3) that do not overlap on screen in the view from `eye` to `look`: in order,
+    each label is lifted by `step_m` until its box clears the boxes placed before it and the `fixed`
+    labels' (position, text), at most `max_lift_m`. The order of `texts` is their priority."""
+    out = np.array(anchors, float).reshape(-1, 3)
+    w_char, h = LABEL_PX
+
+    def box(pos: np.ndarray, text: str) -> tuple[float, float, float, float]:
+        (x, y), half = project(pos, eye, look, fov_y, height_px)[0], (w_char * len(text) + 8.0) / 2.0
+        return x - half, y - h / 2.0, x + half, y + h / 2.0
+
+    def clear(b: tuple[float, float, float, float], others: list[tuple[float, float, float, float]]) -> bool:
+        return all(b[2] <= o[0] or o[2] <= b[0] or b[3] <= o[1] or o[3] <= b[1] for o in others)
+
+    placed = [box(np.asarray(p, float), t) for p, t in fixed]
+    for i, text in enumerate(texts):
+        lift = 0.0
+        while True:
+            b = box(out[i] + (0.0, 0.0, lift), text)
+            if clear(b, placed) or lift + step_m > max_lift_m + 1e-9:
+                break
+            lift += step_m
+        out[i, 2] += lift
+        placed.append(b)
+    return out
+
+
 def describe(ranking: Ranking, object_id: int, point: npt.ArrayLike | None) -> str:
     """Markdown saying what is at a clicked object/point: the nearest candidate's score and its three
     weighted terms, or why that candidate or the object was rejected."""
@@ -189,8 +247,31 @@ def score_table(t: npt.ArrayLike, w: npt.ArrayLike) -> str:
     return "\n".join(rows)
 
 
-def overlay_image(frame: Any, result: PipelineResult, target: int | None, width: int = 320) -> np.ndarray:
-    """The colour image with every mask tinted (target outlined), downscaled to `width`, (h, w, 3) uint8."""
+def image_turns(T_world_camera: np.ndarray | None, view_forward: np.ndarray | None) -> int:
+    """Quarter turns (for `np.rot90`) that put the camera image the way the 3-D view shows the scene: the
+    image's up is the world direction nearest the view's forward (away from the viewer, on the floor)."""
+    if T_world_camera is None or view_forward is None:
+        return 0
+    f = np.asarray(view_forward, float)[:2]
+    if np.linalg.norm(f) < 1e-9:
+        return 0
+    R = np.asarray(T_world_camera, float)[:3, :3]
+    # Image up is -v (camera -y); after k counter-clockwise quarter turns it is the world direction of
+    # -y rotated by k * 90 degrees about the optical axis: -y, +x, +y, -x.
+    ups = [-R[:, 1], R[:, 0], R[:, 1], -R[:, 0]]
+    return int(np.argmax([float(u[:2] @ f) for u in ups]))
+
+
+def overlay_image(
+    frame: Any,
+    result: PipelineResult,
+    target: int | None,
+    width: int = 320,
+    view_forward: np.ndarray | None = None,
+) -> np.ndarray:
+    """The colour image with every mask tinted and outlined in its colour and numbered with its object id,
+    the target outlined red, downscaled to `width` and turned as the 3-D view looks at the scene (see
+    `image_turns`; `view_forward` the 3-D view's forward direction in the world), (h, w, 3) uint8."""
     h, w = frame.color.shape[:2]
     size = (width, int(h * width / w))
     img = cv2.resize(frame.color, size, interpolation=cv2.INTER_AREA).astype(np.float32)
@@ -198,13 +279,22 @@ def overlay_image(frame: Any, result: PipelineResult, target: int | None, width:
     for o in result.objects:
         ids[o.mask] = o.id
     small = cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST)
-    pal = instance_colors(int(small.max()) + 1).astype(np.float32)
+    k = image_turns(frame.T_world_camera, view_forward)
+    img, small = np.ascontiguousarray(np.rot90(img, k)), np.ascontiguousarray(np.rot90(small, k))
+    pal = instance_colors(int(small.max()) + 1)
     m = small > 0
-    img[m] = 0.55 * img[m] + 0.45 * pal[small[m]]
+    img[m] = 0.6 * img[m] + 0.4 * pal[small[m]].astype(np.float32)
     out = img.astype(np.uint8)
-    if target is not None:
-        cnts, _ = cv2.findContours(
-            (small == target).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-        )
-        cv2.drawContours(out, cnts, -1, (255, 0, 0), 2)
+    for oid in np.unique(small[m]):
+        mask = (small == oid).astype(np.uint8)
+        cnts, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        own = oid == target
+        colour = (255, 0, 0) if own else tuple(int(c) for c in pal[oid])
+        cv2.drawContours(out, cnts, -1, colour, 2 if own else 1)
+    for oid in np.unique(small[m]):
+        rows, cols = np.nonzero(small == oid)
+        at = (int(cols.mean()) - 5, int(rows.mean()) + 4)
+        text = str(int(oid))
+        cv2.putText(out, text, at, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(out, text, at, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
     return out

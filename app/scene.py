@@ -9,7 +9,8 @@ What is drawn (scene node names in brackets):
   and the rejected ones coloured by reason [/candidates/rejected];
 - the target's chosen point SP_opt with its normal arrow NV_opt and the cup's disc [/chosen/*];
 - a label above each object with its confidence; the target marked; `unknown` shown as such [/labels/*];
-- the UR5e twin from the live joint states [/robot] and the planned path of the offered pick [/plan].
+- the UR5e twin from the live joint states, real meshes and the tool to scale (`app.twin`) [/robot,
+  /robot_tool, /robot_held], and the planned path of the offered pick [/plan].
 
 Clicks come back as rays (point clouds cannot be clicked): `pick_object(ray)` finds the first cloud point
 near the ray and the mask it belongs to, and `app.drawing.describe` says what is there (score and its three
@@ -34,6 +35,7 @@ from app.drawing import (
     REASON_COLORS,
     Cloud,
     box_edges,
+    declutter,
     disc,
     instance_colors,
     object_label,
@@ -42,10 +44,10 @@ from app.drawing import (
     voxel_downsample,
     wxyz_from_matrix,
 )
+from app.twin import Twin
 from core.config import CellConfig
 from pipeline.ranking import Ranking
 from pipeline.result import REASONS
-from robot import kinematics
 
 ColorMode = Literal["image", "instance", "S_theta", "S_d", "S_g"]
 COLOR_MODES: tuple[ColorMode, ...] = ("image", "instance", "S_theta", "S_d", "S_g")
@@ -72,7 +74,7 @@ class Scene:
         self._handles: dict[str, Any] = {}
         self._drawn: dict[str, Any] = {}
         """What each part of the scene was last drawn from (`_unchanged`): a redraw sends only changes."""
-        self._mesh_v, self._mesh_f = octahedron(0.003)
+        self._mesh_v, self._mesh_f = octahedron(0.004)
         ws = cfg.workspace
         server.scene.set_up_direction("+z")
         # No shadows: they add nothing to reading a bin, and a browser without a GPU (software WebGL) spends
@@ -87,10 +89,12 @@ class Scene:
         server.scene.add_grid(
             "/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001), shadow_opacity=0.0
         )
-        self.robot_handle: Any = None
+        self.twin: Twin | None = None
         self.T_world_base = cfg.robot.T_world_base()
         """The robot base in the world (plans and joint frames are in the base frame)."""
         self._places_key: tuple | None = None
+        self._place_labels: list[tuple[tuple[float, float, float], str]] = []
+        """The trays' labels (position, text): object labels keep clear of them."""
 
     # controller thread
 
@@ -195,9 +199,11 @@ class Scene:
             if not len(cand):
                 continue
             ok = o.reason == 0
-            valid_p.append(cand.points[ok])
+            # Drawn a little off the surface along its normal, so the cloud's points do not hide them.
+            above = cand.points + cand.normals * np.float32(self.cfg.app.cloud_voxel_m)
+            valid_p.append(above[ok])
             valid_s.append(cand.terms[ok].astype(np.float64) @ w.as_array())
-            rej_p.append(cand.points[~ok])
+            rej_p.append(above[~ok])
             rej_c.append(o.reason[~ok])
         self._batched("/candidates/valid", valid_p, lambda s: score_colors(s), valid_s)
         self._batched(
@@ -249,7 +255,7 @@ class Scene:
         p, nrm = target.point()
         h = self._handles
         h["/chosen/point"] = self.server.scene.add_icosphere(
-            "/chosen/point", radius=0.005, color=(255, 30, 30), position=tuple(p)
+            "/chosen/point", radius=0.009, color=(255, 30, 30), position=tuple(p)
         )
         h["/chosen/normal"] = self.server.scene.add_arrows(
             "/chosen/normal",
@@ -265,10 +271,13 @@ class Scene:
         )
 
     def _draw_labels(self, snap: Any) -> None:
-        labels = {
-            o.id: (object_label(o, o.id == snap.target), tuple(float(x) for x in o.centroid + (0, 0, 0.03)))
-            for o in snap.ranking.objects
-        }
+        # The target's label first (it keeps its place), the others lifted where they would cover one
+        # already placed, or a tray's, in the first view.
+        objs = sorted(snap.ranking.objects, key=lambda o: (o.id != snap.target, -float(o.centroid[2])))
+        texts = [object_label(o, o.id == snap.target) for o in objs]
+        eye, look = initial_view(self.cfg, DESK_ASPECT)
+        at = declutter([o.centroid + (0, 0, 0.03) for o in objs], texts, eye, look, self._place_labels)
+        labels = {o.id: (t, tuple(float(x) for x in p)) for o, t, p in zip(objs, texts, at, strict=True)}
         if self._unchanged("labels", labels):
             return
         for oid, (text, pos) in labels.items():
@@ -321,6 +330,7 @@ class Scene:
                 self._handles[f"/places/{i}/label"] = self.server.scene.add_label(
                     f"/places/{i}/label", f"tray: {name}", position=(x, y, 0.02)
                 )
+            self._place_labels = [((x, y, 0.02), f"tray: {name}") for name, (x, y, _) in key]
             self._places_key = key
 
     def _world(self, p_base: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -334,36 +344,12 @@ class Scene:
 
     # twin thread
 
-    def update_twin(self, q: npt.ArrayLike, holding: bool = False) -> None:
-        """Draw the UR5e twin at joint angles q (6,): the links as thick segments between joint frames,
-        the tool (flange to cup) as a thin one, and while the gripper holds an object a marker at the
-        cup [/robot_held] (the cloud is the last camera frame: the object being carried is not in it)."""
-        frames = kinematics.link_frames(np.asarray(q, float))
-        origins = np.array([self._world(np.zeros(3))] + [self._world(f[:3, 3]) for f in frames])
-        segs = np.stack([origins[:-1], origins[1:]], axis=1).astype(np.float32)
-        flange = frames[-1]
-        tcp = self._world(flange[:3, 3] + flange[:3, 2] * self.cfg.robot.tool_offset_m)
-        tool = np.array([[origins[-1], tcp]], np.float32)
+    def update_twin(self, q: npt.ArrayLike, holding: bool = False, cup_radius_m: float | None = None) -> None:
+        """Draw the UR5e twin at joint angles q (6,) (`app.twin`: built at the first call, about a second)."""
         with self._lock, self.server.atomic():  # links, tool and marker in one websocket frame
-            if self.robot_handle is None:
-                self.robot_handle = self.server.scene.add_line_segments(
-                    "/robot", segs, (70, 110, 200), thickness=0.03
-                )
-                self._handles["/robot_tool"] = self.server.scene.add_line_segments(
-                    "/robot_tool", tool, (40, 40, 40), thickness=0.012
-                )
-            else:
-                self.robot_handle.points = segs
-                self._handles["/robot_tool"].points = tool
-            held = self._handles.get("/robot_held")
-            if holding and held is None:
-                self._handles["/robot_held"] = self.server.scene.add_icosphere(
-                    "/robot_held", radius=0.025, color=(255, 150, 0), position=tuple(float(x) for x in tcp)
-                )
-            elif holding:
-                held.position = tuple(float(x) for x in tcp)
-            elif held is not None:
-                self._hide("/robot_held")
+            if self.twin is None:
+                self.twin = Twin(self.server, self.cfg)
+            self.twin.update(q, holding, cup_radius_m)
 
     # viser thread pool
 
@@ -401,15 +387,46 @@ class Scene:
         return int(labels[i]), cloud.points[i].astype(np.float64)
 
 
-def initial_view(cfg: CellConfig) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+DESK_ASPECT = 1.1
+"""The canvas of a desktop browser beside the docked panel (width / height): labels are kept apart in the
+first view of that canvas."""
+PORTRAIT_BAND = (0.12, 0.42)
+"""Where the bin goes on a portrait screen (fractions of the height from the top): below the Stop strip,
+above the panel's bottom sheet."""
+
+
+def initial_view(
+    cfg: CellConfig, aspect: float = 1.6, fov_y: float = np.deg2rad(50.0)
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """The browser's first camera (position, look-at), world frame: above the bin's side away from the
-    robot base, looking down at the bin floor at about 45 degrees."""
+    robot base, looking down at the bin at about 45 degrees, as near as lets the whole bin fit a canvas of
+    `aspect` (width / height) and vertical field of view `fov_y` (radians). On a portrait canvas the bin
+    fits `PORTRAIT_BAND`, the part of the screen the phone layout leaves free."""
     lo, hi = np.asarray(cfg.workspace.min, float), np.asarray(cfg.workspace.max, float)
     centre = (lo + hi) / 2.0
+    centre[2] = lo[2]
     base = cfg.robot.T_world_base()[:3, 3]
     away = centre[:2] - base[:2]
     away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([0.0, 1.0])
-    dist = 0.8
-    pos = (centre[0] + away[0] * dist, centre[1] + away[1] * dist, lo[2] + 0.8)
-    look = (float(centre[0]), float(centre[1] - 0.1 * away[1]), float(lo[2]))
-    return tuple(float(v) for v in pos), look  # type: ignore[return-value]
+    offset = np.array([away[0] * 0.8, away[1] * 0.8, 0.8])
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    band = PORTRAIT_BAND if aspect < 1.0 else (0.06, 0.94)
+    ndc_top, ndc_bottom = 1.0 - 2.0 * band[0], 1.0 - 2.0 * band[1]
+    tan_y = np.tan(fov_y / 2.0)
+    tan_x = tan_y * aspect
+    for k in np.arange(0.6, 8.0, 0.05):  # nearest first
+        for drop in np.linspace(0.0, 0.6 * k, 25):
+            look = centre - np.array([away[0], away[1], 0.0]) * 0.1 - np.array([0.0, 0.0, drop])
+            pos = centre + offset * k
+            f = look - pos
+            f /= np.linalg.norm(f)
+            r = np.cross(f, (0.0, 0.0, 1.0))
+            r /= np.linalg.norm(r)
+            u = np.cross(r, f)
+            rel = corners - pos
+            depth = rel @ f
+            x, y = (rel @ r) / (depth * tan_x), (rel @ u) / (depth * tan_y)
+            if np.all(np.abs(x) <= 0.92) and y.max() <= ndc_top and y.min() >= ndc_bottom:
+                return tuple(float(v) for v in pos), tuple(float(v) for v in look)  # type: ignore[return-value]
+    pos, look = centre + offset, centre
+    return tuple(float(v) for v in pos), tuple(float(v) for v in look)  # type: ignore[return-value]

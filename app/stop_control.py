@@ -3,7 +3,8 @@
 viser's GUI runs in a React app that also renders the 3-D scene; on a busy browser (software WebGL, a cloud
 streaming) its controls answer seconds late, and a panel whose lines change height moves its buttons under
 the cursor. Stop must not depend on either. So the page the dashboard serves carries one more element: a
-red STOP button fixed to the bottom-left corner of the window (it never moves, on any layout), which posts
+red STOP button fixed to the bottom-left corner of the window (a strip across the top on a phone held
+upright; it never moves within a layout), which posts
 `POST /api/robot/stop` itself on the pointer going down (not on the release), and the keys Esc and Space
 (Space outside text fields) do the same. It goes to the API, not through viser's websocket, so a frame or a
 twin update queued on the websocket cannot delay it. Stop is refused to a viewer by the API as everywhere;
@@ -20,9 +21,16 @@ from __future__ import annotations
 from app.auth import Role, allowed
 
 _STYLE = (
-    "position:fixed;left:12px;bottom:12px;z-index:2147483647;font:14px sans-serif;"
+    "position:fixed;z-index:2147483647;font:14px sans-serif;"
     "background:rgba(255,255,255,0.92);border:1px solid #b00;border-radius:8px;padding:6px 8px;"
-    "box-shadow:0 1px 4px rgba(0,0,0,.3);width:214px;box-sizing:content-box"
+    "box-shadow:0 1px 4px rgba(0,0,0,.3);box-sizing:content-box"
+)
+# Where it sits: the bottom-left corner, or on a narrow portrait screen (a phone upright, where viser's
+# panel is a sheet over the bottom of the page) a strip across the top. Each layout has its one place.
+_PLACE = (
+    "#s2g-stop{left:12px;bottom:12px;width:214px}"
+    "@media (max-width:600px) and (orientation:portrait){#s2g-stop{left:8px;right:8px;top:8px;"
+    "bottom:auto;width:auto}}"
 )
 _BUTTON = (
     "display:block;width:100%;min-height:44px;font:bold 18px sans-serif;color:#fff;background:#d00;"
@@ -63,6 +71,7 @@ def stop_control_html(role: Role) -> str:
     can = allowed(role, "operator")
     hint = "Esc or Space" if can else "a viewer cannot stop the arm"
     return (
+        f"<style>{_PLACE}</style>"
         f'<div id="s2g-stop" style="{_STYLE}" role="region" aria-label="Stop">'
         f'<button id="s2g-stop-button" type="button" style="{_BUTTON}"{"" if can else " disabled"}'
         f' title="Stop any motion now ({hint})">STOP</button>'

@@ -296,13 +296,30 @@ def test_the_twin_shows_its_tool_and_what_it_carries(server):
     scene = server.dashboard.scene
     q = np.asarray(server.cfg.robot.home_q, float)
     scene.update_twin(q, holding=True)
-    held = scene._handles["/robot_held"]  # noqa: SLF001
+    twin = scene.twin
     f = kinematics.link_frames(q)[-1]
     cup = np.asarray(server.cfg.robot.base_in_world) + f[:3, 3] + f[:3, 2] * server.cfg.robot.tool_offset_m
-    assert np.allclose(held.position, cup, atol=1e-6)
-    assert np.allclose(scene._handles["/robot_tool"].points[0, 1], cup, atol=1e-5)  # noqa: SLF001
+    assert np.allclose(twin.held.position, cup, atol=1e-6)
+    # The tool hangs from the flange, its lip ends at the cup (the mesh is in the flange frame).
+    assert np.allclose(twin.tool.position, cup - f[:3, 2] * server.cfg.robot.tool_offset_m, atol=1e-6)
+    assert np.isclose(twin.tool.vertices[:, 2].max(), server.cfg.robot.tool_offset_m, atol=1e-6)
+    lip = twin.tool.vertices[np.isclose(twin.tool.vertices[:, 2], server.cfg.robot.tool_offset_m)]
+    assert np.isclose(np.linalg.norm(lip[:, :2], axis=1).max(), server.cfg.grasp.cup_radius_m, rtol=1e-3)
     scene.update_twin(q, holding=False)
-    assert "/robot_held" not in scene._handles  # noqa: SLF001
+    assert twin.held is None
+
+
+def test_the_twins_urdf_is_the_kinematics_of_the_planner():
+    """The drawn arm (the URDF's tool0 from its `base`) is where `robot.kinematics` puts the flange."""
+    from app.twin import load_ur5e
+    from robot import kinematics
+
+    urdf = load_ur5e()
+    assert sum(len(g.faces) for g in urdf.scene.geometry.values()) > 10000  # meshes, not sticks
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-np.pi, np.pi, (5, 6)):
+        urdf.update_cfg(q)
+        assert np.allclose(urdf.get_transform("tool0", "base"), kinematics.link_frames(q)[-1], atol=1e-6)
 
 
 def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):

@@ -31,7 +31,7 @@ from app.auth import Principal
 from app.control.controller import Controller, Snapshot
 from app.gui.panel import Panel
 from app.gui.status import StatusPanels
-from app.scene import Scene
+from app.scene import Scene, initial_view
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
@@ -54,6 +54,7 @@ class Dashboard:
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
+        self.server.gui.main_panel.dock_right()  # the canvas (and the bin in its middle) is what is left
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
         self._principals: dict[str, Principal] = {}
@@ -110,6 +111,21 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self.add_panel(self.principal_of(client), client.gui, client)
+        fitted = threading.Event()
+
+        def fit(camera: Any) -> None:
+            """At the browser's first camera report (its canvas size), frame the bin for that canvas: a
+            phone held upright gets a farther view with the bin above its panel. Once: never fights the
+            operator's own orbit afterwards."""
+            if fitted.is_set() or not camera.image_height:
+                return
+            fitted.set()
+            pos, look = initial_view(self.cfg, camera.aspect, camera.fov)
+            with client.atomic():
+                camera.position = pos  # (moves the look-at along with it)
+                camera.look_at = look
+
+        client.camera.on_update(fit)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -124,8 +140,8 @@ class Dashboard:
     # controller thread
 
     def _on_snapshot(self, snap: Snapshot) -> None:
+        self.scene.draw_places(self._places())  # first: object labels keep clear of the trays'
         self.scene.render(snap)
-        self.scene.draw_places(self._places())
         self.status.update(snap)
         for p in self.panel_list():
             p.sync(snap)
@@ -155,7 +171,7 @@ class Dashboard:
             # The gripper as the controller last published it (a dict replaced whole: safe to read here).
             holding = (self.controller.status() or {}).get("gripper", {}).get("object") == "held"
             if last is None or np.max(np.abs(q - last)) > 1e-4 or holding != last_holding:
-                self.scene.update_twin(q, holding)
+                self.scene.update_twin(q, holding, self.controller.tuning.grasp.cup_radius_m)
                 last, last_holding = q, holding
 
     def _joints(self) -> Any:

@@ -17,6 +17,7 @@ import viser
 import viser.uplot
 
 from app.drawing import md, overlay_image
+from app.scene import initial_view
 
 if TYPE_CHECKING:
     from app.control.controller import Controller, Snapshot
@@ -72,11 +73,17 @@ class StatusPanels:
         self._activity: deque[str] = deque(maxlen=ACTIVITY_ROWS)
         self._latency: deque[tuple[float, ...]] = deque(maxlen=LATENCY_FRAMES)
         self._latency_frame = -1
+        pos, look = initial_view(dash.cfg)
+        self._view_forward = np.subtract(look, pos)
+        """The first 3-D view's forward direction: the camera image is turned to match it."""
         with gui.add_folder("Status", order=ORDER_STATUS):
             self.status_md = gui.add_markdown("Starting...")
         with gui.add_folder("Camera and masks", order=ORDER_CAMERA):
             self.image = gui.add_image(np.zeros((36, 40, 3), np.uint8), label=None, format="jpeg")
-            gui.add_markdown("As seen from the operator's side (the first 3-D view); numbers are object ids.")
+            gui.add_markdown(
+                "Turned as the first 3-D view looks at the bin; every mask tinted and outlined in its"
+                " colour, the target in red; numbers are object ids."
+            )
         with gui.add_folder("History", order=ORDER_HISTORY):
             self.history_md = gui.add_markdown("No pick yet.")
         with gui.add_folder("Activity", order=ORDER_ACTIVITY, expand_by_default=False):
@@ -122,7 +129,9 @@ class StatusPanels:
             and snap.frame is not None
             and snap.ranking is not None
         ):
-            self.image.image = overlay_image(snap.frame, snap.ranking.result, snap.target)
+            self.image.image = overlay_image(
+                snap.frame, snap.ranking.result, snap.target, view_forward=self._view_forward
+            )
         if snap.changed == "frame" and snap.frame_id != self._latency_frame:
             lat = st.get("latency_ms", {})
             self._latency.append((time.time(), *(float(lat.get(k, np.nan)) for k in LATENCY_SERIES)))
