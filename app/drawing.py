@@ -163,7 +163,7 @@ def declutter(
     eye: npt.ArrayLike,
     look: npt.ArrayLike,
     fixed: list[tuple[npt.ArrayLike, str]] = (),  # type: ignore[assignment]
-    fov_y: float = np.deg2rad(50.0),
+    fov_y: float = np.deg2rad(75.0),
     height_px: float = 800.0,
     step_m: float = 0.025,
     max_lift_m: float = 0.2,

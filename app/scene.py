@@ -390,18 +390,19 @@ class Scene:
 DESK_ASPECT = 1.1
 """The canvas of a desktop browser beside the docked panel (width / height): labels are kept apart in the
 first view of that canvas."""
-PORTRAIT_BAND = (0.12, 0.42)
+PORTRAIT_BAND = (0.12, 0.37)
 """Where the bin goes on a portrait screen (fractions of the height from the top): below the Stop strip,
 above the panel's bottom sheet."""
 
 
 def initial_view(
-    cfg: CellConfig, aspect: float = 1.6, fov_y: float = np.deg2rad(50.0)
+    cfg: CellConfig, aspect: float = 1.6, fov_y: float = np.deg2rad(75.0)
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """The browser's first camera (position, look-at), world frame: above the bin's side away from the
     robot base, looking down at the bin at about 45 degrees, as near as lets the whole bin fit a canvas of
-    `aspect` (width / height) and vertical field of view `fov_y` (radians). On a portrait canvas the bin
-    fits `PORTRAIT_BAND`, the part of the screen the phone layout leaves free."""
+    `aspect` (width / height) and vertical field of view `fov_y` (radians; viser's browser default 75°).
+    On a portrait canvas the bin fits `PORTRAIT_BAND`, the part of the screen the phone layout leaves
+    free."""
     lo, hi = np.asarray(cfg.workspace.min, float), np.asarray(cfg.workspace.max, float)
     centre = (lo + hi) / 2.0
     centre[2] = lo[2]

@@ -26,11 +26,13 @@ _STYLE = (
     "box-shadow:0 1px 4px rgba(0,0,0,.3);box-sizing:content-box"
 )
 # Where it sits: the bottom-left corner, or on a narrow portrait screen (a phone upright, where viser's
-# panel is a sheet over the bottom of the page) a strip across the top. Each layout has its one place.
+# panel is a sheet over the bottom of the page) a strip across the top, with viser's notifications moved
+# below it (they sit top left, where their close buttons would be under the strip). Each layout has its one
+# place.
 _PLACE = (
     "#s2g-stop{left:12px;bottom:12px;width:214px}"
     "@media (max-width:600px) and (orientation:portrait){#s2g-stop{left:8px;right:8px;top:8px;"
-    "bottom:auto;width:auto}}"
+    "bottom:auto;width:auto}.mantine-Notifications-root{margin-top:84px}}"
 )
 _BUTTON = (
     "display:block;width:100%;min-height:44px;font:bold 18px sans-serif;color:#fff;background:#d00;"

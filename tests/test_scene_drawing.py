@@ -15,7 +15,7 @@ from core.config import load_config
 
 
 def boxes(points, texts, eye, look):
-    xy = project(points, eye, look, np.deg2rad(50.0), 800.0)
+    xy = project(points, eye, look, np.deg2rad(75.0), 800.0)
     half_w = np.array([(LABEL_PX[0] * len(t) + 8.0) / 2.0 for t in texts])
     return np.c_[xy[:, 0] - half_w, xy[:, 1] - 9.0, xy[:, 0] + half_w, xy[:, 1] + 9.0]
 
@@ -43,7 +43,7 @@ def test_labels_that_would_cover_each_other_are_lifted_apart():
     assert at[3, 2] == anchors[3][2]  # a label clear of the others stays where it was
 
 
-def corners_on_screen(cfg, aspect, fov_y=np.deg2rad(50.0)):
+def corners_on_screen(cfg, aspect, fov_y=np.deg2rad(75.0)):
     eye, look = initial_view(cfg, aspect, fov_y)
     lo, hi = np.asarray(cfg.workspace.min), np.asarray(cfg.workspace.max)
     c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])

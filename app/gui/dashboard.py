@@ -111,16 +111,23 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self.add_panel(self.principal_of(client), client.gui, client)
-        fitted = threading.Event()
+        fitted: dict[str, Any] = {}
 
         def fit(camera: Any) -> None:
-            """At the browser's first camera report (its canvas size), frame the bin for that canvas: a
-            phone held upright gets a farther view with the bin above its panel. Once: never fights the
-            operator's own orbit afterwards."""
-            if fitted.is_set() or not camera.image_height:
+            """Frame the bin for this browser's canvas (a phone held upright gets a farther view with the
+            bin above its panel): at its first camera report, and again when the canvas changes size (the
+            panel docked, the phone turned) while the camera is still where the last fit put it. Never
+            fights the operator's own orbit."""
+            if not camera.image_height:
                 return
-            fitted.set()
+            size = (camera.image_width, camera.image_height)
+            if fitted.get("size") == size:
+                return
+            if "at" in fitted and np.linalg.norm(camera.position - fitted["at"]) > 1e-3:
+                fitted["size"] = size  # moved by the operator: left alone
+                return
             pos, look = initial_view(self.cfg, camera.aspect, camera.fov)
+            fitted.update(size=size, at=np.asarray(pos, float))
             with client.atomic():
                 camera.position = pos  # (moves the look-at along with it)
                 camera.look_at = look
