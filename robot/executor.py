@@ -42,6 +42,7 @@ import numpy as np
 
 from core.config import CellConfig
 from pipeline.ranking import Ranking
+from robot import kinematics
 from robot.interfaces import Arm, DeviceError, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
@@ -202,11 +203,17 @@ class Executor:
         gripper: VacuumGripper,
         cfg: CellConfig,
         clock: Callable[[], float] = time.time,
+        motion_clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        """`clock`: the time of events, plans and approvals. `motion_clock`: the time each move's deadline is
+        measured on (seconds; default the wall's monotonic clock); a simulated arm that runs faster or slower
+        than real time passes its own motion time (`SimArm.state().timestamp`), so a loaded machine does not
+        miss deadlines that the simulated arm keeps."""
         self.arm = arm
         self.gripper = gripper
         self.cfg = cfg
         self.clock = clock
+        self.motion_clock = motion_clock
         self._lock = threading.RLock()
         self._state: State = "idle"
         self._offered: PickPlan | None = None
@@ -684,7 +691,7 @@ class Executor:
         else:
             cap = rc.approach_speed if w.name == "contact" else rc.max_linear_speed
             self.arm.move_l(w.pose, min(w.speed, cap), w.acceleration)
-        deadline = time.monotonic() + 1.5 * w.duration_s + 1.0
+        deadline = self.motion_clock() + 1.5 * w.duration_s + 1.0
         while True:
             if self._stop_request.is_set():
                 self.arm.stop()
@@ -693,6 +700,11 @@ class Executor:
             if watch_part and self.gripper.state().object in ("lost", "none"):
                 self.arm.stop()
                 self.gripper.release()
+                if self.cfg.executor.clear_view_after_failure and w.name in ("lift", "transfer"):
+                    self._set(PHASE[w.name], "clear the view after a lost part", plan.id, "executor")
+                    for rest in plan.waypoints[plan.waypoints.index(w) : plan.waypoints.index(w) + 2]:
+                        if rest.name in ("lift", "transfer"):
+                            self._move(plan, rest, watch_part=False)
                 raise _Abort("failed", f"part_lost: the part dropped during {w.name}")
             status = self.arm.motion_status()
             if status == "done":
@@ -700,7 +712,7 @@ class Executor:
             if status == "failed":
                 self._check_arm()
                 raise _Abort("fault", f"move_failed: the {w.name} move did not complete")
-            if time.monotonic() > deadline:
+            if self.motion_clock() > deadline:
                 self.arm.stop()
                 raise _Abort(
                     "fault", f"deadline: the {w.name} move took over {1.5 * w.duration_s + 1.0:.1f} s"
@@ -728,7 +740,51 @@ class Executor:
         )
         self._set("moving", "back off after a failed grip", plan.id, "executor")
         self._move(plan, retreat, watch_part=False)
+        if self.cfg.executor.clear_view_after_failure:
+            self._set("moving", "back to the plan's start after a failed grip", plan.id, "executor")
+            for w in self._way_back(plan):
+                self._move(plan, w, watch_part=False)
         raise _Abort("failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s")
+
+    def _way_back(self, plan: PickPlan) -> list[Waypoint]:
+        """From the approach pose back along the planned path to where the plan started: the approach line
+        up to `above`, then the planned joint-space move reversed (to the end of `depart`, or to the start
+        joints), each segment with its forward duration."""
+        names = [w.name for w in plan.waypoints]
+        above = plan.waypoint("above")
+        back = [
+            Waypoint(
+                "above",
+                "move_l",
+                above.pose,
+                above.q,
+                plan.waypoint("approach").speed,
+                above.acceleration,
+                plan.waypoint("approach").duration_s,
+            )
+        ]
+        if "depart" in names:
+            dep = plan.waypoint("depart")
+            back.append(
+                Waypoint(
+                    "depart", "move_j", dep.pose, dep.q, above.speed, above.acceleration, above.duration_s
+                )
+            )
+        elif plan.q_start is not None:
+            tool = kinematics.tool_matrix(self.cfg.robot.tool_offset_m)
+            pose = kinematics.matrix_to_pose(kinematics.forward(plan.q_start, tool))
+            back.append(
+                Waypoint(
+                    "depart",
+                    "move_j",
+                    pose,
+                    np.asarray(plan.q_start, float),
+                    above.speed,
+                    above.acceleration,
+                    above.duration_s,
+                )
+            )
+        return back
 
     def _release(self, plan: PickPlan) -> None:
         """Vacuum off; the release must be confirmed (no object) within gripper.grip_timeout_s."""

@@ -1,27 +1,32 @@
 """Picking episodes in the simulated cell with the paper's metrics (Table I), and the two simple baselines.
 
 An episode (a "set") builds a seeded heap, then repeats: capture a frame, perceive, choose a suction point
-with the planner, pick it with the cell's direct routine (`SimCell.pick`: the same suction physics as the
-executor's path), until the bin is empty, 3 x N attempts were made, or 10 attempts in a row failed.
+with the planner, and pick it on the dashboard's path: `robot.planning.plan_pick` and its checks through
+`Executor.offer`, an approval, and the `Executor` on the cell's `SimArm` / `SimGripper` (the twin moves, the
+cup's bellows and tube collide with the parts, `time_scale = 0`: as fast as the physics runs), until the
+bin is empty, 3 x N attempts were made, or 10 attempts in a row failed. After each pick the parts outside
+the bin come to rest: those on a place tray are delivered (`SimCell.sweep_released`).
 
 Metrics (per set, and pooled over sets):
-- pr = successful picks / attempts; or = objects removed (picked and placed; an object knocked out of
-  the bin does not count) / objects in the heap. A frame on which the
-  planner finds no suction point is not an attempt (it is counted as `no_target_frame`); three in a row
-  end the episode.
+- pr = successful picks (the executor's outcome `success`: the grip confirmed, held through the lift and
+  the transfer, released at the place location) / attempts (approved plans); or = objects removed (came to
+  rest on a place tray; an object knocked out of the bin does not count) / objects in the heap. A frame
+  on which the planner finds nothing the executor offers is not an attempt (it is counted as
+  `no_target_frame`; each refused plan under `refused`); three in a row end the episode.
 - sr, per frame: over every frame captured (one per perception), N_s / N_o, where N_o counts the objects
   visible with at least `segmentation.min_area_px` pixels and N_s those whose best-IoU predicted mask has
   IoU >= 0.5 and an area within +-20 % of the true visible area.
 - label_accuracy: over successful picks, the predicted label of the picked mask equals the true category.
-- picks_per_hour: successes per hour of modelled cycle time (`cycle_time_s`: UR5e motion at the cell's
-  speed caps plus the measured perception time of each attempt).
+- picks_per_hour: successes per hour of cycle time: the measured perception time, the simulated time of
+  the executor's motions (the twin at the cell's speed caps) and a vacuum build-up of GRIP_S per attempt.
 
 Planners: `seg2grasp` (the pipeline's target T and its SP_opt / NV_opt), `highest-point` (the highest
 workspace point with its local normal) and `mask-centroid` (the pixel nearest the 2-D centroid of the
 highest segmented mask, with its local normal). All three see the same heaps and the same frames' noise
-seeds, and every approach is clamped to the arm's `robot.max_tilt_deg`.
+seeds, and every approach is clamped to the arm's `robot.max_tilt_deg` (by the planner's tool rotation).
 
-Thread: everything here runs on the caller's thread.
+Threads: a set runs on the caller's thread, which offers and approves plans; the set's own executor thread
+moves the arm (and the cell's motion thread steps the physics).
 """
 
 from __future__ import annotations
@@ -33,7 +38,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
@@ -42,17 +47,25 @@ import numpy.typing as npt
 from core.config import CellConfig
 from pipeline.memory import FailureMemory
 from pipeline.metrics import segmentation_counts
-from pipeline.ranking import Ranking, rank
+from pipeline.ranking import Ranking, rank, single_point_ranking
 from pipeline.result import PipelineResult, Weights
+from robot.executor import Executor, Outcome
+from robot.planning import PickPlan, Refusal
 from sim.teaching import TEACH_SEED, teach_from_heaps
+
+if TYPE_CHECKING:
+    from sim.cell import SimCell
 
 Planner = Literal["seg2grasp", "highest-point", "mask-centroid"]
 PLANNERS: tuple[Planner, ...] = ("seg2grasp", "highest-point", "mask-centroid")
 MAX_FAILS_IN_ROW = 10
 MAX_EMPTY_FRAMES = 3
 """An episode also ends after this many frames in a row where the planner finds no suction point."""
-GRIP_S, RELEASE_S = 0.3, 0.3
-"""Vacuum build-up and release times of the cycle-time model, seconds."""
+GRIP_S = 0.3
+"""Vacuum build-up time, seconds: the grip waits this long for the seal (decided at once in the simulated
+cell), and each attempt's cycle time adds it (the simulation does not model the build-up)."""
+EXECUTION_TIMEOUT_S = 600.0
+"""Wall-clock limit of one executed pick (a safeguard; a pick takes seconds)."""
 
 
 @dataclass
@@ -139,36 +152,58 @@ def choose(
     return Choice(pts[px].astype(float), nrm[px].astype(float), _label_at(result, px), px)
 
 
-def _move_s(dist: float, v: float, a: float) -> float:
-    """Trapezoidal-profile duration of a straight move, seconds."""
-    if dist <= v * v / a:
-        return 2.0 * math.sqrt(dist / a)
-    return dist / v + v / a
+def plan_attempt(
+    ex: Executor,
+    ranking: Ranking,
+    planner: Planner,
+    cfg: CellConfig,
+    memory: FailureMemory | None,
+    frame_id: int,
+    refusals: Counter[str],
+) -> PickPlan | None:
+    """The plan the executor offers for the planner's choice on one frame, or None (nothing plannable).
+
+    seg2grasp: the ranking's target; when the planner refuses it (both checks: `Executor.offer`), the
+    target is skipped and the frame ranked again (`rank(..., skipped=...)`, as an operator's skip), until
+    one is offered. The baselines: their point with its normal turned to the arm's tilt limit, as a one-point
+    ranking. Every refusal is counted in `refusals` by its first reason's code."""
+    if planner != "seg2grasp":
+        choice = choose(ranking, planner, cfg, memory)
+        if choice is None:
+            return None
+        normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
+        one = single_point_ranking(tuple(choice.point), tuple(normal), choice.label)
+        plan = ex.offer(one, 1, frame_id)
+        if isinstance(plan, Refusal):
+            refusals[plan.reasons[0].split(":")[0]] += 1
+            return None
+        return plan
+    skipped: set[int] = set()
+    current = ranking
+    while current.target is not None:
+        plan = ex.offer(current, current.target, frame_id)
+        if isinstance(plan, PickPlan):
+            return plan
+        refusals[plan.reasons[0].split(":")[0]] += 1
+        skipped.add(current.target)
+        current = rank(ranking.result, ranking.weights, memory, skipped=skipped)
+    return None
 
 
-def cycle_time_s(
-    cfg: CellConfig, point: npt.ArrayLike, place: npt.ArrayLike | None, perception_s: float
-) -> float:
-    """Modelled time of one attempt: perception, home -> approach, approach, grip, and on success lift,
-    transfer, release and return; on failure retreat and return. TCP speed `robot.max_linear_speed`, final
-    approach `robot.approach_speed`, acceleration `robot.linear_acceleration` (UR5e's usual 1.2 m/s^2)."""
-    rc = cfg.robot
-    from robot import kinematics
-
-    tcp_home = kinematics.forward(rc.home_q, kinematics.tool_matrix(rc.tool_offset_m))
-    home = (rc.T_world_base() @ tcp_home)[:3, 3]
-    v, va = rc.max_linear_speed, rc.approach_speed
-    a = float(getattr(rc, "linear_acceleration", 1.2))
-    p = np.asarray(point, dtype=float)
-    above = p + np.array([0.0, 0.0, rc.approach_offset_m])
-    t = perception_s + _move_s(float(np.linalg.norm(above - home)), v, a)
-    t += _move_s(rc.approach_offset_m, va, a) + GRIP_S
-    if place is None:
-        return t + _move_s(rc.approach_offset_m, v, a) + _move_s(float(np.linalg.norm(above - home)), v, a)
-    dest = np.asarray(place, dtype=float)
-    lifted = p + np.array([0.0, 0.0, rc.lift_m])
-    t += _move_s(rc.lift_m, v, a) + _move_s(float(np.linalg.norm(dest - lifted)), v, a) + RELEASE_S
-    return t + _move_s(float(np.linalg.norm(home - dest)), v, a)
+def attempt_reason(out: Outcome, cell: SimCell) -> str:
+    """The per-attempt reason of an executed pick: "ok", the seal's reason when the grip was not confirmed
+    (`no_contact` when the ring would seal but the lip stopped short of the surface), the break rule's reason
+    when the part was lost, else the executor's own code (refused, move_failed, deadline, ...)."""
+    if out.success:
+        return "ok"
+    if out.reason.startswith("grip_not_confirmed"):
+        seal = cell.gripper.last_seal
+        return "no_contact" if seal is None or seal.sealed else seal.reason
+    if out.reason.startswith("part_lost"):
+        return cell.last_break or "lost"
+    if out.kind == "refused":
+        return "refused"
+    return out.reason.split(":")[0]
 
 
 class Bench:
@@ -221,17 +256,28 @@ class Bench:
         )
         cfg = copy.deepcopy(self.cfg)
         cfg.workspace = cell.workspace()
+        # The simulated seal is decided when the vacuum is switched on: waiting longer than the build-up of a
+        # real ejector for a confirmation that cannot come would only cost wall time.
+        cfg.gripper.grip_timeout_s = min(cfg.gripper.grip_timeout_s, GRIP_S)
+        # The next frame must see the bin: after a failure the arm leaves the camera's view.
+        cfg.executor.clear_view_after_failure = True
         pipe = Pipeline(cfg, classifier=self.classifier)
         weights = Weights.from_config(cfg.grasp)
-        default_place = cfg.vocabulary.unknown_place
+        arm, gripper = cell.arm, cell.gripper
+        arm.connect()
+        gripper.connect()
+        ex = Executor(arm, gripper, cfg, motion_clock=lambda: arm.state().timestamp)
+        ex.start()
         objects = len(cell.remaining_objects())
         limit = 3 * objects if max_attempts is None else min(max_attempts, 3 * objects)
-        attempts = successes = fails_in_row = empty_frames = 0
+        attempts = successes = fails_in_row = empty_frames = frame_id = 0
         n_s = n_o = 0
         labels_right = 0
         reasons: Counter[str] = Counter()
+        refusals: Counter[str] = Counter()
         perception_ms: list[float] = []
         cycle_s = 0.0
+        knocked_out = 0
         memory = FailureMemory() if failure_memory else None
         try:
             while (
@@ -241,61 +287,76 @@ class Bench:
                 and empty_frames < MAX_EMPTY_FRAMES
             ):
                 frame = cell.render()
+                frame_id += 1
+                ex.new_frame(frame_id)
                 tp = time.perf_counter()
                 result = pipe.run(frame, frame.gt_masks if oracle_masks else None)
                 ranking = rank(result, weights, memory if planner == "seg2grasp" else None)
-                choice = choose(ranking, planner, cfg, memory)
+                plan = plan_attempt(ex, ranking, planner, cfg, memory, frame_id, refusals)
                 p_ms = (time.perf_counter() - tp) * 1e3
                 perception_ms.append(p_ms)
                 assert frame.gt_masks is not None
                 s, o = segmentation_counts(frame.gt_masks, result.masks, cfg.segmentation.min_area_px)
                 n_s, n_o = n_s + s, n_o + o
                 cycle_s += p_ms / 1e3
-                if choice is None:  # nothing to attempt: not an attempt, but it costs the perception time
+                if plan is None:  # nothing to attempt: not an attempt, but it costs the perception time
                     reasons["no_target_frame"] += 1
                     empty_frames += 1
                     continue
                 empty_frames = 0
                 attempts += 1
-                normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
-                place = cfg.vocabulary.place_of(choice.label) or default_place
-                out = cell.pick(choice.point, normal, place)
+                gripper.last_seal = None
+                sim0 = cell.sim_time()
+                if not ex.approve(plan.id, "bench").accepted or not ex.wait_idle(EXECUTION_TIMEOUT_S):
+                    raise RuntimeError(f"the executor did not run plan {plan.id}: {ex.events()[-3:]}")
+                out = ex.status().last_outcome
+                assert out is not None and out.plan_id == plan.id
+                if out.kind in ("fault", "stopped"):
+                    ex.acknowledge("bench")
+                reason = attempt_reason(out, cell)
+                object_id = cell.seal_object(gripper.last_seal)
+                _, knocked = cell.sweep_released()
+                knocked_out += len(knocked)
+                cycle_s += cell.sim_time() - sim0 + GRIP_S
                 if memory is not None:
-                    memory.record(choice.point, out.success, out.reason)
+                    memory.record(plan.point_world, out.success, reason)
                 if log is not None:
-                    spec = cell.specs[out.object_id - 1] if out.object_id else None
+                    spec = cell.specs[object_id - 1] if object_id else None
                     log.append(
                         {
                             "attempt": attempts,
-                            "reason": out.reason,
+                            "reason": reason,
                             "object": spec.name if spec else None,
                             "shape": spec.shape if spec else None,
                             "mass_kg": round(spec.mass_kg, 3) if spec else None,
                             "tilt_deg": round(
-                                math.degrees(math.acos(min(1.0, abs(float(choice.normal[2]))))), 1
+                                math.degrees(math.acos(min(1.0, abs(float(plan.normal_world[2]))))), 1
                             ),
-                            "point": [round(float(x), 4) for x in choice.point],
+                            "tool_tilt_deg": round(plan.tilt_deg, 1),
+                            "point": [round(float(x), 4) for x in plan.point_world],
+                            "seal": round(gripper.last_seal.score, 3) if gripper.last_seal else None,
+                            "knocked_out": len(knocked),
                         }
                     )
-                cycle_s += cycle_time_s(cfg, choice.point, place if out.success else None, 0.0)
                 if out.success:
                     successes += 1
                     fails_in_row = 0
-                    labels_right += int(choice.label == cell.specs[out.object_id - 1].category)
+                    labels_right += int(object_id > 0 and plan.category == cell.specs[object_id - 1].category)
                 else:
                     fails_in_row += 1
-                    reasons[out.reason] += 1
+                    reasons[reason] += 1
         finally:
+            ex.close()
             pipe.close()
             cell.close()
-        removed = len(set(cell.delivered))  # carried to a place location; knocked out of the bin is not
-        knocked_out = objects - len(cell.remaining_objects()) - removed
+        removed = len(set(cell.delivered))  # came to rest on a place tray; knocked out of the bin is not
         return {
             "seed": seed,
             "level": level,
             "planner": planner,
             "bin": bin,
             "camera_height": cell.camera_height,
+            "cup": cell.cup.name,
             "objects": objects,
             "heap_objects": len(cell.specs),
             "attempts": attempts,
@@ -308,6 +369,7 @@ class Bench:
             "visible": n_o,
             "labels_right": labels_right,
             "failures": dict(reasons),
+            "refused": dict(refusals),
             "knocked_out": knocked_out,
             "cycle_s": round(cycle_s, 2),
             "perception_ms": [round(x, 1) for x in perception_ms],

@@ -62,10 +62,13 @@ from robot.interfaces import (
 from sim import scene
 from sim.levels import level_def, make_heap
 from sim.objects import ObjectSpec
-from sim.suction import BreakReason, BreakRule, SealResult, seal_test
+from sim.suction import BreakReason, BreakRule, SealResult, cup_seal, cup_spec
 
 TICK_S = 0.01
 """The motion thread sets arm targets and checks the suction every tick (5 physics steps)."""
+LINE_SAMPLE_M, LINE_SAMPLE_RAD = 0.005, 0.02
+"""A linear move solves the inverse kinematics every 5 mm (or 0.02 rad of turn) and interpolates the joints
+in between (off the straight line by far less than a millimetre)."""
 WRENCH_WINDOW = 25
 """The break rule sees the weld wrench averaged over this many steps (50 ms)."""
 RISE_OBJECT_M = 0.003
@@ -100,6 +103,8 @@ BUILD_REST_SPEED = 0.005
 _BUILD_RAY_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
 """The build's rays see geom group 0: the table, the bin, the trays and the objects."""
 
+SLEEP_SPEED = 0.003
+"""During picks an island of parts all slower than this (m/s; the build's rest speed is 5 mm/s) sleeps."""
 PRELOAD_N, PRELOAD_S = 15.0, 0.04
 """A cup that touches a part without sealing presses it with this force for this long (the approach's
 pre-load on a bellows cup)."""
@@ -181,7 +186,9 @@ class SimCell:
         self.camera_height = float(camera_height if camera_height is not None else cfg.camera.height_m)
         if not 0.3 <= self.camera_height <= 2.5:
             raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
-        self.break_rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
+        self.cup = cup_spec(cfg.gripper.cup, cfg.grasp.cup_radius_m)
+        self.break_rule = BreakRule(self.cup, cfg.gripper.vacuum_kpa)
+        self.trays = np.array([p[:2] for p in scene.tray_places(cfg)], dtype=float)
         self.T_world_base = cfg.robot.T_world_base()
         self.tool = kinematics.tool_matrix(cfg.robot.tool_offset_m)
         self.q = np.asarray(cfg.robot.home_q, dtype=float)
@@ -227,12 +234,18 @@ class SimCell:
             self._renderers.append(self.renderer)
             self.suction = _Suction()
             self.delivered: list[int] = []
-            """Ids of the objects carried to a place location by `pick` (in order)."""
+            """Ids of the objects that reached a place location (in order): carried there by `pick`, or
+            found resting on a tray by `sweep_released` after the executor's release."""
             self.last_break = None
             self.q = np.asarray(self.cfg.robot.home_q, dtype=float)
             self._set_twin(self.q)
             mujoco.mj_forward(self.m, self.d)
             self._drop_waves()
+            # During picks, islands of parts at rest sleep (MuJoCo's sleeping: a contact with a moving body,
+            # the weld, a force or a pose set wakes a whole island): a heap the arm does not touch costs
+            # nothing to step. The build above runs without it.
+            self.m.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
+            self.m.opt.sleep_tolerance = SLEEP_SPEED
             self.build_s = time.perf_counter() - t0
 
     def _index(self) -> None:
@@ -499,11 +512,11 @@ class SimCell:
     def seal_test(self, point: npt.ArrayLike, normal: npt.ArrayLike) -> SealResult:
         """The analytic seal test at a world point and outward normal (any thread)."""
         with self.lock:
-            return seal_test(self.m, self.d, point, normal, self.cfg.grasp.cup_radius_m)
+            return cup_seal(self.m, self.d, point, normal, self.cup)
 
     def _set_cup(self, pos: npt.NDArray[np.float64], rot: npt.NDArray[np.float64]) -> None:
         self.d.mocap_pos[self.cup_mocap] = pos
-        self.d.mocap_quat[self.cup_mocap] = Rotation.from_matrix(rot).as_quat(scalar_first=True)
+        self.d.mocap_quat[self.cup_mocap] = _quat(rot)
 
     def _cup_pose(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         q = self.d.mocap_quat[self.cup_mocap]
@@ -541,9 +554,9 @@ class SimCell:
         frames = [base @ f for f in kinematics.link_frames(q)]
         for mocap, f in zip(self.twin_mocap[1:], frames, strict=True):
             self.d.mocap_pos[mocap] = f[:3, 3]
-            self.d.mocap_quat[mocap] = Rotation.from_matrix(f[:3, :3]).as_quat(scalar_first=True)
+            self.d.mocap_quat[mocap] = _quat(f[:3, :3])
         self.d.mocap_pos[self.twin_mocap[0]] = base[:3, 3]
-        self.d.mocap_quat[self.twin_mocap[0]] = Rotation.from_matrix(base[:3, :3]).as_quat(scalar_first=True)
+        self.d.mocap_quat[self.twin_mocap[0]] = _quat(base[:3, :3])
         tcp = frames[-1] @ self.tool
         self._set_cup(tcp[:3, 3], tcp[:3, :3])
         if self.board_mount == "tool":
@@ -586,6 +599,37 @@ class SimCell:
         """Ids (1-based, as in masks.png) of the objects still in the bin (any thread)."""
         with self.lock:
             return [i + 1 for i in range(len(self.specs)) if self.active[i] and self._in_bin(i)]
+
+    def sim_time(self) -> float:
+        """The physics clock, simulated seconds (any thread)."""
+        with self.lock:
+            return float(self.d.time)
+
+    def seal_object(self, res: SealResult | None) -> int:
+        """The object (1-based id) under a seal test's centre, 0: none (any thread)."""
+        return int(self.body_to_obj[res.body]) if res is not None and res.body >= 0 else 0
+
+    def sweep_released(self) -> tuple[list[int], list[int]]:
+        """After a pick (caller's thread, no arm motion running): let the parts outside the bin come to rest,
+        then count those resting on a place tray as delivered (`delivered`; the tray is emptied: they are
+        parked) and park the others outside the bin (knocked out, on the table or fallen off it). Returns
+        (delivered, knocked out) ids of this sweep."""
+        with self.lock:
+            out = [i for i in range(len(self.specs)) if self.active[i] and not self._in_bin(i)]
+            if out:
+                self._settle(max_s=1.5, min_s=0.0)
+            delivered, knocked = [], []
+            for i in range(len(self.specs)):
+                if not self.active[i] or self._in_bin(i):
+                    continue
+                p = self.d.xpos[self.obj_body[i]]
+                on_tray = bool(
+                    np.any(np.all(np.abs(self.trays - p[:2]) <= scene.TRAY_HALF_M, axis=1)) and p[2] < 0.2
+                )
+                (delivered if on_tray else knocked).append(i + 1)
+                self._park(i)
+            self.delivered += delivered
+            return delivered, knocked
 
     def workspace(self) -> WorkspaceConfig:
         """The pipeline's workspace box for this cell's bin (the yellow bin matches the defaults)."""
@@ -697,7 +741,7 @@ class SimCell:
         with self.lock:
             if n[2] < math.cos(math.radians(self.cfg.robot.max_tilt_deg)) - 1e-9:
                 return PickOutcome(False, "unreachable")
-            seal = seal_test(self.m, self.d, point, n, self.cfg.grasp.cup_radius_m)
+            seal = self.seal_test(point, n)
             oid = int(self.body_to_obj[seal.body]) if seal.body >= 0 else 0
             if not seal.sealed:
                 if oid:
@@ -775,6 +819,13 @@ class SimCell:
         with self.lock:
             _close_renderers(self._renderers)
             self.renderer = None
+
+
+def _quat(rot: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """The unit quaternion (w, x, y, z) of a 3x3 rotation matrix (MuJoCo's conversion: cheap per tick)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(rot, dtype=float).ravel())
+    return q
 
 
 def _close_renderers(renderers: list[mujoco.Renderer]) -> None:
@@ -861,17 +912,28 @@ class SimArm(InProcessDevice, Arm):
         dist = float(np.linalg.norm(t1[:3, 3] - t0[:3, 3]))
         ang = float((Rotation.from_matrix(t0[:3, :3]).inv() * Rotation.from_matrix(t1[:3, :3])).magnitude())
         dur = max(0.05, 1.5 * max(dist / max(speed, 1e-3), ang / 1.0))
-        state = {"q": q0}
+        # The joints on the straight line every LINE_SAMPLE_M (or LINE_SAMPLE_RAD of turn), solved as the
+        # line is followed; a tick interpolates the joints between the two samples around it.
+        n = max(2, math.ceil(dist / LINE_SAMPLE_M), math.ceil(ang / LINE_SAMPLE_RAD))
+        samples: list[npt.NDArray[np.float64] | None] = [q0]
+        flange = np.linalg.inv(self.cell.tool)
+
+        def sample(j: int) -> npt.NDArray[np.float64] | None:
+            while len(samples) <= j and samples[-1] is not None:
+                a = len(samples) / n
+                m = np.eye(4)
+                m[:3, :3] = slerp(a).as_matrix()
+                m[:3, 3] = t0[:3, 3] + (t1[:3, 3] - t0[:3, 3]) * a
+                samples.append(kinematics.inverse(m @ flange, samples[-1], max_joint_step=0.5))
+            return samples[j] if j < len(samples) else None
 
         def q_at(s: float) -> npt.NDArray[np.float64] | None:
-            a = min_jerk(s)
-            m = np.eye(4)
-            m[:3, :3] = slerp(a).as_matrix()
-            m[:3, 3] = t0[:3, 3] + (t1[:3, 3] - t0[:3, 3]) * a
-            q = kinematics.inverse(m @ np.linalg.inv(self.cell.tool), state["q"], max_joint_step=0.5)
-            if q is not None:
-                state["q"] = q
-            return q
+            x = min_jerk(s) * n
+            j = min(int(x), n - 1)
+            qa, qb = sample(j), sample(j + 1)
+            if qa is None or qb is None:
+                return None
+            return qa + (qb - qa) * (x - j)
 
         self._start(q_at, dur)
 
@@ -897,7 +959,7 @@ class SimArm(InProcessDevice, Arm):
 
         def touched() -> bool:
             pos, rot = self.cell._cup_pose()
-            res = seal_test(self.cell.m, self.cell.d, pos, -rot[:, 2], self.cell.cfg.grasp.cup_radius_m)
+            res = self.cell.seal_test(pos, -rot[:, 2])
             return res.body >= 0 and float(np.dot(res.contact - pos, -rot[:, 2])) >= -0.001
 
         self._start(q_at, dur, until=touched, fail_at_end=True)
@@ -978,7 +1040,7 @@ class SimGripper(InProcessDevice, VacuumGripper):
             self._lost = False
             mujoco.mj_forward(cell.m, cell.d)
             pos, rot = cell._cup_pose()
-            res = seal_test(cell.m, cell.d, pos, -rot[:, 2], cell.cfg.grasp.cup_radius_m)
+            res = cell.seal_test(pos, -rot[:, 2])
             # The lip must touch the surface (within 3 mm) for the vacuum to build.
             touching = float(np.dot(res.contact - pos, -rot[:, 2])) >= -0.003
             self.last_seal = res

@@ -2,7 +2,9 @@
 
 World frame: z up, origin at the centre of the bin floor's inner surface, metres. Geom groups: 0 the
 environment and the objects (what the seal test's rays see), 2 the cup and the arm twin (drawn, never
-hit by the seal test's rays, colliding with nothing: the cup's contact is the analytic seal test).
+hit by the seal test's rays). The arm twin collides with nothing; the cup's bellows above its stroke and
+the tool's tube collide with the objects (a mocap body: it pushes what it meets), while the lip's own
+contact is the analytic seal test (`sim.suction`).
 Objects not in the bin (not dropped yet, or removed) are parked far away with gravity compensation.
 """
 
@@ -16,6 +18,7 @@ import numpy as np
 from core.config import CellConfig
 from robot import kinematics
 from sim.objects import ObjectSpec, Part, ycb_hull
+from sim.suction import cup_spec
 
 TIMESTEP = 0.002
 """Physics step, seconds."""
@@ -104,6 +107,18 @@ def _bin_xml(b: BinSpec) -> str:
                 f'pos="{_f((px, py, h / 2))}" rgba="{rgba}"/>'
             )
     return "\n".join(out)
+
+
+TRAY_HALF_M = 0.08
+"""A place tray's inner half side, metres (16 x 16 cm, low rims)."""
+
+
+def tray_places(cfg: CellConfig) -> list[tuple[float, float, float]]:
+    """The place locations that get a tray: every category's, then the unsorted tote's."""
+    places = [c.place for c in cfg.vocabulary.categories]
+    if cfg.vocabulary.sort_unknown:
+        places.append(cfg.vocabulary.unknown_place)
+    return places
 
 
 def _tray_xml(i: int, place: tuple[float, float, float]) -> str:
@@ -237,15 +252,16 @@ give 70.5 x 65)."""
 def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_height: float) -> str:
     """The whole cell as MJCF text."""
     b = bin_spec(bin_name)
-    r = cfg.grasp.cup_radius_m
+    cup = cup_spec(cfg.gripper.cup, cfg.grasp.cup_radius_m)
+    r = cup.radius_m
     tool = cfg.robot.tool_offset_m
+    # The bellows above its stroke (and the tube above it) collide: the lip conforms within the stroke.
+    rb, stroke = max(cup.outer_radius_m, r), cup.stroke_m
+    bellows = max(0.002, 0.02 - stroke)
     meshes = []
     for name in sorted({s.ycb for s in heap if s.ycb}):
         meshes.append(f'<mesh name="ycb_{name}" vertex="{_f(ycb_hull(name).ravel())}"/>')
-    places = [c.place for c in cfg.vocabulary.categories]
-    if cfg.vocabulary.sort_unknown:
-        places.append(cfg.vocabulary.unknown_place)
-    trays = "\n".join(_tray_xml(i, place) for i, place in enumerate(places))
+    trays = "\n".join(_tray_xml(i, place) for i, place in enumerate(tray_places(cfg)))
     objects = "\n".join(_object_xml(i, s) for i, s in enumerate(heap))
     first_obj = "obj0" if heap else "table_anchor"
     return f"""
@@ -278,12 +294,14 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
     <body name="table_anchor" pos="0 0 -0.5"/>
     {objects}
     <body name="cup" mocap="true" pos="0 0 0.6" quat="0 1 0 0">
-      <geom name="cup_lip" type="cylinder" size="{r:.6g} 0.006" pos="0 0 -0.006" rgba="0.15 0.15 0.15 1"
-            group="2"
-            contype="0" conaffinity="0"/>
-      <geom name="cup_tube" type="cylinder" size="0.012 {(tool - 0.012) / 2:.6g}"
-            pos="0 0 {-(tool + 0.012) / 2:.6g}"
-            rgba="0.6 0.6 0.62 1" group="2" contype="0" conaffinity="0"/>
+      <geom name="cup_lip" type="cylinder" size="{r:.6g} {stroke / 2:.6g}" pos="0 0 {-stroke / 2:.6g}"
+            rgba="0.15 0.15 0.15 1" group="2" contype="0" conaffinity="0"/>
+      <geom name="cup_bellows" type="cylinder" size="{rb:.6g} {bellows / 2:.6g}"
+            pos="0 0 {-(stroke + bellows / 2):.6g}" rgba="0.15 0.15 0.15 1" group="2" contype="1"
+            conaffinity="1"/>
+      <geom name="cup_tube" type="cylinder" size="0.012 {(tool - stroke - bellows) / 2:.6g}"
+            pos="0 0 {-(tool + stroke + bellows) / 2:.6g}"
+            rgba="0.6 0.6 0.62 1" group="2" contype="1" conaffinity="1"/>
     </body>
     {_twin_xml(tuple(cfg.robot.T_world_base()[:3, 3]))}
     {_board_xml(cfg)}

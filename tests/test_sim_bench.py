@@ -15,13 +15,13 @@ import pytest
 from app.cli import main
 from core.config import CellConfig
 from pipeline.metrics import segmentation_counts
-from sim.bench import clamp_tilt, cycle_time_s
+from sim.bench import clamp_tilt
 from sim.levels import make_heap
-from sim.suction import BreakRule
+from sim.suction import BreakRule, rigid_ring
 
 
 def test_break_rule_limits_match_the_measured_cases() -> None:
-    rule = BreakRule(0.015, 50.0)
+    rule = BreakRule(rigid_ring(0.015), 50.0)
     assert rule.vacuum_force == pytest.approx(35.34, abs=0.01)
     g = 9.81
     assert rule.violated(np.array([0, 0, -2.0 * g, 0, 0, 0])) is None  # a centred 2 kg box holds
@@ -44,14 +44,10 @@ def test_segmentation_counts_use_iou_and_the_area_tolerance() -> None:
     assert segmentation_counts(gt, gt, min_area=10) == (3, 3)
 
 
-def test_clamp_tilt_and_cycle_time() -> None:
+def test_clamp_tilt() -> None:
     n = clamp_tilt(np.array([1.0, 0.0, 0.2]), 35.0)
     assert math.degrees(math.acos(n[2])) == pytest.approx(35.0)
     assert np.allclose(clamp_tilt(np.array([0.0, 0.0, -1.0]), 35.0), [0, 0, 1])
-    cfg = CellConfig()
-    ok = cycle_time_s(cfg, [0.0, 0.0, 0.05], [0.45, -0.35, 0.15], 0.2)
-    failed = cycle_time_s(cfg, [0.0, 0.0, 0.05], None, 0.2)
-    assert 4.0 < failed < ok < 20.0
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ from sim.cell import BUILD_BATCH, SimCell
 from sim.levels import LEVEL_DEFS, make_heap
 from sim.objects import ObjectSpec, Part
 from sim.scene import BINS, park_position
-from sim.suction import BreakRule
+from sim.suction import BreakRule, cup_spec
 
 pytestmark = pytest.mark.slow
 
@@ -80,7 +80,7 @@ def test_cup_on_the_seam_of_two_touching_boxes_does_not_seal(cfg: CellConfig) ->
 
 
 def test_box_heavier_than_the_vacuum_allows_pulls_off(cfg: CellConfig) -> None:
-    rule = BreakRule(cfg.grasp.cup_radius_m, cfg.gripper.vacuum_kpa)
+    rule = BreakRule(cup_spec(cfg.gripper.cup, cfg.grasp.cup_radius_m), cfg.gripper.vacuum_kpa)
     mass = 1.3 * rule.vacuum_force / 9.81  # 30 % more weight than the vacuum holds
     cell = one_box(cfg, mass)
     try:

@@ -77,6 +77,10 @@ class GripperConfig:
     """A grip not confirmed (OBJ 1 or 2) within this time fails."""
     vacuum_kpa: float = 50.0
     """Pressure difference of the vacuum, kPa (the simulated cell's holding force uses it)."""
+    cup: Literal["spb1-30", "rigid-ring"] = "spb1-30"
+    """The simulated cell's suction cup: spb1-30, a Schmalz SPB1 30 bellows cup (Dex-Net 3.0's spring model,
+    its datasheet's holding figures; docs/sim.md); rigid-ring, the earlier rigid ring of grasp.cup_radius_m
+    (V = vacuum_kpa pi r^2, mu 0.5)."""
 
 
 @dataclass
@@ -134,6 +138,11 @@ class ExecutorConfig:
     """approve-by-exception: automatic only while the target's score is at least this."""
     exception_min_confidence: float = 0.6
     """approve-by-exception: and its label confidence is at least this."""
+    clear_view_after_failure: bool = False
+    """After a failed grip the arm goes back along the planned path to where the plan started (above the last
+    place location) instead of waiting at the approach pose; after a part lost during the lift or the
+    transfer it completes the planned move to above the place location (without descending): either way it
+    ends out of the camera's view of the bin, so the next frame sees the heap (the bench sets it)."""
 
 
 @dataclass
