@@ -4,7 +4,8 @@
 `PickPlan`: a straight lift to the carry height when the arm starts lower, a joint-space move at the carry
 height to above the approach pose, a linear descent to the approach pose `approach_offset_m` out along the
 surface normal NV_opt, a contact pose with the tool axis against the normal (its tilt from vertical limited
-to `robot.max_tilt_deg`), a slow final approach at `robot.approach_speed`, a lift (at least
+to `robot.max_tilt_deg`; `robot.contact_press_m` beyond the point along the tool axis), a slow final approach
+at `robot.approach_speed`, a lift (at least
 `robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup clears the bin
 walls), a joint-space transfer at that height to above the `place` location of the object's category
 (joint-space moves that sag below the carry height are refused), a linear descent to it, the release and a
@@ -349,7 +350,8 @@ def plan_pick(
     # The transfer runs at the carry height, so that the part hanging below the cup clears the bin walls.
     carry_z = max(float(point[2]) + rc.lift_m, rc.carry_height_m)
     place_w = np.array(place_world, float)
-    contact = _to_base(T_bw, point, rot)
+    # The cup presses `contact_press_m` into the part along the tool axis (its z, into the surface).
+    contact = _to_base(T_bw, point + rc.contact_press_m * rot.apply([0.0, 0.0, 1.0]), rot)
     approach = _to_base(T_bw, approach_w, rot)
     lift = _to_base(T_bw, [point[0], point[1], carry_z], rot)
     transfer = _to_base(T_bw, [place_w[0], place_w[1], max(carry_z, place_w[2])], _R_DOWN)

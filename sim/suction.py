@@ -308,10 +308,15 @@ def spring_seal(
         float(np.max(np.abs(flex / (2 * r * math.sin(2 * math.pi / k)) - 1.0))),
         float(np.max(np.abs(cone / math.hypot(r, h) - 1.0))),
     )
-    # The cone's faces: at radius rho inside the ring they lie h (1 - rho / r) above the ring's mean depth.
+    # The cone's faces run from the apex to the ring: at radius rho towards a ring point of depth z_ring
+    # they lie at depth apex + (rho / r) (z_ring - apex); the surface must stay below them.
+    ring_angle = np.array([math.atan2(float(o @ v), float(o @ u)) for o in ring_xy])
     for o, (dz, _) in zip(inner_xy, inner, strict=True):
         rho = float(np.linalg.norm(o))
-        if dz < mean_depth - h * (1.0 - rho / r) - 1e-4:
+        gap = np.angle(np.exp(1j * (ring_angle - math.atan2(float(o @ v), float(o @ u)))))
+        z_ring = float(zs[int(np.argmin(np.abs(gap)))])
+        apex_depth = mean_depth - h
+        if dz < apex_depth + rho / r * (z_ring - apex_depth) - 1e-4:
             return SealResult(0.0, "poke", body, contact, strain)
     if d0 < mean_depth - h - 1e-4:
         return SealResult(0.0, "poke", body, contact, strain)

@@ -398,3 +398,62 @@ def test_a_backend_bug_faults_instead_of_hanging_the_executor():
         assert ex.events()[-1].reason == "internal: ValueError: bad pose"
         assert ex.acknowledge("alice").accepted  # the executor thread is still alive
         assert isinstance(ex.offer(single_point_ranking(POINT, (0, 0, 1)), 1, 2), PickPlan)
+
+
+def test_clear_view_after_a_failed_grip_returns_along_the_planned_path():
+    cfg = CellConfig()
+    cfg.gripper.grip_timeout_s = 0.2
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=50.0)
+    arm.connect()
+    gripper = InstantGripper()
+    gripper.holds = False
+    for clear in (False, True):
+        cfg.executor.clear_view_after_failure = clear
+        arm.q, arm.moves = np.array(cfg.robot.home_q, float), []
+        with Executor(arm, gripper, cfg) as ex:
+            plan = _offer(ex)
+            assert ex.approve(plan.id, "alice").accepted and ex.wait_idle(20.0)
+            assert ex.events()[-1].reason.startswith("grip_not_confirmed:")
+        kinds = [k for k, _ in arm.moves]
+        if not clear:  # waits at the approach pose, above the bin
+            assert kinds == ["move_j", "move_l", "move_l", "move_l"]
+            np.testing.assert_allclose(arm.moves[-1][1], plan.waypoint("approach").pose, atol=1e-9)
+        else:  # up the approach line, then the planned joint move reversed: back where the plan started
+            assert kinds == ["move_j", "move_l", "move_l", "move_l", "move_l", "move_j"]
+            np.testing.assert_allclose(arm.moves[-2][1], plan.waypoint("above").pose, atol=1e-9)
+            np.testing.assert_allclose(arm.q, plan.q_start, atol=1e-6)
+
+
+def test_clear_view_after_a_part_lost_in_the_lift_goes_on_to_above_the_place():
+    cfg = CellConfig()
+    cfg.executor.clear_view_after_failure = True
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=5.0)
+    arm.connect()
+    gripper = InstantGripper()
+    with Executor(arm, gripper, cfg) as ex:
+        plan = _offer(ex)
+        assert ex.approve(plan.id, "alice").accepted
+        _wait_for(lambda: ex.state == "lifting", 20, "the lift")
+        gripper.drop()
+        assert ex.wait_idle(20.0)
+        assert ex.events()[-1].reason.startswith("part_lost:")
+    np.testing.assert_allclose(arm.q, plan.waypoint("transfer").q, atol=1e-6)  # above the tray, not lower
+
+
+def test_deadlines_run_on_the_motion_clock():
+    # A motion clock that races ahead (a simulated arm falling behind the wall) misses the deadline; the
+    # same slow arm on a clock that does not advance during the move keeps it.
+    cfg = CellConfig()
+    for clock_speed, state in ((100.0, "fault"), (0.0, "done")):
+        arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=5.0)
+        arm.connect()
+        t0 = time.monotonic()
+        ex = Executor(
+            arm, InstantGripper(), cfg, motion_clock=lambda s=clock_speed, t0=t0: s * (time.monotonic() - t0)
+        )
+        with ex:
+            plan = _offer(ex)
+            assert ex.approve(plan.id, "bob").accepted and ex.wait_idle(60.0)
+        assert ex.state == state, ex.events()[-1].reason
+        if state == "fault":
+            assert ex.events()[-1].reason.startswith("deadline:")

@@ -100,6 +100,20 @@ def test_tilted_normal_tool_against_normal(cfg):
     np.testing.assert_allclose(d, cfg.robot.approach_offset_m * n, atol=1e-9)
 
 
+def test_the_contact_pose_presses_into_the_part_along_the_tool_axis(cfg):
+    n = np.array([math.sin(math.radians(20)), 0.0, math.cos(math.radians(20))])
+    cfg.robot.contact_press_m = 0.006
+    plan = _plan(cfg, (0.1, 0.0, 0.05), n)
+    assert isinstance(plan, PickPlan), plan
+    contact = plan.waypoint("contact")
+    # Base and world share their axes here: the contact lies 6 mm beyond the point, against the normal.
+    point_base = np.array([0.1, 0.0, 0.05]) - np.array(cfg.robot.base_in_world)
+    np.testing.assert_allclose(contact.pose[:3] - point_base, -0.006 * n, atol=1e-8)
+    np.testing.assert_allclose(plan.point_world, [0.1, 0.0, 0.05])  # the plan's suction point stays
+    d = plan.waypoint("approach").pose[:3] - point_base
+    np.testing.assert_allclose(d, cfg.robot.approach_offset_m * n, atol=1e-9)
+
+
 def test_tilt_is_limited_to_max_tilt(cfg):
     n = np.array([math.sin(math.radians(45)), 0.0, math.cos(math.radians(45))])
     plan = _plan(cfg, (0.1, 0.0, 0.05), n)

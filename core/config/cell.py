@@ -152,6 +152,8 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError("classification.top_k must be at least 1")
     if isinstance(cfg.robot.base_in_world, list) and (problem := rigid_problem(cfg.robot.base_in_world)):
         raise ConfigError(f"robot.base_in_world {problem}")
+    if not 0.0 <= cfg.robot.contact_press_m <= 0.03:
+        raise ConfigError("robot.contact_press_m must lie in [0, 0.03] m (within a bellows' stroke)")
     _validate_camera(cfg.camera)
     _validate_calibration(cfg.calibration)
 

@@ -50,6 +50,10 @@ class RobotConfig:
     surface is refused (the cup's bellows cannot seal further off its axis)."""
     approach_offset_m: float = 0.08
     """The approach pose lies this far from the contact point along the surface normal."""
+    contact_press_m: float = 0.0
+    """The contact pose lies this far beyond the suction point along the tool axis: the cup presses into the
+    part by this much (a bellows cup takes it up within its stroke, 13 mm for the SPB1 30), so a point
+    perceived a few millimetres above the true surface still brings the lip onto it. 0: at the point."""
     lift_m: float = 0.15
     """Lift height after the grip, metres."""
     carry_height_m: float = 0.35
