@@ -204,13 +204,15 @@ def rank(
             rejected = rejection_summary(reason)
         ranked.append(RankedObject(o, np.array(reason, np.int8), best, rejected, o.id in skipped))
     objects = tuple(ranked)
-    alg1 = choose_target(objects, result.target_rule, result.camera_position, result.up)
+    alg1 = choose_target(objects, result.target_rule, result.camera_position, result.up, result.hold_tilt_deg)
     chosen = next((o for o in objects if o.id == override and o.pickable), None)
     if chosen is not None:
         target: int | None = chosen.id
     elif skipped:
         pool = tuple(o for o in objects if not o.skipped)
-        target = choose_target(pool, result.target_rule, result.camera_position, result.up)
+        target = choose_target(
+            pool, result.target_rule, result.camera_position, result.up, result.hold_tilt_deg
+        )
     else:
         target = alg1
     return Ranking(result, weights, objects, alg1, target, override, skipped)
@@ -221,12 +223,20 @@ def choose_target(
     rule: TargetRule,
     camera_position: npt.NDArray[np.float64],
     up: npt.NDArray[np.float64],
+    hold_tilt_deg: float = 90.0,
 ) -> int | None:
     """Alg. 1's target T among the objects that offer a suction point: the highest centroid along `up`
     ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code), or the
     highest among those with at most `FREE_OCCLUSION` of their border under a higher neighbour
-    ("highest-free": not a part pinned under others; the highest of all when none is free)."""
-    pickable = [o.object for o in objects if o.pickable]
+    ("highest-free": not a part pinned under others; the highest of all when none is free). Below 90,
+    `hold_tilt_deg` first narrows the objects to those whose SP_opt's normal tilts at most that from `up`
+    (all of them when none does)."""
+    ranked = [o for o in objects if o.pickable]
+    if hold_tilt_deg < 90.0:
+        cos_limit = float(np.cos(np.radians(hold_tilt_deg)))
+        level = [o for o in ranked if float(o.point()[1] @ up) >= cos_limit]
+        ranked = level or ranked
+    pickable = [o.object for o in ranked]
     if not pickable:
         return None
     if rule == "highest-free":

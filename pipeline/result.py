@@ -197,6 +197,8 @@ class PipelineResult:
     A plan on a replayed frame is never executed (`robot.executor.Executor.offer`)."""
     target_rule: TargetRule = "highest"
     """Alg. 1's rule for choosing T (`filtering.target_rule`); the ranking applies it."""
+    hold_tilt_deg: float = 90.0
+    """`filtering.hold_tilt_deg`: the ranking prefers targets whose SP_opt's surface tilts at most this."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))

@@ -158,6 +158,7 @@ class Pipeline:
             objects=tuple(objects),
             source=str(frame.meta.get("source", "")),
             target_rule=cfg.filtering.target_rule,
+            hold_tilt_deg=cfg.filtering.hold_tilt_deg,
             timings_ms={
                 "segmentation": (t_seg - t0) * 1e3,
                 "filtering": (t_filter - t_seg) * 1e3,

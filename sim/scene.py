@@ -249,6 +249,16 @@ CAMERA_FOVY_DEG = 65.0
 give 70.5 x 65)."""
 
 
+def lone_object_xml(spec: ObjectSpec) -> str:
+    """One part (body `obj0`, parked) above a fixed floor at z = 0 and nothing else: MJCF for studying a part
+    alone (`bench/holdable.py`)."""
+    mesh = f'<mesh name="ycb_{spec.ycb}" vertex="{_f(ycb_hull(spec.ycb).ravel())}"/>' if spec.ycb else ""
+    return (
+        f'<mujoco><option timestep="{TIMESTEP}"/><asset>{mesh}</asset><worldbody>'
+        f'<geom type="box" size="0.5 0.5 0.01" pos="0 0 -0.01"/>{_object_xml(0, spec)}</worldbody></mujoco>'
+    )
+
+
 def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_height: float) -> str:
     """The whole cell as MJCF text."""
     b = bin_spec(bin_name)

@@ -61,11 +61,13 @@ def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it():
     assert result.object(1).occluded == pytest.approx(occ[1])
 
 
-def _obj(i: int, z: float, occluded: float) -> RankedObject:
-    """A pickable object (one valid candidate) whose plane centroid is at height z."""
+def _obj(i: int, z: float, occluded: float, tilt_deg: float = 0.0) -> RankedObject:
+    """A pickable object (one valid candidate, its normal `tilt_deg` from up) whose plane centroid is at
+    height z."""
+    t = np.radians(tilt_deg)
     c = Candidates(
         np.zeros((1, 3), np.float32),
-        np.zeros((1, 3), np.float32),
+        np.array([[np.sin(t), 0.0, np.cos(t)]], np.float32),
         np.zeros((1, 2), np.int32),
         np.zeros((1, 3), np.float32),
         np.zeros(1, np.int8),
@@ -82,3 +84,13 @@ def test_highest_free_rule_prefers_the_highest_unoccluded_object():
     assert choose_target(objects, "highest-free", cam, up) == 2
     covered = tuple(_obj(o.id, float(o.centroid[2]), 0.5) for o in objects)
     assert choose_target(covered, "highest-free", cam, up) == 1  # none free: the highest
+
+
+def test_hold_tilt_prefers_objects_offering_a_level_face():
+    objects = (_obj(1, 0.12, 0.0, tilt_deg=34.0), _obj(2, 0.08, 0.0, tilt_deg=12.0), _obj(3, 0.05, 0.0))
+    up, cam = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5])
+    assert choose_target(objects, "highest", cam, up) == 1  # off: the paper's rule
+    assert choose_target(objects, "highest", cam, up, hold_tilt_deg=20.0) == 2
+    assert choose_target(objects, "highest", cam, up, hold_tilt_deg=5.0) == 3
+    steep = (_obj(1, 0.12, 0.0, tilt_deg=34.0), _obj(2, 0.08, 0.0, tilt_deg=30.0))
+    assert choose_target(steep, "highest", cam, up, hold_tilt_deg=20.0) == 1  # none level: all of them

@@ -54,6 +54,10 @@ class FilteringConfig:
     paper, the default) or nearest to the camera ("nearest", the authors' released code); "highest-free":
     the highest among masks with at most 10 % of their border under a higher neighbour (not pinned under
     others; better on deep heaps, see docs/perception.md)."""
+    hold_tilt_deg: float = 90.0
+    """The target rule considers first the objects whose suction point's surface tilts at most this from up
+    (a heavy part held on a steep face slips: friction at the planned tilt), and the others only when none
+    does. 90: off (the paper)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004

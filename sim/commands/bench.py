@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "CPU's floating-point order; the reproducibility check in docs/sim.md)",
     )
     parser.add_argument("--json", action="store_true", help="print the JSON document")
+    parser.add_argument(
+        "--log", default="", help="write one JSON line per attempt (object, reason, tilt, point, seal) here"
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="--paper: sets run in this many processes at once (default 1)"
+    )
     parser.add_argument("--paper", action="store_true", help="Table I and both studies, one Markdown report")
     parser.add_argument("--out", default="bench/paper.md", help="--paper: where the report goes")
 
@@ -60,32 +66,42 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--sets must be at least 1")
     if not 0.0 <= args.drop_jitter_m <= 0.01:
         raise UserError(f"--drop-jitter-m {args.drop_jitter_m}: must lie between 0 and 0.01 m")
+    if args.jobs < 1:
+        raise UserError("--jobs must be at least 1")
     cfg = cell_config(args)
+    if args.paper:
+        return _paper(cfg, args)
     bench = Bench(cfg)
+    log: list[dict[str, Any]] = []
     try:
-        if args.paper:
-            return _paper(bench, args)
         t0 = time.perf_counter()
-        sets = [
-            bench.run_set(
-                args.level,
-                args.seed + k,
-                args.planner,
-                args.bin,
-                args.camera_height,
-                max_attempts=args.max_attempts,
-                oracle_masks=args.oracle_masks,
-                failure_memory=not args.no_failure_memory,
-                drop_jitter_m=args.drop_jitter_m,
+        sets = []
+        for k in range(args.sets):
+            start = len(log)
+            sets.append(
+                bench.run_set(
+                    args.level,
+                    args.seed + k,
+                    args.planner,
+                    args.bin,
+                    args.camera_height,
+                    max_attempts=args.max_attempts,
+                    oracle_masks=args.oracle_masks,
+                    failure_memory=not args.no_failure_memory,
+                    drop_jitter_m=args.drop_jitter_m,
+                    log=log,
+                )
             )
-            for k in range(args.sets)
-        ]
+            for rec in log[start:]:
+                rec["seed"] = args.seed + k
         doc = summarise(args.level, sets)
         doc["planner"] = args.planner
         doc["drop_jitter_m"] = args.drop_jitter_m
         doc["wall_s"] = round(time.perf_counter() - t0, 1)
     finally:
         bench.close()
+    if args.log:
+        Path(args.log).write_text("".join(json.dumps(rec) + "\n" for rec in log))
     if args.json:
         print(json.dumps(doc, indent=1))
     else:
@@ -98,47 +114,85 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _paper(bench: Any, args: argparse.Namespace) -> int:
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_set(cfg: Any, job: tuple[Any, ...]) -> tuple[dict[str, Any], int]:
+    """One set of `--paper` (in a worker process: its own Bench, taught once per process); with the number
+    of teaching examples."""
+    from sim.bench import Bench
+
+    if "bench" not in _WORKER:
+        _WORKER["bench"] = Bench(cfg)
+    bench = _WORKER["bench"]
+    level, seed, planner, b, h, n, max_attempts, oracle, memory, jitter = job
+    return bench.run_set(
+        level,
+        seed,
+        planner,
+        b,
+        h,
+        n_objects=n,
+        max_attempts=max_attempts,
+        oracle_masks=oracle,
+        failure_memory=memory,
+        drop_jitter_m=jitter,
+    ), bench.taught
+
+
+def _paper(cfg: Any, args: argparse.Namespace) -> int:
+    """Table I and both studies: every (study, planner) row over the seeds, sets in `--jobs` processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     from tqdm import tqdm
 
-    from sim.bench import PLANNERS, summarise
+    from sim.bench import PLANNERS, Bench, summarise
 
     seeds = [args.seed + k for k in range(args.sets)]
-    jobs: list[tuple[str, str, float | None, str, int | None]] = []
+    rows: list[tuple[str, str, float | None, str, int | None]] = []
     for level in ("easy", "medium", "hard"):
-        jobs.append(("table", level, None, "yellow", None))
+        rows.append(("table", level, None, "yellow", None))
     for h in (0.5, 1.0, 1.5):
-        jobs.append(("camera", "hard", h, "yellow", STUDY_OBJECTS))
+        rows.append(("camera", "hard", h, "yellow", STUDY_OBJECTS))
     for b in ("yellow", "basket", "white"):
-        jobs.append(("bin", "hard", 0.5, b, STUDY_OBJECTS))
-    results: dict[tuple[str, str, float | None, str, str], dict[str, Any]] = {}
-    bar = tqdm(
-        total=len(jobs) * len(PLANNERS) * len(seeds), desc="bench --paper", unit="set", file=sys.stderr
-    )
-    for study, level, h, b, n in jobs:
-        for planner in PLANNERS:
-            sets = []
-            for s in seeds:
-                sets.append(
-                    bench.run_set(
-                        level,
-                        s,
-                        planner,
-                        b,
-                        h,
-                        n_objects=n,
-                        max_attempts=args.max_attempts,
-                        oracle_masks=args.oracle_masks,
-                        failure_memory=not args.no_failure_memory,
-                        drop_jitter_m=args.drop_jitter_m,
-                    )
-                )
+        rows.append(("bin", "hard", 0.5, b, STUDY_OBJECTS))
+    keys = [(row, planner, s) for row in rows for planner in PLANNERS for s in seeds]
+    jobs = [
+        (row[1], s, planner, row[3], row[2], row[4], args.max_attempts, args.oracle_masks,
+         not args.no_failure_memory, args.drop_jitter_m)
+        for row, planner, s in keys
+    ]  # fmt: skip
+    bar = tqdm(total=len(jobs), desc="bench --paper", unit="set", file=sys.stderr)
+    if args.jobs == 1:
+        _WORKER["bench"] = Bench(cfg)
+        try:
+            done = []
+            for job in jobs:
+                done.append(_worker_set(cfg, job))
                 bar.update(1)
-            results[(study, level, h, b, planner)] = summarise(level, sets)
+        finally:
+            _WORKER.pop("bench").close()
+    else:
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_worker_set, cfg, job) for job in jobs]
+            for f in futures:
+                f.add_done_callback(lambda _: bar.update(1))
+            done = [f.result() for f in futures]
     bar.close()
+    taught = done[0][1]
+    results: dict[tuple[str, str, float | None, str, str], dict[str, Any]] = {}
+    for row in rows:
+        for planner in PLANNERS:
+            sets = [
+                r
+                for (k_row, k_planner, _), (r, _) in zip(keys, done, strict=True)
+                if (k_row, k_planner) == (row, planner)
+            ]
+            results[(row[0], row[1], row[2], row[3], planner)] = summarise(row[1], sets)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(_report(results, seeds, bench.taught))
+    out.write_text(_report(results, seeds, taught, cfg))
     out.with_suffix(".json").write_text(
         json.dumps({"|".join(str(x) for x in k): v for k, v in results.items()}, indent=1)
     )
@@ -146,7 +200,7 @@ def _paper(bench: Any, args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], taught: int) -> str:
+def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], taught: int, cfg: Any) -> str:
     from sim.bench import PLANNERS
 
     def row(label: str, key: tuple[Any, ...]) -> list[str]:
@@ -156,18 +210,26 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
             fails = ", ".join(f"{k} {v}" for k, v in sorted(r["failures"].items(), key=lambda kv: -kv[1]))
             lines.append(
                 f"| {label} | {planner} | {r['pr']:.2f} | {r['or']:.2f} | {r['sr']:.2f} | "
-                f"{r['label_accuracy']:.2f} | {r['picks_per_hour']:.0f} | {r['attempts']} | {fails or '-'} |"
+                f"{r['label_accuracy']:.2f} | {r['picks_per_hour']:.0f} | {r['attempts']} | "
+                f"{r['removed']} / {r['objects']} | {fails or '-'} |"
             )
         return lines
 
-    head = "| {} | method | pr | or | sr | labels | picks/h | attempts | failures (reason: count) |"
-    sep = "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    head = (
+        "| {} | method | pr | or | sr | labels | picks/h | attempts | removed / objects | "
+        "failures (reason: count) |"
+    )
+    sep = "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     out = [
         "# Seg2Grasp in the simulated cell: the paper's experiments",
         "",
         f"Seeds of every set: {', '.join(map(str, seeds))} (each method on the same heaps). "
         f"Classifier taught with {taught} examples from teaching heaps (one per level, seed 900000). "
-        "sr is per frame (pooled over every frame captured); see docs/sim.md for the definitions.",
+        "sr is per frame (pooled over every frame captured); see docs/sim.md for the definitions. "
+        "Every pick runs on the dashboard's path (plan_pick, both checks, the Executor on the simulated "
+        f"UR5e twin) with the {cfg.gripper.cup} cup at {cfg.gripper.vacuum_kpa:g} kPa; options: "
+        f"target_rule {cfg.filtering.target_rule}, curved_support {cfg.grasp.curved_support}, "
+        f"contact_press_m {cfg.robot.contact_press_m:g}.",
         "",
         "## Table I: optimal conditions (yellow bin, camera 0.5 m)",
         "",
