@@ -70,6 +70,7 @@ PHASE: dict[str, State] = {
     "above": "moving",
     "approach": "moving",
     "contact": "moving",
+    "withdraw": "lifting",
     "lift": "lifting",
     "transfer": "transferring",
     "place": "transferring",
@@ -700,10 +701,10 @@ class Executor:
             if watch_part and self.gripper.state().object in ("lost", "none"):
                 self.arm.stop()
                 self.gripper.release()
-                if self.cfg.executor.clear_view_after_failure and w.name in ("lift", "transfer"):
+                if self.cfg.executor.clear_view_after_failure and w.name in ("withdraw", "lift", "transfer"):
                     self._set(PHASE[w.name], "clear the view after a lost part", plan.id, "executor")
-                    for rest in plan.waypoints[plan.waypoints.index(w) : plan.waypoints.index(w) + 2]:
-                        if rest.name in ("lift", "transfer"):
+                    for rest in plan.waypoints[plan.waypoints.index(w) :]:
+                        if rest.name in ("withdraw", "lift", "transfer"):
                             self._move(plan, rest, watch_part=False)
                 raise _Abort("failed", f"part_lost: the part dropped during {w.name}")
             status = self.arm.motion_status()

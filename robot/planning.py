@@ -4,15 +4,15 @@
 `PickPlan`: a straight lift to the carry height when the arm starts lower, a joint-space move at the carry
 height to above the approach pose, a linear descent to the approach pose `approach_offset_m` out along the
 surface normal NV_opt, a contact pose with the tool axis against the normal (its tilt from vertical limited
-to `robot.max_tilt_deg`; `robot.contact_press_m` beyond the point along the tool axis), a slow final approach
-at `robot.approach_speed`, a lift (at least
-`robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup clears the bin
-walls), a joint-space transfer at that height to above the `place` location of the object's category
-(joint-space moves that sag below the carry height are refused), a linear descent to it, the release and a
-retreat. Every waypoint
-carries its joint solution (the analytic UR5e inverse of `robot.kinematics`, continuous along the linear
-segments) and speeds capped by the configuration. `check_plan` re-checks a plan against the live arm
-(before the plan is offered and again just before motion) and returns readable refusal reasons.
+to `robot.max_tilt_deg`; `robot.contact_press_m` beyond the point along the tool axis), a slow final
+approach at `robot.approach_speed`, with `robot.withdraw_m` a slow withdrawal back along the approach line,
+a lift (at least `robot.lift_m`, and up to `robot.carry_height_m` so that the part hanging below the cup
+clears the bin walls), a joint-space transfer at that height to above the `place` location of the object's
+category (joint-space moves that sag below the carry height are refused), a linear descent to it, the
+release and a retreat. Every waypoint carries its joint solution (the analytic UR5e inverse of
+`robot.kinematics`, continuous along the linear segments) and speeds capped by the configuration.
+`check_plan` re-checks a plan against the live arm (before the plan is offered and again just before
+motion) and returns readable refusal reasons.
 
 Frames: the pipeline's points are in the world frame (z up, origin at the bin floor's centre); waypoint
 poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose pose in the world is
@@ -38,7 +38,9 @@ from pipeline.ranking import Ranking
 from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose
 
-WaypointName = Literal["depart", "above", "approach", "contact", "lift", "transfer", "place", "retreat"]
+WaypointName = Literal[
+    "depart", "above", "approach", "contact", "withdraw", "lift", "transfer", "place", "retreat"
+]
 Motion = Literal["move_j", "move_l"]
 
 MOVED_TOL_RAD = 0.01
@@ -353,7 +355,10 @@ def plan_pick(
     # The cup presses `contact_press_m` into the part along the tool axis (its z, into the surface).
     contact = _to_base(T_bw, point + rc.contact_press_m * rot.apply([0.0, 0.0, 1.0]), rot)
     approach = _to_base(T_bw, approach_w, rot)
-    lift = _to_base(T_bw, [point[0], point[1], carry_z], rot)
+    # With withdraw_m the part is first drawn back along the approach line, then lifted straight up.
+    withdrawn_w = point + rc.withdraw_m * normal
+    withdraw = _to_base(T_bw, withdrawn_w, rot)
+    lift = _to_base(T_bw, [withdrawn_w[0], withdrawn_w[1], max(carry_z, float(withdrawn_w[2]))], rot)
     transfer = _to_base(T_bw, [place_w[0], place_w[1], max(carry_z, place_w[2])], _R_DOWN)
     release = _to_base(T_bw, place_w, _R_DOWN)
     retreat = _to_base(T_bw, place_w + [0.0, 0.0, rc.approach_offset_m], _R_DOWN)
@@ -388,7 +393,8 @@ def plan_pick(
         _check_high(q_start, q_above, tool, min(carry_z, z_start), T_wb, "the move into position")
         q_app = _linear_ik(above, approach, q_above, tool, "approach")
         q_con = _linear_ik(approach, contact, q_app, tool, "contact")
-        q_lift = _linear_ik(contact, lift, q_con, tool, "lift")
+        q_wd = _linear_ik(contact, withdraw, q_con, tool, "withdraw") if rc.withdraw_m > 0 else q_con
+        q_lift = _linear_ik(withdraw if rc.withdraw_m > 0 else contact, lift, q_wd, tool, "lift")
         q_tr = _ik_elbow_up(transfer, q_lift, tool, "transfer")
         _check_high(q_lift, q_tr, tool, carry_z, T_wb, "the transfer")
         q_rel = _linear_ik(transfer, release, q_tr, tool, "place")
@@ -400,7 +406,13 @@ def plan_pick(
         Waypoint("above", "move_j", above, q_above, vj, aj, jdur(q_start, q_above)),
         Waypoint("approach", "move_l", approach, q_app, vl, al, ldur(above, approach, vl)),
         Waypoint("contact", "move_l", contact, q_con, va, al, ldur(approach, contact, va)),
-        Waypoint("lift", "move_l", lift, q_lift, vl, al, ldur(contact, lift, vl)),
+    ]
+    if rc.withdraw_m > 0:
+        waypoints.append(Waypoint("withdraw", "move_l", withdraw, q_wd, va, al, ldur(contact, withdraw, va)))
+    waypoints += [
+        Waypoint(
+            "lift", "move_l", lift, q_lift, vl, al, ldur(withdraw if rc.withdraw_m > 0 else contact, lift, vl)
+        ),
         Waypoint("transfer", "move_j", transfer, q_tr, vj, aj, jdur(q_lift, q_tr)),
         Waypoint("place", "move_l", release, q_rel, vl, al, ldur(transfer, release, vl)),
         Waypoint("retreat", "move_l", retreat, q_ret, vl, al, ldur(release, retreat, vl)),

@@ -21,8 +21,9 @@ Threads: every access to the MuJoCo model and data holds `cell.lock` (a re-entra
 - The motion methods of `SimArm` and `SimGripper.grip/release` belong to the executor's thread (as for the
   real devices); the motion itself runs on the cell's own motion thread, which steps physics in ticks of
   `TICK_S` and releases the lock between ticks.
-- `pick()` (the bench's direct routine) and `reset()` run on the caller's thread and must not overlap an
-  arm motion (they take the lock for their whole duration).
+- `pick()` (the direct routine the physics tests use; the bench picks through the executor), `reset()` and
+  `sweep_released()` run on the caller's thread and must not overlap an arm motion (they take the lock for
+  their whole duration).
 """
 
 from __future__ import annotations
@@ -726,11 +727,13 @@ class SimCell:
         )
         return np.clip(col, 0, 255).astype(np.uint8), noisy.astype(np.float32)
 
-    # ---- the bench's direct pick routine -------------------------------------------------------------------
+    # ---- the direct pick routine (the physics tests; the bench picks through the executor) -----------------
     def pick(
         self, point: npt.ArrayLike, normal: npt.ArrayLike, place: npt.ArrayLike | None = None
     ) -> PickOutcome:
-        """Execute one suction pick with the cup moved kinematically (caller's thread, no arm motion running).
+        """Execute one suction pick with the cup moved kinematically (caller's thread, no arm motion running):
+        the tests of what the suction physics guarantees use it; the bench and the dashboard pick through the
+        executor on `SimArm` / `SimGripper`.
 
         Approach along -normal to the first touch, seal test, weld, minimum-jerk lift of `robot.lift_m`,
         transfer to `place` (world, (3,); default: the object's category's place location), release. The

@@ -114,6 +114,19 @@ def test_the_contact_pose_presses_into_the_part_along_the_tool_axis(cfg):
     np.testing.assert_allclose(d, cfg.robot.approach_offset_m * n, atol=1e-9)
 
 
+def test_withdraw_backs_out_along_the_normal_before_the_vertical_lift(cfg):
+    n = np.array([math.sin(math.radians(25)), 0.0, math.cos(math.radians(25))])
+    cfg.robot.withdraw_m = 0.03
+    plan = _plan(cfg, (0.1, 0.0, 0.05), n)
+    assert isinstance(plan, PickPlan), plan
+    names = [w.name for w in plan.waypoints]
+    assert names[names.index("contact") + 1 : names.index("contact") + 3] == ["withdraw", "lift"]
+    wd, lift, contact = plan.waypoint("withdraw"), plan.waypoint("lift"), plan.waypoint("contact")
+    np.testing.assert_allclose(wd.pose[:3] - contact.pose[:3], 0.03 * n, atol=1e-9)
+    np.testing.assert_allclose(lift.pose[:2], wd.pose[:2], atol=1e-9)  # then straight up
+    assert wd.speed == cfg.robot.approach_speed and lift.pose[2] > wd.pose[2]
+
+
 def test_tilt_is_limited_to_max_tilt(cfg):
     n = np.array([math.sin(math.radians(45)), 0.0, math.cos(math.radians(45))])
     plan = _plan(cfg, (0.1, 0.0, 0.05), n)

@@ -154,6 +154,8 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError(f"robot.base_in_world {problem}")
     if not 0.0 < cfg.filtering.hold_tilt_deg <= 90.0:
         raise ConfigError("filtering.hold_tilt_deg must lie in (0, 90]")
+    if not 0.0 <= cfg.robot.withdraw_m <= cfg.robot.approach_offset_m:
+        raise ConfigError("robot.withdraw_m must lie in [0, robot.approach_offset_m]")
     if not 0.0 <= cfg.robot.contact_press_m <= 0.03:
         raise ConfigError("robot.contact_press_m must lie in [0, 0.03] m (within a bellows' stroke)")
     _validate_camera(cfg.camera)

@@ -54,6 +54,9 @@ class RobotConfig:
     """The contact pose lies this far beyond the suction point along the tool axis: the cup presses into the
     part by this much (a bellows cup takes it up within its stroke, 13 mm for the SPB1 30), so a point
     perceived a few millimetres above the true surface still brings the lip onto it. 0: at the point."""
+    withdraw_m: float = 0.0
+    """After the grip the cup first backs out this far along the approach line (the surface normal: a part
+    on a tilted face peels off its neighbours along it), then lifts straight up. 0: straight up at once."""
     lift_m: float = 0.15
     """Lift height after the grip, metres."""
     carry_height_m: float = 0.35
