@@ -42,6 +42,19 @@ COMPOSITIONS: dict[str, tuple[str, int | None]] = {
 }
 
 
+def _world_box(m: mujoco.MjModel, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+    """The world-axis bounding box of the part's geoms (from MuJoCo's local geom boxes), (lo, hi)."""
+    corners = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] != 1:
+            continue
+        c, h = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
+        local = c + h * np.array([[a, b, e] for a in (-1, 1) for b in (-1, 1) for e in (-1, 1)])
+        corners.append(d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T)
+    pts = np.vstack(corners)
+    return pts.min(axis=0), pts.max(axis=0)
+
+
 def seals_somewhere(spec: ObjectSpec, cup: CupSpec, seed: int) -> bool:
     """Whether the cup, straight down, seals anywhere on the part in one of POSES resting poses."""
     xml = scene.lone_object_xml(spec)
@@ -56,8 +69,8 @@ def seals_somewhere(spec: ObjectSpec, cup: CupSpec, seed: int) -> bool:
         for _ in range(int(2.0 / scene.TIMESTEP)):
             mujoco.mj_step(m, d)
         mujoco.mj_kinematics(m, d)
-        reach = 0.5 * float(np.linalg.norm(spec.size_m))
-        lo, hi, top = d.xpos[1, :2] - reach, d.xpos[1, :2] + reach, float(d.xpos[1, 2]) + reach
+        lo, hi = _world_box(m, d)
+        top = float(hi[2])
         for x in np.arange(lo[0], hi[0], GRID_M):
             for y in np.arange(lo[1], hi[1], GRID_M):
                 if cup_seal(m, d, [x, y, top], [0.0, 0.0, 1.0], cup).sealed:

@@ -120,3 +120,12 @@ def test_base_in_world_takes_a_position_or_a_full_pose(tmp_path):
     # The camera 0.5 m along the base's y, which is the world's -x: world x = 0.1 - 0.5.
     assert t_wc[:3, 3].tolist() == pytest.approx([-0.4, -0.5, 0.6])
     assert t_wc[:3, 2].tolist() == pytest.approx([0, 0, -1])  # still looking down
+
+
+def test_the_example_cell_files_load_and_paper_toml_spells_out_the_defaults():
+    from core.config.cell import to_dict
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    for path in sorted(examples.glob("*.toml")):
+        load_config(path)  # every example is a valid cell file
+    assert to_dict(load_config(examples / "paper.toml")) == to_dict(CellConfig())
