@@ -122,3 +122,48 @@ def test_the_baselines_skip_points_near_a_remembered_failure() -> None:
         second = choose(result, planner, CellConfig(), memory)
         assert second is not None
         assert np.linalg.norm(second.point - first.point) > memory.radius_m
+
+
+def test_paper_writes_each_row_as_its_sets_finish(tmp_path, monkeypatch) -> None:
+    # The sets themselves are the bench's (tested above); here a stand-in for one set checks that --paper
+    # pools the sets of each (row, method) and rewrites the report whenever a row completes.
+    import argparse
+
+    import sim.bench
+    from sim.commands import bench as command
+
+    class FakeBench:
+        taught = 7
+
+        def __init__(self, cfg) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+    seen: list[tuple] = []
+
+    def one_set(cfg, job):
+        seen.append(job)
+        if len(seen) == 20:  # stop part-way: the rows finished so far are in the report
+            raise KeyboardInterrupt
+        rec = {"attempts": 4, "successes": 3, "objects": 5, "removed": 3, "segmented": 8, "visible": 10,
+               "labels_right": 2, "cycle_s": 40.0, "perception_ms": [100.0],
+               "failures": {"friction": 1}}  # fmt: skip
+        return rec, FakeBench.taught
+
+    monkeypatch.setattr(sim.bench, "Bench", FakeBench)
+    monkeypatch.setattr(command, "_worker_set", one_set)
+    out = tmp_path / "paper.md"
+    args = argparse.Namespace(
+        seed=0, sets=3, max_attempts=None, oracle_masks=False, no_failure_memory=False, drop_jitter_m=0.0,
+        jobs=1, out=str(out),
+    )  # fmt: skip
+    with pytest.raises(KeyboardInterrupt):
+        command._paper(CellConfig(), args)
+    text = out.read_text()
+    # 19 sets finished: EASY's three methods (9 sets) and MEDIUM's three (9): pooled, pr 0.75 = 9 / 12.
+    assert text.count("| 0.75 | 0.60 | 0.80 |") == 6
+    assert "| HARD (paper 0.79 / 0.86 / 0.83) | seg2grasp | not run yet |" in text
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert len(doc) == 6 and doc["table|easy|None|yellow|seg2grasp"]["attempts"] == 12

@@ -147,7 +147,7 @@ def _paper(cfg: Any, args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from sim.bench import PLANNERS, Bench, summarise
+    from sim.bench import PLANNERS, Bench
 
     seeds = [args.seed + k for k in range(args.sets)]
     rows: list[tuple[str, str, float | None, str, int | None]] = []
@@ -164,40 +164,59 @@ def _paper(cfg: Any, args: argparse.Namespace) -> int:
         for row, planner, s in keys
     ]  # fmt: skip
     bar = tqdm(total=len(jobs), desc="bench --paper", unit="set", file=sys.stderr)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done: dict[int, tuple[dict[str, Any], int]] = {}
+
+    def finished(k: int, rec: tuple[dict[str, Any], int]) -> None:
+        """Keep a finished set; rewrite the report when it completes a row (a cut-off run keeps those)."""
+        done[k] = rec
+        bar.update(1)
+        row, planner, _ = keys[k]
+        if all(j in done for j, key in enumerate(keys) if key[:2] == (row, planner)):
+            _write_paper(out, rows, keys, done, seeds, cfg)
+
     if args.jobs == 1:
         _WORKER["bench"] = Bench(cfg)
         try:
-            done = []
-            for job in jobs:
-                done.append(_worker_set(cfg, job))
-                bar.update(1)
+            for k, job in enumerate(jobs):
+                finished(k, _worker_set(cfg, job))
         finally:
             _WORKER.pop("bench").close()
     else:
         with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = [pool.submit(_worker_set, cfg, job) for job in jobs]
-            for f in futures:
-                f.add_done_callback(lambda _: bar.update(1))
-            done = [f.result() for f in futures]
+            for k, f in enumerate(futures):
+                finished(k, f.result())  # in submission order: Table I first
     bar.close()
-    taught = done[0][1]
-    results: dict[tuple[str, str, float | None, str, str], dict[str, Any]] = {}
+    print(f"wrote {out} and {out.with_suffix('.json')}")
+    return 0
+
+
+def _write_paper(
+    out: Path,
+    rows: list[tuple[str, str, float | None, str, int | None]],
+    keys: list[tuple[Any, ...]],
+    done: dict[int, tuple[dict[str, Any], int]],
+    seeds: list[int],
+    cfg: Any,
+) -> None:
+    """bench/paper.md and paper.json from the rows whose sets have all finished."""
+    from sim.bench import PLANNERS, summarise
+
+    results: dict[tuple[Any, ...], dict[str, Any]] = {}
     for row in rows:
         for planner in PLANNERS:
-            sets = [
-                r
-                for (k_row, k_planner, _), (r, _) in zip(keys, done, strict=True)
-                if (k_row, k_planner) == (row, planner)
-            ]
-            results[(row[0], row[1], row[2], row[3], planner)] = summarise(row[1], sets)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+            idx = [k for k, key in enumerate(keys) if key[:2] == (row, planner)]
+            if all(k in done for k in idx):
+                results[(row[0], row[1], row[2], row[3], planner)] = summarise(
+                    row[1], [done[k][0] for k in idx]
+                )
+    taught = next(iter(done.values()))[1]
     out.write_text(_report(results, seeds, taught, cfg))
     out.with_suffix(".json").write_text(
         json.dumps({"|".join(str(x) for x in k): v for k, v in results.items()}, indent=1)
     )
-    print(f"wrote {out} and {out.with_suffix('.json')}")
-    return 0
 
 
 def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], taught: int, cfg: Any) -> str:
@@ -206,7 +225,10 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
     def row(label: str, key: tuple[Any, ...]) -> list[str]:
         lines = []
         for planner in PLANNERS:
-            r = results[(*key, planner)]
+            r = results.get((*key, planner))
+            if r is None:
+                lines.append(f"| {label} | {planner} | not run yet | | | | | | | |")
+                continue
             fails = ", ".join(f"{k} {v}" for k, v in sorted(r["failures"].items(), key=lambda kv: -kv[1]))
             lines.append(
                 f"| {label} | {planner} | {r['pr']:.2f} | {r['or']:.2f} | {r['sr']:.2f} | "
