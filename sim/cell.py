@@ -67,6 +67,8 @@ from sim.suction import BreakReason, BreakRule, SealResult, cup_seal, cup_spec
 
 TICK_S = 0.01
 """The motion thread sets arm targets and checks the suction every tick (5 physics steps)."""
+DROP_WAIT_S = 5.0
+"""At time_scale 0 a move whose part dropped waits this long (wall) for the executor's stop, then goes on."""
 LINE_SAMPLE_M, LINE_SAMPLE_RAD = 0.005, 0.02
 """A linear move solves the inverse kinematics every 5 mm (or 0.02 rad of turn) and interpolates the joints
 in between (off the straight line by far less than a millimetre)."""
@@ -982,6 +984,7 @@ class SimArm(InProcessDevice, Arm):
         ticks = max(1, int(math.ceil(duration / TICK_S)))
         steps = int(round(TICK_S / scene.TIMESTEP))
         wall0 = time.monotonic()
+        carrying = bool(cell.holding)
         for k in range(1, ticks + 1):
             if self._cancel.is_set():
                 return
@@ -996,6 +999,13 @@ class SimArm(InProcessDevice, Arm):
                 if until is not None and until():
                     self._status = "done"
                     return
+                dropped = carrying and not cell.holding
+            if dropped and cell.time_scale == 0:
+                # As fast as possible has no wall time for a reaction: the arm waits at the tick where the
+                # part dropped until its owner, who polls the gripper, stops it (the same heap on every run).
+                if self._cancel.wait(timeout=DROP_WAIT_S):
+                    return
+                carrying = False
             if cell.time_scale > 0:
                 lag = wall0 + k * TICK_S / cell.time_scale - time.monotonic()
                 if lag > 0:
