@@ -103,20 +103,15 @@ def choose(
     cfg: CellConfig | None = None,
     memory: FailureMemory | None = None,
 ) -> Choice | None:
-    """The planner's suction point on one ranked frame (world coordinates), or None.
+    """A baseline's suction point on one ranked frame (world coordinates), or None (seg2grasp's is the
+    ranking's target and its SP_opt: `plan_attempt`).
 
-    seg2grasp takes the ranking's target and its SP_opt / NV_opt (rank the frame with the memory to steer
-    it). The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
+    The baselines only consider points whose cup disc fits inside the workspace's side faces (`cfg`'s
     workspace shrunk by the wall margin and the cup radius), as the pipeline's candidates do, and with a
     `memory` they skip points within its radius of a remembered failure (the same memory for every
     planner)."""
     if planner == "seg2grasp":
-        o = ranking.object(ranking.target)
-        if o is None:
-            return None
-        point, normal = o.point()
-        c = o.candidates
-        return Choice(point, normal, o.label, (int(c.pixels[o.best][0]), int(c.pixels[o.best][1])))
+        raise ValueError("seg2grasp's point is the ranking's target (plan_attempt), not a baseline's")
     result = ranking.result
     pts, nrm, ok = result.points, result.normals, result.normal_ok
     usable = result.workspace_mask & ok
