@@ -43,7 +43,7 @@ import numpy as np
 from core.config import CellConfig
 from pipeline.ranking import Ranking
 from robot import kinematics
-from robot.interfaces import Arm, DeviceError, VacuumGripper
+from robot.interfaces import Arm, DeviceError, GripperState, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
 log = logging.getLogger(__name__)
@@ -698,7 +698,7 @@ class Executor:
                 self.arm.stop()
                 raise _Abort("stopped", f"stopped during {w.name}")
             self._check_arm()
-            if watch_part and self.gripper.state().object in ("lost", "none"):
+            if watch_part and (gs := self.gripper.state()).object in ("lost", "none"):
                 self.arm.stop()
                 self.gripper.release()
                 if self.cfg.executor.clear_view_after_failure and w.name in ("withdraw", "lift", "transfer"):
@@ -706,7 +706,7 @@ class Executor:
                     for rest in plan.waypoints[plan.waypoints.index(w) :]:
                         if rest.name in ("withdraw", "lift", "transfer"):
                             self._move(plan, rest, watch_part=False)
-                raise _Abort("failed", f"part_lost: the part dropped during {w.name}")
+                raise _Abort("failed", f"part_lost: the part dropped during {w.name}{_why(gs)}")
             status = self.arm.motion_status()
             if status == "done":
                 return
@@ -733,6 +733,7 @@ class Executor:
                 self._emit("gripping", "grip confirmed", plan.id, "executor")
                 return
             time.sleep(POLL_S)
+        why = _why(self.gripper.state())
         self.gripper.release()
         # Back off the surface along the approach line (at the final approach's speed) before reporting.
         back, contact = plan.waypoint("approach"), plan.waypoint("contact")
@@ -745,7 +746,9 @@ class Executor:
             self._set("moving", "back to the plan's start after a failed grip", plan.id, "executor")
             for w in self._way_back(plan):
                 self._move(plan, w, watch_part=False)
-        raise _Abort("failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s")
+        raise _Abort(
+            "failed", f"grip_not_confirmed: no part held within {self.cfg.gripper.grip_timeout_s} s{why}"
+        )
 
     def _way_back(self, plan: PickPlan) -> list[Waypoint]:
         """From the approach pose back along the planned path to where the plan started: the approach line
@@ -800,3 +803,9 @@ class Executor:
         raise _Abort(
             "failed", f"release_not_confirmed: the part still held after {self.cfg.gripper.grip_timeout_s} s"
         )
+
+
+def _why(state: GripperState) -> str:
+    """The gripper's own words for a failure, as a suffix (" (the part slid ...)"), or ""."""
+    why = state.extra.get("why")
+    return f" ({why})" if why else ""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dashboard_helpers import make_server, teach_ground_truth
+from dashboard_helpers import make_server, teach_ground_truth, wait_for
 
 from app.auth import Principal
 from app.control import commands as cmds
@@ -126,7 +126,7 @@ def test_clicking_an_object_inspects_it_and_overrides_the_target(server):
     origin = p + np.array([0.0, 0.0, 0.6])
     op.clicked(origin, np.array([0.0, 0.0, -1.0]))
     assert op.vocabulary.clicked_object[0] == o.id
-    assert f"Object {o.id}" in op.pick.info.content and "w_theta*S_theta" in op.pick.info.content
+    assert f"Object {o.id}" in op.pick.info.content and "FinalScore" in op.pick.info.content
     assert "Planner: pickable" in op.pick.info.content
     assert c.override == o.id and c.detections_doc["target"] == o.id
     assert c.snapshot().plan is not None and c.snapshot().plan.object_id == o.id
@@ -159,7 +159,7 @@ def test_teach_by_example_from_a_click(server):
 
 
 def test_a_rejected_candidate_shows_its_reason(server):
-    from app.drawing import describe
+    from app.drawing import describe, md
     from pipeline.result import REASONS
 
     snap = server.controller.snapshot()
@@ -169,12 +169,12 @@ def test_a_rejected_candidate_shows_its_reason(server):
         if len(bad):
             i = int(bad[0])
             text = describe(snap.ranking, o.id, o.candidates.points[i])
-            assert f"rejected, **{REASONS[int(o.candidates.reason[i])]}**" in text
+            assert f"rejected, **{md(REASONS[int(o.candidates.reason[i])])}**" in text
             shown += 1
     assert shown > 0
     unpickable = [o for o in snap.ranking.objects if o.best is None]
     for o in unpickable:
-        assert f"Not pickable: {o.rejected}" in describe(snap.ranking, o.id, None)
+        assert f"Not pickable: {md(o.rejected)}" in describe(snap.ranking, o.id, None)
 
 
 def press(button) -> None:
@@ -188,12 +188,12 @@ def test_the_picks_chart_runs_on_the_wall_clock(server):
     import time
 
     server.controller.submit(cmds.Capture(), None)  # a frame redraws the status
-    t = np.asarray(server.dashboard.chart.data[0], float)
+    t = np.asarray(server.dashboard.status.chart.data[0], float)
     now = time.time()
     assert len(t) >= 2 and np.all(np.diff(t) >= 0)
-    assert abs(t[0] - server.dashboard.started_t) < 1e-6 and now - 3600 < t[0] <= now
+    assert abs(t[0] - server.dashboard.status.started_t) < 1e-6 and now - 3600 < t[0] <= now
     assert now - 60 < t[-1] <= now + 1
-    from app.gui.dashboard import chart_data
+    from app.gui.status import chart_data
 
     tt, a, s = chart_data([(now - 5, 1, 0), (now - 2, 2, 1)], now - 10, now)
     assert list(tt) == [now - 10, now - 5, now - 5, now - 2, now - 2, now]  # steps, not ramps
@@ -230,11 +230,11 @@ def test_a_stopped_recording_is_listed_and_chosen_for_replay(server):
     assert p.last_reply.code == 409 and "choose a recording" in p.last_reply.message
     press(p.record.rec_start)
     assert p.last_reply.code == 200, p.last_reply
-    assert "**Recording**" in server.dashboard.status_md.content
+    assert "**Recording**" in server.dashboard.status.status_md.content
     press(p.record.rec_stop)
     name = p.last_reply.data["name"]
     assert name in p.record.recording.options and p.record.recording.value == name
-    assert "**Recording**" not in server.dashboard.status_md.content
+    assert "**Recording**" not in server.dashboard.status.status_md.content
 
 
 def test_a_viewer_cannot_change_the_shared_colour_mode(server):
@@ -296,13 +296,30 @@ def test_the_twin_shows_its_tool_and_what_it_carries(server):
     scene = server.dashboard.scene
     q = np.asarray(server.cfg.robot.home_q, float)
     scene.update_twin(q, holding=True)
-    held = scene._handles["/robot_held"]  # noqa: SLF001
+    twin = scene.twin
     f = kinematics.link_frames(q)[-1]
     cup = np.asarray(server.cfg.robot.base_in_world) + f[:3, 3] + f[:3, 2] * server.cfg.robot.tool_offset_m
-    assert np.allclose(held.position, cup, atol=1e-6)
-    assert np.allclose(scene._handles["/robot_tool"].points[0, 1], cup, atol=1e-5)  # noqa: SLF001
+    assert np.allclose(twin.held.position, cup, atol=1e-6)
+    # The tool hangs from the flange, its lip ends at the cup (the mesh is in the flange frame).
+    assert np.allclose(twin.tool.position, cup - f[:3, 2] * server.cfg.robot.tool_offset_m, atol=1e-6)
+    assert np.isclose(twin.tool.vertices[:, 2].max(), server.cfg.robot.tool_offset_m, atol=1e-6)
+    lip = twin.tool.vertices[np.isclose(twin.tool.vertices[:, 2], server.cfg.robot.tool_offset_m)]
+    assert np.isclose(np.linalg.norm(lip[:, :2], axis=1).max(), server.cfg.grasp.cup_radius_m, rtol=1e-3)
     scene.update_twin(q, holding=False)
-    assert "/robot_held" not in scene._handles  # noqa: SLF001
+    assert twin.held is None
+
+
+def test_the_twins_urdf_is_the_kinematics_of_the_planner():
+    """The drawn arm (the URDF's tool0 from its `base`) is where `robot.kinematics` puts the flange."""
+    from app.twin import load_ur5e
+    from robot import kinematics
+
+    urdf = load_ur5e()
+    assert sum(len(g.faces) for g in urdf.scene.geometry.values()) > 10000  # meshes, not sticks
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-np.pi, np.pi, (5, 6)):
+        urdf.update_cfg(q)
+        assert np.allclose(urdf.get_transform("tool0", "base"), kinematics.link_frames(q)[-1], atol=1e-6)
 
 
 def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
@@ -313,7 +330,7 @@ def test_a_rejected_candidate_also_names_the_nearest_valid_one(server):
         bad = np.nonzero(o.candidates.reason != 0)[0]
         if len(bad) and (o.candidates.reason == 0).any():
             text = describe(snap.ranking, o.id, o.candidates.points[int(bad[0])])
-            assert "Nearest valid candidate #" in text and "w_theta*S_theta" in text
+            assert "Nearest valid candidate #" in text and "| S<sub>θ</sub> surface angle |" in text
             return
     pytest.skip("no object with both rejected and valid candidates")
 
@@ -360,3 +377,39 @@ def test_a_failed_pick_point_is_not_offered_again(server):
     finally:
         c.memory.clear()
         c.submit(cmds.Reclassify(), None)
+
+
+def test_controls_offer_what_the_server_accepts_and_frame_state_is_dropped_with_its_frame(server):
+    c = server.controller
+    op = panel(server, "operator")
+    assert c.submit(cmds.SetMode("manual"), None).ok  # an earlier test may have left it automatic
+    wait_for(lambda: not c.executor.status().busy, 60, "the cell to be idle")
+    assert c.submit(cmds.Capture(), None).ok
+    wait_for(lambda: c.snapshot().plan is not None, 20, lambda: f"a plan ({c.picking.refusal})")
+    snap = c.snapshot()
+    assert not op.pick.approve.disabled
+    assert not op.pick.skip.disabled and op.pick.ack.disabled
+    assert panel(server, "viewer").pick.approve.disabled  # the role, as before
+    # A click's info belongs to its frame: a new frame replaces it instead of leaving "target set" around.
+    o = next(o for o in snap.ranking.objects if o.best is not None)
+    op.pick.click_target.value = False
+    op.clicked(o.candidates.points[o.best] + np.array([0.0, 0.0, 0.6]), np.array([0.0, 0.0, -1.0]))
+    assert op.pick.info.content.startswith(f"Frame {snap.frame_id}:")
+    try:
+        assert c.submit(cmds.Stop(), None).ok
+        wait_for(lambda: c.snapshot().executor.state == "stopped", 10, "the stop")
+        # While stopped: no approval would be accepted, so Approve is off; Acknowledge is what helps.
+        assert op.pick.approve.disabled and op.pick.skip.disabled and not op.pick.ack.disabled
+    finally:
+        assert c.submit(cmds.Acknowledge(), None).ok
+    assert op.pick.ack.disabled
+    assert c.submit(cmds.Capture(), None).ok
+    new = c.snapshot().frame_id
+    assert new > snap.frame_id and op.pick.info.content.startswith(f"Frame {new}: click an object")
+    assert op.vocabulary.clicked_object is None and "click again" in op.vocabulary.clicked_md.content
+    # A new category starts empty, not with the fields of the one shown before.
+    p = panel(server, "integrator")
+    p.vocabulary.category.value = "box"
+    assert p.vocabulary.cat_name.value == "box"
+    p.vocabulary.category.value = "(new)"
+    assert p.vocabulary.cat_name.value == "" and p.vocabulary.cat_prompts.value == ""
