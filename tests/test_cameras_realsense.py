@@ -8,11 +8,11 @@ import time
 
 import numpy as np
 import pytest
-from realsense_fixture import Geometry, record, scene
 
 from core.config import CameraConfig, CellConfig
 from robot.cameras import list_cameras, make_camera
 from robot.cameras.realsense import RealSenseCamera, list_devices
+from robot.cameras.recorder import Geometry, record, scene
 from robot.interfaces import DeviceError, NotConnectedError
 
 

@@ -15,12 +15,13 @@ import pytest
 from app.cli import main
 from core.config import CellConfig
 from pipeline.metrics import segmentation_counts
-from sim.bench import clamp_tilt, cycle_time_s
-from sim.suction import BreakRule
+from sim.bench import clamp_tilt
+from sim.levels import make_heap
+from sim.suction import BreakRule, rigid_ring
 
 
 def test_break_rule_limits_match_the_measured_cases() -> None:
-    rule = BreakRule(0.015, 50.0)
+    rule = BreakRule(rigid_ring(0.015), 50.0)
     assert rule.vacuum_force == pytest.approx(35.34, abs=0.01)
     g = 9.81
     assert rule.violated(np.array([0, 0, -2.0 * g, 0, 0, 0])) is None  # a centred 2 kg box holds
@@ -43,14 +44,10 @@ def test_segmentation_counts_use_iou_and_the_area_tolerance() -> None:
     assert segmentation_counts(gt, gt, min_area=10) == (3, 3)
 
 
-def test_clamp_tilt_and_cycle_time() -> None:
+def test_clamp_tilt() -> None:
     n = clamp_tilt(np.array([1.0, 0.0, 0.2]), 35.0)
     assert math.degrees(math.acos(n[2])) == pytest.approx(35.0)
     assert np.allclose(clamp_tilt(np.array([0.0, 0.0, -1.0]), 35.0), [0, 0, 1])
-    cfg = CellConfig()
-    ok = cycle_time_s(cfg, [0.0, 0.0, 0.05], [0.45, -0.35, 0.15], 0.2)
-    failed = cycle_time_s(cfg, [0.0, 0.0, 0.05], None, 0.2)
-    assert 4.0 < failed < ok < 20.0
 
 
 @pytest.mark.slow
@@ -67,7 +64,8 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
     s = doc["per_set"][0]
     assert 1 <= doc["attempts"] <= 3 and doc["attempts"] == s["attempts"]
     assert doc["successes"] <= doc["attempts"] and doc["removed"] == doc["successes"]
-    assert 9 <= doc["objects"] <= 10 and doc["objects"] == s["objects"]
+    # EASY is one layer released at rest inside the walls: every object of the heap is in the bin at the start
+    assert doc["objects"] == s["objects"] == s["heap_objects"] == len(make_heap("easy", 0))
     assert doc["pr"] == pytest.approx(doc["successes"] / doc["attempts"], abs=1e-3)
     assert doc["or"] == pytest.approx(doc["removed"] / doc["objects"], abs=1e-3)
     assert 0.0 <= doc["sr"] <= 1.0 and s["visible"] >= doc["attempts"]
@@ -78,6 +76,30 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
 def test_bench_rejects_bad_flags(capsys) -> None:
     assert main(["bench", "--sets", "0"]) == 2
     assert "--sets" in capsys.readouterr().err
+    assert main(["bench", "--drop-jitter-m", "0.5"]) == 2
+    assert "--drop-jitter-m" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_set_counts_the_objects_in_the_bin_when_it_starts() -> None:
+    # A MEDIUM heap can hold more than the small white box: `objects` is what the bin held when the set
+    # started, the same count as the same heap built again on this machine (a build is reproducible here).
+    from sim.bench import Bench
+    from sim.cell import SimCell
+
+    cfg = CellConfig()
+    bench = Bench(cfg)
+    try:
+        rec = bench.run_set("medium", 4, bin="white", max_attempts=1)
+    finally:
+        bench.close()
+    cell = SimCell(cfg, "medium", 4, "white", time_scale=0.0)
+    try:
+        in_bin = len(cell.remaining_objects())
+    finally:
+        cell.close()
+    assert rec["heap_objects"] == len(make_heap("medium", 4)) and rec["objects"] == in_bin
+    assert rec["attempts"] == 1 and rec["or"] == pytest.approx(rec["removed"] / in_bin, abs=1e-3)
 
 
 def test_the_baselines_skip_points_near_a_remembered_failure() -> None:
@@ -100,3 +122,48 @@ def test_the_baselines_skip_points_near_a_remembered_failure() -> None:
         second = choose(result, planner, CellConfig(), memory)
         assert second is not None
         assert np.linalg.norm(second.point - first.point) > memory.radius_m
+
+
+def test_paper_writes_each_row_as_its_sets_finish(tmp_path, monkeypatch) -> None:
+    # The sets themselves are the bench's (tested above); here a stand-in for one set checks that --paper
+    # pools the sets of each (row, method) and rewrites the report whenever a row completes.
+    import argparse
+
+    import sim.bench
+    from sim.commands import bench as command
+
+    class FakeBench:
+        taught = 7
+
+        def __init__(self, cfg) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+    seen: list[tuple] = []
+
+    def one_set(cfg, job):
+        seen.append(job)
+        if len(seen) == 20:  # stop part-way: the rows finished so far are in the report
+            raise KeyboardInterrupt
+        rec = {"attempts": 4, "successes": 3, "objects": 5, "removed": 3, "segmented": 8, "visible": 10,
+               "labels_right": 2, "cycle_s": 40.0, "perception_ms": [100.0],
+               "failures": {"friction": 1}}  # fmt: skip
+        return rec, FakeBench.taught
+
+    monkeypatch.setattr(sim.bench, "Bench", FakeBench)
+    monkeypatch.setattr(command, "_worker_set", one_set)
+    out = tmp_path / "paper.md"
+    args = argparse.Namespace(
+        seed=0, sets=3, max_attempts=None, oracle_masks=False, no_failure_memory=False, drop_jitter_m=0.0,
+        jobs=1, out=str(out),
+    )  # fmt: skip
+    with pytest.raises(KeyboardInterrupt):
+        command._paper(CellConfig(), args)
+    text = out.read_text()
+    # 19 sets finished: EASY's three methods (9 sets) and MEDIUM's three (9): pooled, pr 0.75 = 9 / 12.
+    assert text.count("| 0.75 | 0.60 | 0.80 |") == 6
+    assert "| HARD (paper 0.79 / 0.86 / 0.83) | seg2grasp | not run yet |" in text
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert len(doc) == 6 and doc["table|easy|None|yellow|seg2grasp"]["attempts"] == 12

@@ -1,6 +1,7 @@
 """The pages of the public port: viser's client, the sign-in page, signing out and the API's docs.
 
-- `GET /`: viser's single-file client (from the installed wheel) to a signed-in browser, with a strict
+- `GET /`: viser's single-file client (from the installed wheel) with the page's own Stop control
+  (`app.stop_control`, enabled by the user's role) to a signed-in browser, with a strict
   Content-Security-Policy (`CSP`: no script from elsewhere, no `eval`, which stops viser's
   `RunJavascriptMessage` and `?websocket=` pointing the page at another server); anyone else goes to
   `/login`. `/?token=...` (the start-up link) signs in as integrator once: the token is exchanged for a
@@ -27,6 +28,7 @@ from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse
 
 from app.auth import SESSION_TTL_S, Auth
+from app.stop_control import with_stop_control
 from app.web.gate import COOKIE
 from app.web.passthrough import LiveSockets
 
@@ -76,9 +78,10 @@ def add_pages(app: FastAPI, auth: Auth, live: LiveSockets, tls: bool) -> None:
             resp = RedirectResponse("/", status_code=303, headers=PAGE_HEADERS)
             set_session_cookie(resp, auth.new_session(who), tls)
             return resp
-        if auth.session(request.cookies.get(COOKIE)) is None:
+        who = auth.session(request.cookies.get(COOKIE))
+        if who is None:
             return RedirectResponse("/login", status_code=303, headers=PAGE_HEADERS)
-        return HTMLResponse(client_html, headers=PAGE_HEADERS)
+        return HTMLResponse(with_stop_control(client_html, who.role), headers=PAGE_HEADERS)
 
     @app.get("/favicon.ico", include_in_schema=False)
     async def favicon() -> Response:

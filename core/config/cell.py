@@ -147,6 +147,10 @@ def validate(cfg: CellConfig) -> None:
         raise ConfigError("vocabulary.categories: category names must be unique")
     if isinstance(cfg.robot.base_in_world, list) and (problem := rigid_problem(cfg.robot.base_in_world)):
         raise ConfigError(f"robot.base_in_world {problem}")
+    if cfg.robot.withdraw_m > cfg.robot.approach_offset_m:
+        raise ConfigError(
+            "robot.withdraw_m must be at most robot.approach_offset_m (it backs out along the approach)"
+        )
     _validate_camera(cfg.camera)
     _validate_calibration(cfg.calibration)
     _validate_app(cfg.app)

@@ -1,6 +1,8 @@
-"""librealsense recordings made in test setup: a `software_device` with a depth and a colour sensor of known
-intrinsics, extrinsics and depth units, its frames written by the SDK's recorder (.db3 with pyrealsense2
-2.59) for `rs.pipeline` to play back. (`rs.pipeline` cannot open a software device itself.)"""
+"""librealsense recordings made without a camera: a `software_device` with a depth and a colour sensor of
+known intrinsics, extrinsics and depth units, its frames written by the SDK's recorder (.db3 with
+pyrealsense2 2.59) for `rs.pipeline` to play back (`rs.pipeline` cannot open a software device itself).
+The RealSense tests build their fixtures with it, `bench/bench_cameras.py` times playback on it, and a
+recording made here plays through `camera.playback_file` like one from a real camera."""
 
 from __future__ import annotations
 
