@@ -166,6 +166,12 @@ def test_every_number_of_the_cell_file_has_a_range():
             "app.users: user names must be unique",
         ),
         ("[grasp]\nw_theta = 0\nw_d = 0\nw_g = 0\n", "grasp weights must not all be zero"),
+        (
+            "[filtering]\nhold_tilt_deg = 0\n",
+            "filtering.hold_tilt_deg must be positive and at most 90, got 0",
+        ),
+        ("[robot]\ncontact_press_m = 0.05\n", "robot.contact_press_m must lie in [0, 0.03], got 0.05"),
+        ("[robot]\nwithdraw_m = 0.1\napproach_offset_m = 0.05\n", "robot.withdraw_m must be at most"),
     ],
 )
 def test_cell_file_values_out_of_range(tmp_path, text, message):
