@@ -30,10 +30,13 @@ from __future__ import annotations
 
 import copy
 import math
+import queue
 import threading
 import time
 import weakref
 from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -233,7 +236,8 @@ class SimCell:
             self.rng = np.random.default_rng([seed, 7])
             self._light()
             _close_renderers(self._renderers)
-            self.renderer = mujoco.Renderer(self.m, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
+            model = self.m
+            self.renderer = _on_gl(lambda: mujoco.Renderer(model, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH))
             self._renderers.append(self.renderer)
             self.suction = _Suction()
             self.delivered: list[int] = []
@@ -671,14 +675,7 @@ class SimCell:
             r = self.renderer
             assert r is not None
             mujoco.mj_forward(self.m, self.d)
-            r.update_scene(self.d, camera=self.cam_id)
-            rgb = r.render().copy()
-            r.enable_depth_rendering()
-            depth = r.render().astype(np.float32)
-            r.disable_depth_rendering()
-            r.enable_segmentation_rendering()
-            seg = r.render()
-            r.disable_segmentation_rendering()
+            rgb, depth, seg = _on_gl(lambda: _render_three(r, self.d, self.cam_id))
             ids = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
             masks = np.where(ids >= 0, self.geom_to_obj[np.clip(ids, 0, None)], 0).astype(np.uint16)
             rng = np.random.default_rng(self.rng.integers(1 << 31))
@@ -833,10 +830,58 @@ def _quat(rot: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return q
 
 
+def _render_three(r: mujoco.Renderer, d: mujoco.MjData, cam_id: int) -> tuple[Any, Any, Any]:
+    """Colour, depth and segmentation of one view (on the GL thread)."""
+    r.update_scene(d, camera=cam_id)
+    rgb = r.render().copy()
+    r.enable_depth_rendering()
+    depth = r.render().astype(np.float32)
+    r.disable_depth_rendering()
+    r.enable_segmentation_rendering()
+    seg = r.render()
+    r.disable_segmentation_rendering()
+    return rgb, depth, seg
+
+
 def _close_renderers(renderers: list[mujoco.Renderer]) -> None:
     """Free the OSMesa contexts (also run at interpreter exit, before ctypes is torn down)."""
     while renderers:
-        renderers.pop().close()
+        _on_gl(renderers.pop().close)
+
+
+class _GLThread:
+    """The one thread of the process that creates, uses and frees OpenGL contexts. An OSMesa context
+    freed in one thread while it is still current in another (the thread that created it) crashes that
+    other thread at its next GL call: a heap rebuilt on the dashboard's controller thread and a cell
+    closed on the main thread did. A daemon thread, so it still serves the interpreter's exit hooks."""
+
+    def __init__(self) -> None:
+        self._q: queue.Queue[tuple[Callable[[], Any], Future[Any]]] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._start = threading.Lock()
+
+    def call(self, fn: Callable[[], Any]) -> Any:
+        if threading.current_thread() is self._thread:
+            return fn()
+        with self._start:
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="sim-gl", daemon=True)
+                self._thread.start()
+        fut: Future[Any] = Future()
+        self._q.put((fn, fut))
+        return fut.result()
+
+    def _run(self) -> None:
+        while True:
+            fn, fut = self._q.get()
+            try:
+                fut.set_result(fn())
+            except BaseException as e:  # noqa: BLE001 - handed to the caller
+                fut.set_exception(e)
+
+
+_GL = _GLThread()
+_on_gl = _GL.call
 
 
 class SimCamera(InProcessDevice, Camera):
