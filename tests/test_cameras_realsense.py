@@ -53,16 +53,16 @@ def test_playback_returns_the_injected_frames(tmp_path):
     g = Geometry()
     depths, colors = scene(g, 6)
     rec = record(tmp_path / "six.db3", depths, colors, g, serial="SW4242")
-    cam = playback(rec.path, frame_timeout_s=0.5)
+    cam = playback(rec.path, frame_timeout_s=0.5, playback_real_time=False)
     cam.connect()
     try:
         frames = read_all(cam)
     finally:
         cam.disconnect()
-    # The first set only sets the timestamp baseline; the recording plays in real time, so a set may be
-    # missed on a loaded machine (as with a live camera), never repeated or reordered.
+    # The first set only sets the timestamp baseline. Played at the reader's pace (not in real time, where a
+    # loaded machine misses sets as it would a live camera's), every later set arrives once, in order.
     numbers = [f.meta["frame_number"] for f in frames]
-    assert len(numbers) >= 3 and numbers == sorted(set(numbers)) and set(numbers) <= {2, 3, 4, 5, 6}
+    assert numbers == [2, 3, 4, 5, 6]
     for f in frames:
         k = f.meta["frame_number"] - 1
         assert np.array_equal(f.color, colors[k])  # colour exact, RGB order kept

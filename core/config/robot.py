@@ -127,6 +127,9 @@ class CameraConfig:
     it)."""
     playback_file: str = ""
     """realsense: play this .db3 / .bag recording through librealsense instead of opening a live camera."""
+    playback_real_time: bool = True
+    """realsense playback: at the recorded pace, dropping sets a slow reader misses, as a camera does
+    (true); or every set in turn, waiting for the reader (false: tests and offline checks)."""
     T_base_camera: Matrix4 = field(default_factory=list)
     """Camera pose in the robot base frame, 4x4 rows (OpenCV camera axes), as `seg2grasp calibrate --write`
     stores it; frames then carry T_world_camera = T_world_base T_base_camera. Empty: the simulator's true

@@ -89,7 +89,9 @@ class RealSenseCamera(StreamingCamera):
             raise DeviceError(f"RealSense: {one_line(e)}") from None
         try:
             dev = profile.get_device()
-            if not c.playback_file:  # a recording plays in real time, as the camera delivered it
+            if c.playback_file:
+                dev.as_playback().set_real_time(bool(c.playback_real_time))
+            else:
                 self._apply_options(dev)
             self._scale = float(dev.first_depth_sensor().get_depth_scale())
             intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
