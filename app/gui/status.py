@@ -69,6 +69,7 @@ class StatusPanels:
         self.started_t = time.time()
         self._chart_points, self._chart_t = -1, 0.0
         self._outcome_seen: str | None = None
+        self._history_rows = -1
         self._bus_seq = self.controller.bus.last_seq
         self._activity: deque[str] = deque(maxlen=ACTIVITY_ROWS)
         self._latency: deque[tuple[float, ...]] = deque(maxlen=LATENCY_FRAMES)
@@ -139,6 +140,7 @@ class StatusPanels:
             cols = np.array(self._latency, np.float64).T
             self.latency.data = tuple(cols)
         self._announce_outcome(snap)
+        self._history_update()
         self._activity_update()
 
     def _chart(self) -> None:
@@ -150,7 +152,7 @@ class StatusPanels:
             self._chart_points, self._chart_t = len(history), time.time()
 
     def _announce_outcome(self, snap: Snapshot) -> None:
-        """Every browser hears how each pick ended, with the reason in words; the History shows it."""
+        """Every browser hears how each pick ended, with the reason in words."""
         out = snap.executor.last_outcome
         if out is None or out.plan_id == self._outcome_seen:
             return
@@ -165,7 +167,14 @@ class StatusPanels:
                 p.client.add_notification(
                     title=title, body=body or "done", auto_close_seconds=8.0, color=color
                 )
-        self.history_md.content = history_text(self.controller.stats.recent()[:HISTORY_ROWS])
+
+    def _history_update(self) -> None:
+        """The History table, redrawn when the controller has recorded another outcome (which can be a
+        snapshot after the one that first carried the executor's outcome)."""
+        rows = len(self.controller.stats.history)
+        if rows != self._history_rows:
+            self._history_rows = rows
+            self.history_md.content = history_text(self.controller.stats.recent()[:HISTORY_ROWS])
 
     def _activity_update(self) -> None:
         """The audit lines since the last update, who is connected, and a notice to the others."""
