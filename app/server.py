@@ -45,6 +45,9 @@ class Cell:
     backend: str
     joint_states: Callable[[], Any] | None = None
     closers: list[Callable[[], None]] = field(default_factory=list)
+    refill: Callable[[], str] | None = None
+    """The simulated cell's *Refill bin* (a new heap of the same level, the next seed); None on a real
+    cell or a replay."""
 
 
 def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: Any) -> Cell:
@@ -82,7 +85,19 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
                 raise UserError(f"cannot connect the {type(dev).__name__}: {e}") from None
         closers.insert(0, dev.disconnect)
     backend = cfg.robot.backend
-    return Cell(camera, arm, gripper, backend, joint_states, closers)
+    refill = None
+    if sim_cell is not None and replay is None and cfg.robot.backend == "sim" and cfg.camera.backend == "sim":
+        refill = _refiller(sim_cell, sim_kwargs.get("n_objects"))
+    return Cell(camera, arm, gripper, backend, joint_states, closers, refill)
+
+
+def _refiller(sim_cell: Any, n_objects: int | None) -> Callable[[], str]:
+    def refill() -> str:
+        seed = sim_cell.seed + 1
+        sim_cell.reset(sim_cell.level, seed, n_objects=n_objects)
+        return f"a new {sim_cell.level} heap of {len(sim_cell.specs)} parts (seed {seed})"
+
+    return refill
 
 
 class DashboardServer:
@@ -116,6 +131,7 @@ class DashboardServer:
             backend=cell.backend,
             camera_period_s=camera_period_s,
             ground_truth_masks=ground_truth_masks,
+            refill=cell.refill,
         )
         self.dashboard = Dashboard(self.controller, cfg, joint_states=cell.joint_states)
         self.app = make_app(self.controller, self.dashboard, self.auth)

@@ -324,6 +324,13 @@ class Capture(Command):
     """Capture and process a new frame now."""
 
 
+@register("refill", "operator")
+@dataclass(frozen=True)
+class RefillBin(Command):
+    """The simulated cell only: a new heap of the same level in the bin (the next seed), then a new frame.
+    Refused while a pick is under way, during a replay, and on a real cell (409)."""
+
+
 # ---- recordings and replay (operator) ------------------------------------------------------------------
 
 

@@ -125,10 +125,14 @@ class Controller:
         backend: str = "sim",
         camera_period_s: float = 1.0,
         ground_truth_masks: bool = False,
+        refill: Callable[[], str] | None = None,
     ) -> None:
         """`ground_truth_masks`: use a simulated frame's ground-truth instance masks instead of the
-        segmenter (tests and debugging of the later stages)."""
+        segmenter (tests and debugging of the later stages). `refill`: the simulated cell's new heap
+        (returns what it built, in words; called on the controller thread, never during a pick); None on
+        a real cell."""
         self.cfg = cfg
+        self.refill = refill
         self.ground_truth_masks = ground_truth_masks
         self.cell_camera = camera
         self.pipeline = pipeline
@@ -338,6 +342,8 @@ class Controller:
             case cmds.Capture():
                 self._capture()
                 return Reply(200, f"frame {self.frame_id}", {"frame_id": self.frame_id})
+            case cmds.RefillBin():
+                return self._refill(replaying or self.recordings.replay is not None)
             case cmds.StartRecording():
                 reply = self.recordings.start(who, self.frame, self.frame_id, self.detections_doc)
                 self.bus.publish("recording", state="started", name=reply.data["name"])
@@ -366,6 +372,26 @@ class Controller:
                 self._capture()
                 return Reply(200, f"frame {idx + 1} of {len(cam.frames)}", {"index": idx})
         raise Invalid(f"unknown command {type(cmd).__name__}", 404)
+
+    def _refill(self, replaying: bool) -> Reply:
+        """A new heap in the simulated cell's bin. The failure memory, skips and override were about the
+        old heap's parts and go with it; the next frame is captured at once."""
+        if self.refill is None:
+            raise Invalid(
+                "refill bin: only the simulated cell can be refilled (refill a real bin by hand)", 409
+            )
+        if replaying:
+            raise Invalid("refill bin: a replay is showing; go back to the live camera first", 409)
+        ex = self.executor.status()
+        if ex.busy:
+            raise Invalid(f"refill bin: the arm is busy ({ex.state}); refill when the pick has ended", 409)
+        what = self.refill()
+        self.memory.clear()
+        self.skipped.clear()
+        self.override = None
+        self.bus.publish("refill", heap=what)
+        self._capture()
+        return Reply(200, f"bin refilled: {what}", {"frame_id": self.frame_id})
 
     # ---- controller thread: frames and ranking --------------------------------------------------------
 

@@ -41,6 +41,7 @@ CONFIRMED = {
     "replay": "Replay",
     "live_camera": "Live camera",
     "acknowledge": "Acknowledged",
+    "refill": "Bin refilled",
 }
 """Commands whose success is confirmed with a notification (title), by command name."""
 ORDER_TABS, ORDER_VIEW = 1e6, 1.5e6

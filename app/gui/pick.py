@@ -37,6 +37,11 @@ class PickTab:
         self.skip = gui.add_button("Skip", disabled=not can(cmds.Reject))
         self.ack = gui.add_button("Acknowledge fault", disabled=not can(cmds.Acknowledge))
         self.capture = gui.add_button("New capture", disabled=not can(cmds.Capture))
+        self.refill = None
+        if panel.controller.refill is not None:  # the simulated cell only
+            self.refill = gui.add_button(
+                "Refill bin", hint="A new heap in the simulated bin", disabled=not can(cmds.RefillBin)
+            )
         self.target = gui.add_dropdown(
             "Target", ("auto",), initial_value="auto", disabled=not can(cmds.SetTarget)
         )
@@ -52,6 +57,8 @@ class PickTab:
         on(self.skip, lambda: act(lambda: cmds.Reject(self.shown_plan_id or "")))
         on(self.ack, lambda: act(cmds.Acknowledge()))
         on(self.capture, lambda: act(cmds.Capture()))
+        if self.refill is not None:
+            on(self.refill, lambda: act(cmds.RefillBin()))
         on(self.target, self._target_changed)
 
     # viser pool
@@ -134,6 +141,8 @@ class PickTab:
         self.skip.disabled = not (p.can(cmds.Reject) and approvable)
         self.ack.disabled = not (p.can(cmds.Acknowledge) and ex.state in ("fault", "stopped"))
         self.capture.disabled = not p.can(cmds.Capture) or ex.busy
+        if self.refill is not None:
+            self.refill.disabled = not p.can(cmds.RefillBin) or ex.busy or snap.dry_run
 
 
 def plan_text(snap: Snapshot) -> str:
