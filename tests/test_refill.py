@@ -4,8 +4,9 @@ is not simulated; the button is offered only where the server would accept it.""
 
 from __future__ import annotations
 
+import httpx
 import pytest
-from dashboard_helpers import make_server, wait_for
+from dashboard_helpers import PASSWORDS, make_server, wait_for
 
 from app.auth import Principal
 from app.control import commands as cmds
@@ -15,7 +16,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    s = make_server(tmp_path_factory.mktemp("refill"), seed=3, n_objects=4, start=False, time_scale=0.3)
+    s = make_server(tmp_path_factory.mktemp("refill"), seed=3, n_objects=4, time_scale=0.3)
     yield s
     s.close()
 
@@ -70,3 +71,23 @@ def test_refill_is_refused_during_a_replay_and_on_a_real_cell(server):
         assert p.pick.refill is None
     finally:
         c.refill = refill
+
+
+def test_refill_through_the_api(server):
+    def signed_in(user: str) -> httpx.Client:
+        c = httpx.Client(base_url=server.url, timeout=60)
+        assert c.post("/api/login", json={"name": user, "password": PASSWORDS[user]}).status_code == 200
+        return c
+
+    frame_before = server.controller.frame_id
+    viewer, operator = signed_in("vera"), signed_in("otto")
+    try:
+        r = viewer.post("/api/refill")
+        assert r.status_code == 403 and r.json()["detail"], r.text
+        r = operator.post("/api/refill")
+        assert r.status_code == 200, r.text
+        assert r.json()["message"].startswith("bin refilled: a new easy heap of 4 parts"), r.json()
+    finally:
+        viewer.close()
+        operator.close()
+    assert server.controller.frame_id > frame_before

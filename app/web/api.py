@@ -244,6 +244,12 @@ def add_api(app: FastAPI, controller: Controller, auth: Auth, live: LiveSockets,
         """Capture and process a new frame now."""
         return await submit(cmds.Capture, who)
 
+    @app.post("/api/refill", tags=["picking"], responses=errors(*COMMAND))
+    async def refill(who: Principal = Depends(caller)) -> JSONResponse:
+        """The simulated cell only: a new heap of the same level in the bin, then a new frame; 409 while the
+        arm is busy, during a replay, or on a real cell."""
+        return await submit(cmds.RefillBin, who)
+
     @app.post("/api/picks/{plan_id}/approve", tags=["picking"], status_code=202, responses=errors(*COMMAND))
     async def approve(plan_id: str, who: Principal = Depends(caller)) -> JSONResponse:
         """Approve the offered plan: 202, or 409 when it is stale, expired, already used or unknown."""
