@@ -170,3 +170,21 @@ def test_a_viewer_sees_but_cannot_approve(browser, server):
     page.wait_for_timeout(500)
     assert c.snapshot().plan is not None and c.snapshot().plan.id == plan.id and c.stats.attempts == 1
     page.close()
+
+
+def test_the_api_docs_render_offline_behind_the_login(browser, server):
+    """Swagger UI's files come from this machine (the browser here has no internet, so a CDN would leave
+    the page blank): the operations of the API are drawn; signed out, the files are refused."""
+    page = login(browser, server, "vera")
+    outside: list[str] = []
+    page.on("request", lambda r: None if r.url.startswith(server.url) else outside.append(r.url))
+    page.goto(server.url + "/docs")
+    page.wait_for_selector(".opblock", timeout=60000)
+    assert page.locator(".opblock").count() >= 15
+    assert "/api/picks" in page.inner_text("body")
+    assert not outside, f"/docs asked another server: {outside}"
+    page.close()
+    anon = browser.new_page()
+    r = anon.request.get(server.url + "/docs/assets/swagger-ui-bundle.js")
+    assert r.status == 401
+    anon.close()

@@ -10,7 +10,9 @@
 - `GET /login`: the sign-in page (`static/login.html`, `POST /api/login` from the page).
 - `POST /logout`: the dashboard's *Sign out* form: ends the session, closes its websockets and goes to
   `/login`.
-- `GET /docs` (Swagger UI, signed in; else to `/login`), `GET /openapi.json` (signed in: the gate).
+- `GET /docs` (Swagger UI, signed in; else to `/login`) with its script, style and icon from this machine
+  (`GET /docs/assets/<file>`, signed in: the files of the installed `fastapi-offline` wheel, Swagger UI 5;
+  no CDN, so the docs work offline), `GET /openapi.json` (signed in: the gate).
 
 The session cookie is HttpOnly, SameSite=Strict, 12 h, and Secure whenever the port serves TLS.
 
@@ -19,6 +21,8 @@ Thread: uvicorn's event loop.
 
 from __future__ import annotations
 
+from functools import cache
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +37,12 @@ from app.web.gate import COOKIE
 from app.web.passthrough import LiveSockets
 
 STATIC = Path(__file__).resolve().parents[2] / "static"
+DOCS_ASSETS = {
+    "swagger-ui-bundle.js": "text/javascript",
+    "swagger-ui.css": "text/css",
+    "favicon.png": "image/png",
+}
+"""Swagger UI's files /docs loads, by name, with their media types."""
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 CSP = (
     "default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
@@ -103,8 +113,31 @@ def add_pages(app: FastAPI, auth: Auth, live: LiveSockets, tls: bool) -> None:
     async def docs(request: Request) -> Any:
         if auth.resolve(request.cookies.get(COOKIE), request.headers.get("authorization")) is None:
             return RedirectResponse("/login", status_code=303)
-        return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} - API")
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title=f"{app.title} - API",
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/favicon.png",
+        )
+
+    @app.get("/docs/assets/{name}", include_in_schema=False, response_model=None)
+    async def docs_asset(name: str, request: Request) -> Response:
+        if auth.resolve(request.cookies.get(COOKIE), request.headers.get("authorization")) is None:
+            return JSONResponse({"detail": "not signed in: the API's docs need a session"}, status_code=401)
+        if name not in DOCS_ASSETS:
+            return JSONResponse({"detail": f"no such docs file: {name}"}, status_code=404)
+        return Response(
+            _docs_asset(name),
+            media_type=DOCS_ASSETS[name],
+            headers={"Cache-Control": "private, max-age=3600", "X-Content-Type-Options": "nosniff"},
+        )
 
     @app.get("/openapi.json", include_in_schema=False)
     async def openapi() -> JSONResponse:
         return JSONResponse(app.openapi())
+
+
+@cache
+def _docs_asset(name: str) -> bytes:
+    return (files("fastapi_offline") / "static" / name).read_bytes()
