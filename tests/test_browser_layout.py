@@ -1,6 +1,7 @@
 """The dashboard's layouts in Debian's Chromium: on a desktop (1280x800), a tablet (1024x768) and a phone
-held upright (390x844) the whole bin is on the canvas and under nothing else, Stop is on the screen and on
-top, and Approve and Acknowledge can be reached (scrolled to if need be) and are not covered."""
+held upright (390x844) the whole bin is on the canvas (drawn at full opacity) and under nothing else,
+Stop is on the screen and on top, and Approve and Acknowledge can be reached (scrolled to if need be) and
+are not covered."""
 
 from __future__ import annotations
 
@@ -65,6 +66,11 @@ def test_the_bin_stop_and_pick_controls_fit_the_layout(browser, server, width, h
             break
         assert time.monotonic() < deadline, f"the view {view} was not fitted to the canvas: {want}"
         page.wait_for_timeout(200)
+    # viser keeps the canvas at 5 % opacity until its environment map has loaded: a page policy that
+    # blocks loading it (a data: URL) leaves the whole scene washed out.
+    page.wait_for_function(
+        "() => getComputedStyle(window.__viserMutable.canvas).opacity === '1'", timeout=30000
+    )
     page.wait_for_timeout(500)
 
     # Software WebGL (this machine) makes viser show a notice over the top left; an operator closes it.

@@ -2,7 +2,9 @@
 
 - `GET /`: viser's single-file client (from the installed wheel) with the page's own Stop control
   (`app.stop_control`, enabled by the user's role) to a signed-in browser, with a strict
-  Content-Security-Policy (`CSP`: no script from elsewhere, no `eval`, which stops viser's
+  Content-Security-Policy (`CSP`: no script from elsewhere, no `eval`, fetches only from this origin and
+  from `data:` / `blob:` URLs (viser's environment map is a `data:` URL; until it loads the scene is drawn
+  at 5 % opacity), which stops viser's
   `RunJavascriptMessage` and `?websocket=` pointing the page at another server); anyone else goes to
   `/login`. `/?token=...` (the start-up link) signs in as integrator once: the token is exchanged for a
   session cookie and the browser is sent to `/`, which takes it out of the address bar; a second use
@@ -47,7 +49,7 @@ VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "ind
 CSP = (
     "default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
     "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
-    "worker-src 'self' blob:; connect-src 'self'; object-src 'none'; base-uri 'none'; "
+    "worker-src 'self' blob:; connect-src 'self' data: blob:; object-src 'none'; base-uri 'none'; "
     "form-action 'self'; frame-ancestors 'none'"
 )
 PAGE_HEADERS = {
