@@ -2,10 +2,10 @@
 
 - `GET /`: viser's single-file client (from the installed wheel) with the page's own Stop control
   (`app.stop_control`, enabled by the user's role) to a signed-in browser, with a strict
-  Content-Security-Policy (`CSP`: no script from elsewhere, no `eval`, fetches only from this origin and
-  from `data:` / `blob:` URLs (viser's environment map is a `data:` URL; until it loads the scene is drawn
-  at 5 % opacity), which stops viser's
-  `RunJavascriptMessage` and `?websocket=` pointing the page at another server); anyone else goes to
+  Content-Security-Policy (`CSP`: no script from elsewhere and no `eval`, which stops viser's
+  `RunJavascriptMessage` and `?websocket=` pointing the page at another server; fetches only from this
+  origin and from `data:` / `blob:` URLs: viser's environment map is a `data:` URL, and until it loads
+  viser draws the scene at 5 % opacity); anyone else goes to
   `/login`. `/?token=...` (the start-up link) signs in as integrator once: the token is exchanged for a
   session cookie and the browser is sent to `/`, which takes it out of the address bar; a second use
   goes to `/login?error=used` (`expired`, `invalid`).
