@@ -391,18 +391,21 @@ DESK_ASPECT = 1.1
 """The canvas of a desktop browser beside the docked panel (width / height): labels are kept apart in the
 first view of that canvas."""
 PORTRAIT_BAND = (0.12, 0.37)
-"""Where the bin goes on a portrait screen (fractions of the height from the top): below the Stop strip,
+"""Where the bin goes on a phone held upright (fractions of the height from the top): below the Stop strip,
 above the panel's bottom sheet."""
+PHONE_MAX_WIDTH_PX = 576
+"""viser's phone layout (its panel a sheet over the bottom of a full-width canvas) is used up to this
+viewport width (Mantine's `xs` breakpoint, 36em); wider, the panel is docked beside the canvas."""
 
 
 def initial_view(
-    cfg: CellConfig, aspect: float = 1.6, fov_y: float = np.deg2rad(75.0)
+    cfg: CellConfig, aspect: float = 1.6, fov_y: float = np.deg2rad(75.0), sheet: bool = False
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """The browser's first camera (position, look-at), world frame: above the bin's side away from the
     robot base, looking down at the bin at about 45 degrees, as near as lets the whole bin fit a canvas of
     `aspect` (width / height) and vertical field of view `fov_y` (radians; viser's browser default 75°).
-    On a portrait canvas the bin fits `PORTRAIT_BAND`, the part of the screen the phone layout leaves
-    free."""
+    With `sheet` (a phone held upright: the panel is a sheet over the bottom of the canvas) the bin fits
+    `PORTRAIT_BAND`, the part of the screen the phone layout leaves free."""
     lo, hi = np.asarray(cfg.workspace.min, float), np.asarray(cfg.workspace.max, float)
     centre = (lo + hi) / 2.0
     centre[2] = lo[2]
@@ -411,7 +414,7 @@ def initial_view(
     away = away / np.linalg.norm(away) if np.linalg.norm(away) > 1e-6 else np.array([0.0, 1.0])
     offset = np.array([away[0] * 0.8, away[1] * 0.8, 0.8])
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    band = PORTRAIT_BAND if aspect < 1.0 else (0.06, 0.94)
+    band = PORTRAIT_BAND if sheet and aspect < 1.0 else (0.06, 0.94)
     ndc_top, ndc_bottom = 1.0 - 2.0 * band[0], 1.0 - 2.0 * band[1]
     tan_y = np.tan(fov_y / 2.0)
     tan_x = tan_y * aspect

@@ -31,7 +31,7 @@ _STYLE = (
 # place.
 _PLACE = (
     "#s2g-stop{left:12px;bottom:12px;width:214px}"
-    "@media (max-width:600px) and (orientation:portrait){#s2g-stop{left:8px;right:8px;top:8px;"
+    "@media (max-width:576px) and (orientation:portrait){#s2g-stop{left:8px;right:8px;top:8px;"
     "bottom:auto;width:auto}.mantine-Notifications-root{margin-top:84px}}"
 )
 _BUTTON = (

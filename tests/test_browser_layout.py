@@ -27,7 +27,7 @@ STOP_BOX = """() => { const r = document.getElementById('s2g-stop').getBoundingC
 VIEW = """() => { const m = window.__viserMutable; const c = m.camera;
   const b = m.canvas.getBoundingClientRect();
   const p = c.position.clone(); m.nodeRefFromName["/cloud"].parent.worldToLocal(p);
-  return {aspect: b.width / b.height, fov: c.fov, at: [p.x, p.y, p.z]}; }"""
+  return {aspect: b.width / b.height, width: b.width, fov: c.fov, at: [p.x, p.y, p.z]}; }"""
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_the_bin_stop_and_pick_controls_fit_the_layout(browser, server, width, h
     deadline = time.monotonic() + 30
     while True:
         view = page.evaluate(VIEW)
-        want, _ = initial_view(server.cfg, view["aspect"], np.deg2rad(view["fov"]))
+        want, _ = initial_view(server.cfg, view["aspect"], np.deg2rad(view["fov"]), view["width"] <= 576)
         if np.allclose(view["at"], want, atol=2e-3):
             break
         assert time.monotonic() < deadline, f"the view {view} was not fitted to the canvas: {want}"

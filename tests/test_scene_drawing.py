@@ -43,8 +43,8 @@ def test_labels_that_would_cover_each_other_are_lifted_apart():
     assert at[3, 2] == anchors[3][2]  # a label clear of the others stays where it was
 
 
-def corners_on_screen(cfg, aspect, fov_y=np.deg2rad(75.0)):
-    eye, look = initial_view(cfg, aspect, fov_y)
+def corners_on_screen(cfg, aspect, fov_y=np.deg2rad(75.0), sheet=False):
+    eye, look = initial_view(cfg, aspect, fov_y, sheet)
     lo, hi = np.asarray(cfg.workspace.min), np.asarray(cfg.workspace.max)
     c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     h = 800.0
@@ -57,9 +57,14 @@ def test_the_first_view_frames_the_whole_bin_on_a_desktop_and_above_a_phones_pan
     for aspect in (1.6, DESK_ASPECT, 1024 / 768):
         x, y = corners_on_screen(cfg, aspect)
         assert np.all(np.abs(x) < 1.0) and np.all((y > 0.0) & (y < 1.0))
-    x, y = corners_on_screen(cfg, 390 / 844)
+    x, y = corners_on_screen(cfg, 390 / 844, sheet=True)  # a phone upright: the panel is a sheet
     assert np.all(np.abs(x) < 1.0)
     assert np.all(y >= PORTRAIT_BAND[0] - 1e-6) and np.all(y <= PORTRAIT_BAND[1] + 1e-6)
+    # A tablet's canvas beside the docked panel is taller than wide too, but nothing covers its bottom:
+    # the bin is framed near, not pushed into the phone's band.
+    x, y = corners_on_screen(cfg, 636 / 768)
+    assert np.all(np.abs(x) < 1.0) and np.all((y > 0.0) & (y < 1.0))
+    assert np.ptp(x) > 1.2, "the bin fills most of the tablet canvas's width"
 
 
 def frame_with_masks(T_world_camera):

@@ -33,7 +33,7 @@ from app.control.controller import Controller, Snapshot
 from app.gui.guard import start_sealed_viser
 from app.gui.panel import Panel
 from app.gui.status import StatusPanels
-from app.scene import Scene, initial_view
+from app.scene import PHONE_MAX_WIDTH_PX, Scene, initial_view
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
@@ -133,10 +133,17 @@ class Dashboard:
             size = (camera.image_width, camera.image_height)
             if fitted.get("size") == size:
                 return
-            if "at" in fitted and np.linalg.norm(camera.position - fitted["at"]) > 1e-3:
+            here = np.asarray(camera.position, float)
+            # A report can still carry the position from before the last fit (the browser had not applied
+            # it yet): only a position that is neither is the operator's.
+            ours = [p for p in (fitted.get("at"), fitted.get("before")) if p is not None]
+            if ours and min(np.linalg.norm(here - p) for p in ours) > 1e-3:
                 fitted["size"] = size  # moved by the operator: left alone
                 return
-            pos, look = initial_view(self.cfg, camera.aspect, camera.fov)
+            sheet = camera.image_width <= PHONE_MAX_WIDTH_PX  # a phone: the panel over the canvas
+            pos, look = initial_view(self.cfg, camera.aspect, camera.fov, sheet)
+            if fitted.get("at") is None or np.linalg.norm(here - fitted["at"]) > 1e-3:
+                fitted["before"] = here
             fitted.update(size=size, at=np.asarray(pos, float))
             with client.atomic():
                 camera.position = pos  # (moves the look-at along with it)
