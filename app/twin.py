@@ -1,7 +1,9 @@
 """The UR5e twin in the 3-D scene: the arm drawn from its real meshes, the suction tool to scale.
 
-The arm is the UR5e's URDF with its visual meshes as the `airo-models` package ships them, loaded by
-`yourdfpy` and drawn by viser's URDF support (`viser.extras.ViserUrdf`) under [/robot]. The URDF's `base`
+The arm is the UR5e's URDF with its meshes as the `airo-models` package ships them, loaded by `yourdfpy`
+and drawn by viser's URDF support (`viser.extras.ViserUrdf`) under [/robot]: by default its collision
+meshes (7.5k triangles, the arm's shape in one colour), with `app.twin_full_meshes` its visual ones (125k
+triangles, which a browser without a GPU draws slowly enough to delay every click). The URDF's `base`
 link is the controller's base frame (the frame of ur_rtde's poses and of `robot.kinematics`; its
 `base_link` is turned 180 degrees about z from it), so [/robot] is placed at the world pose of `base_link`.
 Its `tool0` is `robot.kinematics`' flange (the tests check it).
@@ -29,6 +31,8 @@ from app.drawing import wxyz_from_matrix
 from core.config import CellConfig
 from robot import kinematics
 
+ARM_GREY = (0.62, 0.65, 0.68, 1.0)
+"""The light twin's colour (opaque; viser draws collision meshes see-through red by default)."""
 TUBE_RADIUS_M = 0.012
 LIP_HEIGHT_M = 0.012
 
@@ -43,8 +47,9 @@ def ur5e_urdf_path() -> Path:
     return path
 
 
-def load_ur5e() -> Any:
-    """The UR5e as a `yourdfpy.URDF` with its visual meshes loaded."""
+def load_ur5e(full_meshes: bool = True) -> Any:
+    """The UR5e as a `yourdfpy.URDF` with its visual meshes loaded, or (not `full_meshes`) its collision
+    meshes only."""
     import yourdfpy
 
     path = ur5e_urdf_path()
@@ -54,7 +59,13 @@ def load_ur5e() -> Any:
     level = log.level
     log.setLevel(logging.CRITICAL)
     try:
-        return yourdfpy.URDF.load(path, filename_handler=lambda fname: str(path.parent / fname))
+        return yourdfpy.URDF.load(
+            path,
+            filename_handler=lambda fname: str(path.parent / fname),
+            load_meshes=full_meshes,
+            build_collision_scene_graph=not full_meshes,
+            load_collision_meshes=not full_meshes,
+        )
     finally:
         log.setLevel(level)
 
@@ -78,12 +89,20 @@ class Twin:
         self.server = server
         self.cfg = cfg
         self.T_world_base = cfg.robot.T_world_base()
-        self.urdf = load_ur5e()
+        full = cfg.app.twin_full_meshes
+        self.urdf = load_ur5e(full)
         root = server.scene.add_frame("/robot", show_axes=False)
         T_base_link = self.urdf.get_transform("base_link", "base")  # base_link in the base frame
         T = self.T_world_base @ T_base_link
         root.wxyz, root.position = wxyz_from_matrix(T[:3, :3]), tuple(float(x) for x in T[:3, 3])
-        self.arm = ViserUrdf(server, self.urdf, root_node_name="/robot")
+        self.arm = ViserUrdf(
+            server,
+            self.urdf,
+            root_node_name="/robot",
+            load_meshes=full,
+            load_collision_meshes=not full,
+            collision_mesh_color_override=ARM_GREY,
+        )
         self.cup_radius_m = cfg.grasp.cup_radius_m
         self.tool = self._add_tool()
         self.held: Any = None

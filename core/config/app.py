@@ -35,6 +35,10 @@ class AppConfig:
     """Where recordings are written, relative to the current directory."""
     cloud_voxel_m: float = 0.004
     """Voxel size of the point cloud sent to the browser, metres."""
+    twin_full_meshes: bool = False
+    """The UR5e twin from the URDF's visual meshes (125k triangles, the vendor's look) instead of its
+    collision meshes (7.5k, the same shape in one colour). Browsers without a GPU (software WebGL) spend
+    their main thread drawing the full ones, which delays every click (the web Stop's included)."""
     allowed_hosts: list[str] = field(default_factory=list)
     """Host names browsers may use for the dashboard besides localhost, this machine's name and IP
     addresses; a request naming another host is refused (403), which defeats DNS rebinding."""
