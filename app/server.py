@@ -64,13 +64,7 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
     gripper = devices.make_gripper(cfg, sim_cell=sim_cell)
     if sim_cell is not None and cfg.robot.backend == "sim":
         joint_states = sim_cell.joint_states
-    if replay is not None:
-        camera: Camera = RecordingCamera(replay)
-    elif cfg.camera.backend == "sim":
-        assert sim_cell is not None
-        camera = sim_cell.camera
-    else:
-        raise UserError("camera.backend = 'replay' needs a recording: use `seg2grasp replay DIR`")
+    camera: Camera = RecordingCamera(replay) if replay is not None else devices.make_camera(cfg, sim_cell)
     for dev in (camera, arm, gripper):
         if not dev.is_connected:
             try:
@@ -107,7 +101,7 @@ class DashboardServer:
         self.cell = cell
         self.auth = Auth(cfg.app.users, token)
         self.pipeline = pipeline if pipeline is not None else Pipeline(cfg)
-        self.executor = Executor(cell.arm, cell.gripper, cfg)
+        self.executor = Executor(cell.arm, cell.gripper, cfg, camera=cell.camera)
         self.controller = Controller(
             cfg,
             cell.camera,

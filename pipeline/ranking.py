@@ -252,9 +252,13 @@ def single_point_ranking(
     normal: tuple[float, float, float],
     label: str = "box",
     object_id: int = 1,
+    source: str = "sim",
+    frame_age_s: float | None = 0.0,
 ) -> Ranking:
     """A ranked world-frame frame with one object whose only candidate, its best, is (point, normal): a pick
-    at a given point (the planner's tests, `bench/bench_robot.py`)."""
+    at a given point (the planner's tests, `bench/bench_robot.py`). `source` and `frame_age_s` are the
+    frame's as `PipelineResult` carries them (default: a fresh frame of the simulated cell's camera, the
+    default `camera.backend`)."""
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     cands = Candidates(
         points=np.array([point], np.float32),
@@ -273,4 +277,4 @@ def single_point_ranking(
         label=label,
         label_confidence=0.9,
     )
-    return rank(PipelineResult("world", (obj,)), Weights())
+    return rank(PipelineResult("world", (obj,), source=source, frame_age_s=frame_age_s), Weights())

@@ -195,6 +195,10 @@ class PipelineResult:
     source: str = ""
     """Where the frame came from (`Frame.meta["source"]`: "sim", "replay", a camera backend; "" unknown).
     A plan on a replayed frame is never executed (`robot.executor.Executor.offer`)."""
+    frame_age_s: float | None = None
+    """How old the frame was when perception started on it: seconds since this host received it
+    (`Frame.meta["received_monotonic"]`); None when the frame does not say. The executor refuses a plan whose
+    frame was older than `camera.max_frame_age_s` (or not from this cell's camera)."""
     target_rule: TargetRule = "highest"
     """Alg. 1's rule for choosing T (`filtering.target_rule`); the ranking applies it."""
     hold_tilt_deg: float = 90.0

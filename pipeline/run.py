@@ -86,6 +86,7 @@ class Pipeline:
         """
         cfg = self.cfg
         t0 = time.perf_counter()
+        frame_age_s = _frame_age_s(frame)
         prep = prepare(frame, cfg.workspace)
         spacing, smooth = scale_for(prep.depth, prep.valid)
         normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
@@ -157,6 +158,7 @@ class Pipeline:
             coordinates="world" if frame.T_world_camera is not None else "camera",
             objects=tuple(objects),
             source=str(frame.meta.get("source", "")),
+            frame_age_s=frame_age_s,
             target_rule=cfg.filtering.target_rule,
             hold_tilt_deg=cfg.filtering.hold_tilt_deg,
             timings_ms={
@@ -271,3 +273,12 @@ def _camera_from_result(frame: Frame) -> npt.NDArray[np.float64]:
 def _up(frame: Frame) -> npt.NDArray[np.float64]:
     """World +z, or toward the camera (camera -z) without a pose."""
     return np.array([0.0, 0.0, 1.0]) if frame.T_world_camera is not None else np.array([0.0, 0.0, -1.0])
+
+
+def _frame_age_s(frame: Frame) -> float | None:
+    """Seconds since this host received `frame` (`meta["received_monotonic"]`, this process's monotonic
+    clock), or None when the frame does not say (a frame read from disk)."""
+    received = frame.meta.get("received_monotonic")
+    if not isinstance(received, int | float):
+        return None
+    return time.monotonic() - float(received)

@@ -63,3 +63,18 @@ def make_camera(cfg: CellConfig, sim_cell: Any = None) -> Camera:
     from robot.cameras import make_camera as make_real_camera
 
     return make_real_camera(cfg)
+
+
+def camera_source(cfg: CellConfig) -> str:
+    """The `Frame.meta["source"]` that this cell's configured camera stamps on its frames ("sim", "replay",
+    "realsense", "realsense-playback", "orbbec", "azure-kinect"): the executor executes only plans whose
+    frame says it."""
+    if cfg.camera.backend == "realsense" and cfg.camera.playback_file:
+        return "realsense-playback"
+    return cfg.camera.backend
+
+
+def sees_the_bin(cfg: CellConfig) -> bool:
+    """True when the configured camera is a live camera (not the simulator, a recording or a playback file):
+    the only frames a real arm may act on without `seg2grasp serve --dry-run`."""
+    return camera_source(cfg) in ("realsense", "orbbec", "azure-kinect")

@@ -14,8 +14,13 @@ viser callbacks, the bench): they take `_lock` briefly and never wait for the ar
 that the executor thread polls every `POLL_S` while it moves, so motion stops within one poll.
 
 An approval names a plan id, is used once, and is refused when the plan is not the offered one, is older
-than the newest frame (`new_frame`), or has passed `expires_at` (`executor.approval_ttl_s`). The approved
-plan is re-checked (`check_plan`) just before motion. Each move's deadline is its planned duration x 1.5
+than the newest frame (`new_frame`), or has passed `expires_at` (`executor.approval_ttl_s`). The plan's
+frame must be this cell's (`_frame_problem`): from the live camera the configuration names
+(`robot.devices.camera_source`: a plan on a simulated, replayed or played-back frame is refused unless that
+is the configured camera), no older than `camera.max_frame_age_s` when perception started on it, and the
+camera must still be delivering (`Camera.health()`; while it is lost an offered plan is withdrawn). That is
+checked when the plan is offered, at approval and just before motion, with the approved plan re-checked
+against the arm (`check_plan`). Each move's deadline is its planned duration x 1.5
 + 1 s; past it the executor stops the arm and faults.
 
 What the rest of the application reads, it reads from here (nobody mirrors it): `status()` (the state,
@@ -43,7 +48,8 @@ import numpy as np
 from core.config import CellConfig
 from pipeline.ranking import Ranking
 from robot import kinematics
-from robot.interfaces import Arm, DeviceError, GripperState, VacuumGripper
+from robot.devices import camera_source
+from robot.interfaces import Arm, Camera, DeviceError, GripperState, VacuumGripper
 from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
 
 log = logging.getLogger(__name__)
@@ -205,14 +211,19 @@ class Executor:
         cfg: CellConfig,
         clock: Callable[[], float] = time.time,
         motion_clock: Callable[[], float] = time.monotonic,
+        camera: Camera | None = None,
     ) -> None:
         """`clock`: the time of events, plans and approvals. `motion_clock`: the time each move's deadline is
         measured on (seconds; default the wall's monotonic clock); a simulated arm that runs faster or slower
         than real time passes its own motion time (`SimArm.state().timestamp`), so a loaded machine does not
-        miss deadlines that the simulated arm keeps."""
+        miss deadlines that the simulated arm keeps. `camera`: the cell's camera, whose `health()` must be ok
+        for a plan to be offered, approved or executed (None: not watched)."""
         self.arm = arm
         self.gripper = gripper
         self.cfg = cfg
+        self.camera = camera
+        self.live_source = camera_source(cfg)
+        """The `Frame.meta["source"]` of this cell's camera: only plans on its frames are executed."""
         self.clock = clock
         self.motion_clock = motion_clock
         self._lock = threading.RLock()
@@ -348,6 +359,8 @@ class Executor:
                 ["dry_run: the frame is replayed from a recording; preview it instead"], object_id, frame_id
             )
         plan = self.preview(ranking, object_id, frame_id)
+        if isinstance(plan, PickPlan) and (problem := self._frame_problem(plan)):
+            plan = Refusal([problem], object_id, frame_id, plan_id=plan.id)
         with self._lock:
             if isinstance(plan, Refusal):
                 self._emit(self._state, "refused: " + plan.reason, plan.plan_id, "executor", plan.to_json())
@@ -477,6 +490,28 @@ class Executor:
             return f"state: cannot approve in state {self._state}"
         if self._stop_request.is_set():
             return "stopped: acknowledge first"
+        return self._frame_problem(plan)
+
+    def _frame_problem(self, plan: PickPlan) -> str:
+        """Why `plan`'s frame may not be acted on ('' when it may): it must come from this cell's live camera,
+        have been fresh when perceived, and the camera must still be delivering. Any thread."""
+        if plan.frame_source != self.live_source:
+            source = repr(plan.frame_source) if plan.frame_source else "an unknown source"
+            return (
+                f"not_live: the plan's frame came from {source}, not from this cell's camera "
+                f"(camera.backend {self.live_source!r})"
+            )
+        limit = self.cfg.camera.max_frame_age_s
+        age = plan.frame_age_s
+        if age is None or not 0.0 <= age <= limit:
+            said = (
+                "does not say when it was received" if age is None else f"was {age:.2f} s old when perceived"
+            )
+            return f"stale_frame: the plan's frame {said} (camera.max_frame_age_s = {limit:g} s)"
+        if self.camera is not None:
+            h = self.camera.health()
+            if h.status != "ok":
+                return f"camera_lost: the camera is {h.status}" + (f" ({h.reason})" if h.reason else "")
         return ""
 
     def _emit(
@@ -561,6 +596,13 @@ class Executor:
                 self._offered = None
                 self._used_ids.add(plan.id)
                 self._set("idle", f"expired: plan {plan.id} was not approved in time", plan.id, "executor")
+            elif plan is not None and self._state == "planned" and self.camera is not None:
+                h = self.camera.health()
+                if h.status != "ok":
+                    self._offered = None
+                    self._used_ids.add(plan.id)
+                    why = f"withdrawn: the camera is {h.status}" + (f" ({h.reason})" if h.reason else "")
+                    self._set("idle", why, plan.id, "executor")
         if self._state in ("fault",):
             return
         try:
@@ -587,6 +629,8 @@ class Executor:
         try:
             if self._stop_request.is_set():
                 raise _Abort("stopped", "stop requested before motion")
+            if problem := self._frame_problem(plan):
+                raise _Abort("failed", "refused at execution: " + problem)
             reasons = check_plan(plan, self.arm, self.cfg)
             if reasons:
                 raise _Abort("failed", "refused at execution: " + "; ".join(reasons))

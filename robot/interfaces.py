@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import abc
 import functools
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, ParamSpec, TypeVar
@@ -189,12 +190,42 @@ class VacuumGripper(Device):
         """Switch the vacuum off (returns at once; confirm with `state().object == "none"`)."""
 
 
-class Camera(Device):
-    """An RGB-D camera producing frames in the project's frame format.
+HealthStatus = Literal["disconnected", "ok", "lost"]
 
-    Real cameras (Azure Kinect through pyk4a, RealSense through pyrealsense2) plug in here: a later issue.
-    """
+
+@dataclass(frozen=True)
+class CameraHealth:
+    """A snapshot of a camera's stream (for the dashboard's CAMERA LOST)."""
+
+    status: HealthStatus
+    """disconnected: not connected (or disconnected); ok: the last capture returned a frame; lost: the camera
+    stopped delivering and capture() is reconnecting."""
+    reason: str = ""
+    """Why it is lost (the last DeviceError's message)."""
+    last_frame_monotonic: float | None = None
+    """`time.monotonic()` when the last frame was received (None: before the first, or a camera that knows
+    its state without capturing, such as the simulated one)."""
+    frames: int = 0
+    """Frames returned since connect()."""
+    reconnects: int = 0
+    """Successful re-opens after a loss."""
+
+    def age_s(self, now: float | None = None) -> float | None:
+        """Seconds since the last frame (None before the first)."""
+        if self.last_frame_monotonic is None:
+            return None
+        return (time.monotonic() if now is None else now) - self.last_frame_monotonic
+
+
+class Camera(Device):
+    """An RGB-D camera producing frames in the project's frame format: the simulated cell's, a recording's,
+    or a real one behind an SDK (`robot.cameras`)."""
 
     @abc.abstractmethod
     def capture(self) -> Frame:
         """One registered RGB-D frame (with `T_world_camera` when the camera is calibrated)."""
+
+    def health(self) -> CameraHealth:
+        """The stream's state now (any thread). This default, for cameras with no stream of their own (a
+        recording, a test's): ok while connected."""
+        return CameraHealth("ok" if self.is_connected else "disconnected")

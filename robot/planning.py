@@ -117,6 +117,11 @@ class PickPlan:
     waypoints: list[Waypoint] = field(default_factory=list)
     q_start: Joints | None = None
     """The arm's joints the plan starts from, (6,); `check_plan` refuses when the arm has moved since."""
+    frame_source: str = ""
+    """Where the plan's frame came from (`PipelineResult.source`); the executor executes only plans on
+    frames of this cell's live camera."""
+    frame_age_s: float | None = None
+    """How old the frame was when perception started on it (`PipelineResult.frame_age_s`)."""
 
     def waypoint(self, name: WaypointName) -> Waypoint:
         return next(w for w in self.waypoints if w.name == name)
@@ -138,6 +143,8 @@ class PickPlan:
             "tilt_deg": round(self.tilt_deg, 2),
             "score": round(self.score, 5),
             "duration_s": round(self.duration_s, 3),
+            "frame_source": self.frame_source,
+            "frame_age_s": None if self.frame_age_s is None else round(self.frame_age_s, 3),
             "waypoints": [w.to_json() for w in self.waypoints],
         }
 
@@ -431,6 +438,8 @@ def plan_pick(
         score=float(obj.score(ranking.weights) or 0.0),
         waypoints=waypoints,
         q_start=q0,
+        frame_source=ranking.result.source,
+        frame_age_s=ranking.result.frame_age_s,
     )
 
 

@@ -167,7 +167,10 @@ def plan_attempt(
         if choice is None:
             return None
         normal = clamp_tilt(choice.normal, cfg.robot.max_tilt_deg)
-        one = single_point_ranking(tuple(choice.point), tuple(normal), choice.label)
+        res = ranking.result
+        one = single_point_ranking(
+            tuple(choice.point), tuple(normal), choice.label, source=res.source, frame_age_s=res.frame_age_s
+        )
         plan = ex.offer(one, 1, frame_id)
         if isinstance(plan, Refusal):
             refusals[plan.reasons[0].split(":")[0]] += 1

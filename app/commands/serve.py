@@ -3,6 +3,11 @@
     seg2grasp serve                                  # simulated cell, weight-free pipeline, 127.0.0.1:8080
     seg2grasp serve --config cell.toml --port 8090   # the backends the cell file names
     seg2grasp serve --host 0.0.0.0                   # listen on every interface (the login still applies)
+    seg2grasp serve --config fake-ur.toml --dry-run  # a real arm (or the emulator) with the simulated camera
+
+A real arm (`robot.backend = "ur5e"`) acts only on what a live camera sees: with the simulated camera, a
+recording or a RealSense playback file the server refuses to start, unless `--dry-run` says that the arm is
+the `seg2grasp fake-ur` emulator or is to move without a part (it then prints DRY RUN and runs).
 
 Prints the login link `http://HOST:PORT/?token=...` (integrator; the token also works as
 `Authorization: Bearer <token>`). Ctrl-C stops the dashboard, the arm and the devices.
@@ -13,6 +18,7 @@ from __future__ import annotations
 import argparse
 
 from core.config import CellConfig, load_config
+from core.errors import UserError
 from pipeline.classify import Classifier
 
 
@@ -23,6 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--level", default="easy", help="simulated cell: heap level (easy, medium, hard)")
     parser.add_argument("--seed", type=int, default=0, help="simulated cell: heap seed")
     parser.add_argument("--token", default=None, help="start-up token (default: a random one)")
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="allow a real arm with a camera that does not see its bin (simulated, replayed, played "
+        "back): the arm is the fake-ur emulator, or moves without a part",
+    )
 
 
 def run(args: argparse.Namespace, replay: str | None = None) -> int:
@@ -30,6 +42,7 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
     from pipeline.run import Pipeline
 
     cfg = load_config(args.config)
+    dry_run = _check_the_arm_sees_its_bin(cfg, replay, args.dry_run)
     host = args.host or cfg.app.host
     port = cfg.app.port if args.port is None else args.port
     sim_kwargs = {"level": args.level, "seed": args.seed} if cfg.robot.backend == "sim" else {}
@@ -38,12 +51,36 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
     # Taught before the controller starts: its first frames must not be classified by an empty store.
     _teach_untaught_sim_classifier(cfg, pipeline.classifier, replay)
     server = DashboardServer(cfg, cell, host=host, port=port, token=args.token, pipeline=pipeline)
+    if dry_run:
+        print(
+            f"DRY RUN: the {cfg.robot.backend} arm at {cfg.robot.host} moves on frames of {dry_run}",
+            flush=True,
+        )
     print(f"Seg2Grasp dashboard: {server.login_link}", flush=True)
     try:
         server.serve_forever()
     finally:
         server.close()
     return 0
+
+
+def _check_the_arm_sees_its_bin(cfg: CellConfig, replay: str | None, dry_run: bool) -> str:
+    """Refuse (UserError, one line) a real arm with a camera that does not see its bin, unless `dry_run`.
+    Returns what the arm would act on when that is allowed only as a dry run ("" otherwise)."""
+    from robot.devices import camera_source, sees_the_bin
+
+    if cfg.robot.backend == "sim":
+        return ""
+    if replay is None and sees_the_bin(cfg):
+        return ""
+    seen = "a recording" if replay is not None else f"camera.backend = {camera_source(cfg)!r}"
+    if dry_run:
+        return seen
+    raise UserError(
+        f'robot.backend = "{cfg.robot.backend}" with {seen}: the real arm would act on frames that are not '
+        "its bin. Use a live camera (camera.backend realsense, orbbec or azure-kinect), or pass --dry-run "
+        "when the arm is the fake-ur emulator or is to move without a part"
+    )
 
 
 def _teach_untaught_sim_classifier(cfg: CellConfig, classifier: Classifier, replay: str | None) -> None:

@@ -23,7 +23,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar, Literal, NoReturn
+from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +32,7 @@ from core.config import CameraConfig
 from core.errors import ConfigError
 from core.frame import Frame
 from robot.cameras.convert import RawCapture, to_frame
-from robot.interfaces import Camera, DeviceError, NotConnectedError
+from robot.interfaces import Camera, CameraHealth, DeviceError, NotConnectedError
 
 
 class SdkMissingError(ConfigError):
@@ -47,32 +47,6 @@ class CameraInfo:
     model: str
     serial: str
     firmware: str
-
-
-HealthStatus = Literal["disconnected", "ok", "lost"]
-
-
-@dataclass(frozen=True)
-class CameraHealth:
-    """A snapshot of a camera's stream (for the dashboard's CAMERA LOST)."""
-
-    status: HealthStatus
-    """disconnected: not connected (or disconnected); ok: the last capture returned a frame; lost: the camera
-    stopped delivering and capture() is reconnecting."""
-    reason: str = ""
-    """Why it is lost (the last DeviceError's message)."""
-    last_frame_monotonic: float | None = None
-    """`time.monotonic()` when the last frame was received."""
-    frames: int = 0
-    """Frames returned since connect()."""
-    reconnects: int = 0
-    """Successful re-opens after a loss."""
-
-    def age_s(self, now: float | None = None) -> float | None:
-        """Seconds since the last frame (None before the first)."""
-        if self.last_frame_monotonic is None:
-            return None
-        return (time.monotonic() if now is None else now) - self.last_frame_monotonic
 
 
 class StreamingCamera(Camera):
