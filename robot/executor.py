@@ -432,6 +432,18 @@ class Executor:
             self._set("idle", "rejected", plan_id, who)
             return Decision(True, "rejected")
 
+    def withdraw(self, reason: str, who: str = "executor") -> None:
+        """Withdraw the offered plan, if any, without a decision on it (event reason `withdrawn: <reason>`):
+        the scene it was made for can no longer be trusted (the camera was lost)."""
+        with self._lock:
+            plan = self._offered
+            if plan is None:
+                return
+            self._offered = None
+            self._used_ids.add(plan.id)
+            if self._state == "planned":
+                self._set("idle", f"withdrawn: {reason}", plan.id, who)
+
     def stop(self, who: str) -> None:
         """Stop now: any motion is interrupted within one poll, the offered plan is withdrawn, and the
         executor stays `stopped` until acknowledged. The vacuum stays as it is (a held part stays held)."""
@@ -599,10 +611,7 @@ class Executor:
             elif plan is not None and self._state == "planned" and self.camera is not None:
                 h = self.camera.health()
                 if h.status != "ok":
-                    self._offered = None
-                    self._used_ids.add(plan.id)
-                    why = f"withdrawn: the camera is {h.status}" + (f" ({h.reason})" if h.reason else "")
-                    self._set("idle", why, plan.id, "executor")
+                    self.withdraw(f"the camera is {h.status}" + (f" ({h.reason})" if h.reason else ""))
         if self._state in ("fault",):
             return
         try:

@@ -51,6 +51,7 @@ from robot.interfaces import (
     Arm,
     ArmState,
     Camera,
+    CameraHealth,
     DeviceError,
     GripperState,
     InProcessDevice,
@@ -840,13 +841,41 @@ def _close_renderers(renderers: list[mujoco.Renderer]) -> None:
 
 
 class SimCamera(InProcessDevice, Camera):
-    """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`: any thread."""
+    """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`, `health()`, `stop_delivering()`
+    and `resume()`: any thread.
+
+    `stop_delivering(reason)` stands for a camera that stopped (unplugged, frozen timestamps): `capture()`
+    then raises DeviceError and `health()` says lost, as a real backend's (`robot.cameras.base`); `resume()`
+    is the camera back, and the next `capture()` delivers again (a reconnect)."""
 
     def __init__(self, cell: SimCell) -> None:
         self.cell = cell
+        self._stopped = ""
+        """Why the camera stopped delivering ("" while it delivers)."""
+        self._reconnects = 0
+
+    def stop_delivering(self, reason: str = "unplugged") -> None:
+        self._stopped = reason or "stopped"
+
+    def resume(self) -> None:
+        if self._stopped:
+            self._stopped = ""
+            self._reconnects += 1
+
+    def health(self) -> CameraHealth:
+        if not self.is_connected:
+            return CameraHealth("disconnected", reconnects=self._reconnects)
+        if self._stopped:
+            return CameraHealth("lost", self._lost_reason(), reconnects=self._reconnects)
+        return CameraHealth("ok", reconnects=self._reconnects)
+
+    def _lost_reason(self) -> str:
+        return f"camera lost: sim: {self._stopped} (reconnecting)"
 
     @requires_connection
     def capture(self) -> Frame:
+        if self._stopped:
+            raise DeviceError(self._lost_reason())
         return self.cell.render()
 
 

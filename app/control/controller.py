@@ -22,10 +22,18 @@ at the camera period while no plan waits for an operator; never while frozen (we
 changes then re-rank or re-grasp the frozen frame). Every publication is a new, immutable `Snapshot`: a
 reader holding an older one keeps a consistent view of its frame. A replayed frame is a dry run: the plan
 shown is the executor's `preview`, which nobody can approve.
+
+CAMERA LOST: a capture that raises, or a cell camera whose `health()` is not ok, sets `camera_lost` (the
+reason): the offered plan is withdrawn, nothing is offered and no approval is accepted (`Picking`), and the
+capture is retried every `CAMERA_RETRY_S` (a real backend reconnects inside `capture()`) until a frame
+arrives. While no frame is due (a plan waits, a pick runs, the frame is frozen) the camera's health is read
+every `CAMERA_PROBE_S`, and a camera that says when it last delivered is made to deliver a frame (dropped)
+once that is older than `CAMERA_PROBE_S`: a camera that stops shows within about 2 s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import threading
 import time
@@ -54,6 +62,11 @@ from pipeline.result import PipelineResult, Weights
 from robot.executor import Event, Executor, ExecutorStatus
 from robot.interfaces import Camera
 from robot.planning import PickPlan
+
+CAMERA_PROBE_S = 0.5
+"""Between captures, the cell camera's health is read this often (see the module docstring)."""
+CAMERA_RETRY_S = 0.5
+"""While the camera is lost, a capture is tried this often."""
 
 
 class PipelineLike(Protocol):
@@ -160,6 +173,9 @@ class Controller:
         self.fps = 0.0
         self.latency_ms: dict[str, float] = {}
         self.last_error: str | None = None
+        self.camera_lost: str | None = None
+        """Why the cell's camera does not deliver (CAMERA LOST), or None while frames flow."""
+        self._last_probe = 0.0
         # Published by the controller thread, read by any thread (each is replaced whole).
         self._snapshot = self._make_snapshot("status")
         self.status_doc: dict[str, Any] = {}
@@ -241,6 +257,8 @@ class Controller:
                     self.capture_requested = False
                     self.last_capture_t = time.monotonic()
                     self._publish_documents()
+            elif time.monotonic() - self._last_probe >= CAMERA_PROBE_S:
+                self._probe_camera()
 
     def _capture_due(self) -> bool:
         if self.tuning.frozen:
@@ -250,9 +268,43 @@ class Controller:
         st = self.executor.status()
         if st.busy or st.offered is not None:
             return False
+        if self.camera_lost is not None:
+            return time.monotonic() - self.last_capture_t >= CAMERA_RETRY_S
         if isinstance(self.camera, RecordingCamera) and not self.camera.auto_advance:
             return False  # the dashboard's replay advances when stepped
         return time.monotonic() - self.last_capture_t >= self.camera_period_s
+
+    def _probe_camera(self) -> None:
+        """Between captures: is the cell camera still delivering? (see the module docstring)"""
+        self._last_probe = time.monotonic()
+        cam = self.cell_camera
+        h = cam.health()
+        if h.status != "ok":
+            self._set_camera_lost(h.reason or f"the camera is {h.status}")
+            return
+        age = h.age_s()
+        if age is None or age < CAMERA_PROBE_S or self.recordings.replay is not None:
+            return
+        try:
+            cam.capture()  # only to see that frames still flow: the scene stays the one perceived
+        except Exception as e:  # noqa: BLE001 - any failure of the camera is CAMERA LOST
+            self._set_camera_lost(str(e))
+            return
+        if self.camera_lost is not None:
+            self._set_camera_lost(None)
+            self.capture_requested = True
+
+    def _set_camera_lost(self, reason: str | None) -> None:
+        """CAMERA LOST (`reason`) or frames flowing again (None); withdraws the offered plan on a loss."""
+        if reason == self.camera_lost:
+            return
+        self.camera_lost = reason
+        self.picking.camera_lost = reason
+        if reason is not None:
+            self.executor.withdraw(f"CAMERA LOST: {reason}")
+            self.picking.offer(None, self.frame_id, False)  # the refusal says why nothing is offered
+        self.bus.publish("camera", state="lost" if reason else "ok", reason=reason)
+        self._publish("status")
 
     def _handle(self, cmd: Command, who: Principal | None) -> Reply:
         name = who.name if who else "system"
@@ -382,8 +434,12 @@ class Controller:
         except Exception as e:  # noqa: BLE001 - a failing camera is shown, not fatal
             self.last_error = f"camera: {e}"
             self.last_capture_t = time.monotonic()
+            if self.camera is self.cell_camera:
+                self._set_camera_lost(str(e))
             self._publish_documents()
             return
+        if self.camera is self.cell_camera and self.camera_lost is not None:
+            self._set_camera_lost(None)
         t1 = time.perf_counter()
         now = time.monotonic()
         if self.last_capture_t > 0:
@@ -443,7 +499,11 @@ class Controller:
         if self.frame is None or self.result is None:
             raise Invalid("no frame yet", 409)
         t0 = time.perf_counter()
-        self.result = self.pipeline.run(self.frame, masks=self.result.masks)
+        # The same frame perceived again: its age is still the one it had when it was first perceived.
+        age = self.result.frame_age_s
+        self.result = dataclasses.replace(
+            self.pipeline.run(self.frame, masks=self.result.masks), frame_age_s=age
+        )
         self._rank()
         self.picking.offer(self.ranking, self.frame_id, self._replayed())
         self._publish("rerank", t_start=t0)

@@ -5,7 +5,8 @@
   (`{"id", "object_id", "expires_at"}` or null; a replayed frame's dry-run plan is marked `"dry_run"`), the
   planning `"refusal"` and the `"weights"`.
 - `status_doc`: `GET /api/status`, `{"mode", "robot": {"backend", "connected", "state", ...}, "gripper",
-  "camera": {"fps", "source"}, "frame_id", "frozen", "recording", "latency_ms", "stats", "error"}`.
+  "camera": {"fps", "source", "state", "lost"}, "frame_id", "frozen", "recording", "latency_ms", "stats",
+  "error"}`; the camera's "state" is "ok" or "lost" (CAMERA LOST), "lost" the reason (or null).
 
 Thread: called by the controller thread, which publishes the results (replaced whole, read by any thread).
 """
@@ -55,7 +56,12 @@ def status_doc(c: Controller, snap: Snapshot) -> dict[str, Any]:
         "mode": snap.mode,
         "robot": robot,
         "gripper": gripper,
-        "camera": {"fps": round(c.fps, 2), "source": "replay" if snap.dry_run else "cell"},
+        "camera": {
+            "fps": round(c.fps, 2),
+            "source": "replay" if snap.dry_run else "cell",
+            "state": "lost" if c.camera_lost is not None else "ok",
+            "lost": c.camera_lost,
+        },
         "frame_id": snap.frame_id,
         "frozen": snap.frozen,
         "recording": c.recordings.recorder.name if c.recordings.recorder is not None else None,

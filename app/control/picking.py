@@ -52,6 +52,9 @@ class Picking:
         """Why no plan is offered for the current target, or None."""
         self.dry_run_plan: PickPlan | None = None
         """On a replayed frame: what the executor would plan (never offered)."""
+        self.camera_lost: str | None = None
+        """Set by the controller while the cell's camera does not deliver (why): nothing is offered and no
+        approval is accepted (CAMERA LOST)."""
 
     def plan_for(self, frame_id: int, replaying: bool) -> PickPlan | None:
         """The plan shown for frame `frame_id`: the offered one, or the dry run's preview."""
@@ -63,6 +66,9 @@ class Picking:
     def offer(self, ranking: Ranking | None, frame_id: int, replaying: bool) -> None:
         """Offer a plan for the ranking's target (a preview on a replayed frame)."""
         self.refusal, self.dry_run_plan = None, None
+        if self.camera_lost is not None:
+            self.refusal = f"CAMERA LOST: {self.camera_lost}"
+            return
         if ranking is None or ranking.target is None:
             return
         if replaying:
@@ -110,6 +116,8 @@ class Picking:
     def approve(self, plan_id: str, who: str) -> Reply:
         if self.dry_run_plan is not None and plan_id == self.dry_run_plan.id:
             return Reply(409, f"approval refused: {DRY_RUN}")
+        if self.camera_lost is not None:
+            return Reply(409, f"approval refused: CAMERA LOST: {self.camera_lost}")
         d = self.executor.approve(plan_id, who)
         entry = {"plan_id": plan_id, "who": who, "accepted": d.accepted, "reason": d.reason}
         self.recordings.log("approval", **entry)

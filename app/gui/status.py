@@ -216,6 +216,12 @@ def status_text(st: dict[str, Any], snap: Snapshot) -> str:
         )
     if snap.dry_run:
         lines.insert(0, "**DRY RUN**: the frames are replayed from a recording; no plan is executed.")
+    if st["camera"].get("lost"):
+        lines.insert(
+            0,
+            f"**CAMERA LOST**: {md(st['camera']['lost'])}. No plan is offered and no approval accepted until "
+            "frames flow again.",
+        )
     if st.get("recording"):
         lines.append(f"**Recording** {md(st['recording'])}")
     if st.get("error"):
