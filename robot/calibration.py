@@ -11,7 +11,9 @@ with the smallest RMS residual is kept. A pose's residual is the distance (mm) b
 measured and as predicted by the robot chain (X^-1 A_i Y), and the angle (deg) between the two orientations;
 poses whose residual is far above the median are dropped and the solve repeated.
 
-Plain functions and dataclasses (any thread); `run_procedure` moves the arm through the function it is given.
+Plain functions and dataclasses (any thread); `run_procedure` moves the arm through the function it is given,
+`move_through_executor`'s in the cell: each calibration pose a plan of the executor (`Executor.offer_move`),
+checked as a pick's, approved, and checked again just before motion.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
@@ -35,6 +37,10 @@ from core.errors import UserError
 from core.frame import Frame
 from robot import kinematics
 from robot.interfaces import Arm, Camera, DeviceError
+from robot.planning import PickPlan, Refusal
+
+if TYPE_CHECKING:
+    from robot.executor import Executor
 
 Mat4 = npt.NDArray[np.float64]
 Mode = Literal["eye-to-hand", "eye-in-hand"]
@@ -466,26 +472,41 @@ def median_rotation_between_deg(poses: Sequence[Mat4]) -> float:
 
 
 # ---- the procedure -------------------------------------------------------------------------------
-MoveFn = Callable[[Arm, Mat4], None]
-"""Brings the arm's TCP to a base-frame pose and returns once it is there (raises DeviceError otherwise)."""
+MoveFn = Callable[[Mat4, str], str]
+"""Brings the TCP to a base-frame pose (the label names the move: "calibration pose 3 of 15"); returns ""
+once it is there, or why it was not moved there (its plan was refused: the pose is skipped). Raises
+DeviceError when the arm failed (a fault, a stop), UserError when a person did not approve."""
 
 
-def move_arm_directly(arm: Arm, T_base_tool: Mat4, speed: float = 0.5, timeout_s: float = 30.0) -> None:  # noqa: N803
-    """PHASE A ONLY, for the simulated cell: a joint move straight through the `Arm` interface, bypassing
-    the executor (no approval, no `check_plan`). Phase B replaces it by moves the executor supervises."""
-    pose = kinematics.matrix_to_pose(np.asarray(T_base_tool, float))
-    q = arm.inverse_kinematics(pose, arm.state().q)
-    if q is None:
-        raise DeviceError(f"calibration pose {np.round(pose, 3).tolist()} is out of reach")
-    arm.move_j(np.asarray(q, float), speed, 1.0)
-    end = time.monotonic() + timeout_s
-    while arm.motion_status() == "moving":
-        if time.monotonic() > end:
-            arm.stop()
-            raise DeviceError(f"calibration move did not finish within {timeout_s:g} s")
-        time.sleep(0.005)
-    if arm.motion_status() != "done":
-        raise DeviceError(f"calibration move ended {arm.motion_status()}")
+def move_through_executor(
+    executor: Executor, approve: Callable[[PickPlan], bool], who: str, timeout_s: float = 120.0
+) -> MoveFn:
+    """Calibration moves as the executor's plans (`Executor.offer_move`: reachable, joint limits, above the
+    walls, the controller's safety limits and IK, checked when offered and again just before motion); each
+    is executed only when `approve(plan)` says yes, in `who`'s name."""
+
+    def move(T_base_tool: Mat4, label: str) -> str:  # noqa: N803
+        plan = executor.offer_move(kinematics.matrix_to_pose(np.asarray(T_base_tool, float)), label)
+        if isinstance(plan, Refusal):
+            return plan.reason
+        if not approve(plan):
+            executor.reject(plan.id, who)
+            raise UserError(f"calibration stopped: {label} was not approved")
+        d = executor.approve(plan.id, who)
+        if not d.accepted:
+            return f"approval refused: {d.reason}"
+        if not executor.wait_idle(timeout_s):
+            executor.stop(who)
+            raise DeviceError(f"{label}: the move did not end within {timeout_s:g} s")
+        out = executor.status().last_outcome
+        reason = out.reason if out is not None and out.plan_id == plan.id else executor.state
+        if executor.state == "done":
+            return ""
+        if executor.state == "failed":  # refused at execution: nothing moved
+            return reason
+        raise DeviceError(f"{label}: {executor.state}: {reason}")
+
+    return move
 
 
 @dataclass
@@ -497,6 +518,8 @@ class Run:
     views: list[View]
     skipped: list[int]
     """Indices of the poses given where the board was not found."""
+    refused: list[tuple[int, str]]
+    """Indices of the poses not visited, with why (their plan was refused)."""
     seconds: float
 
 
@@ -509,14 +532,19 @@ def run_procedure(
     max_frame_age_s: float,
 ) -> Run:
     """Visit each pose (through `move`), take a frame received after the arm arrived and at most
-    `max_frame_age_s` old, find the board, record the arm's actual TCP pose, then `solve`. Caller's thread."""
+    `max_frame_age_s` old, find the board, record the arm's actual TCP pose, then `solve`. A pose whose move
+    is refused is skipped (`Run.refused`). Caller's thread."""
     t0 = time.monotonic()
     board = Board.from_config(cfg)
     a: list[Mat4] = []
     views: list[View] = []
     skipped: list[int] = []
+    refused: list[tuple[int, str]] = []
     for i, target in enumerate(poses):
-        move(arm, target)
+        why = move(target, f"calibration pose {i + 1} of {len(poses)}")
+        if why:
+            refused.append((i, why))
+            continue
         arrived = time.monotonic()
         frame = camera.capture()
         received = float(frame.meta.get("received_monotonic", -math.inf))
@@ -530,5 +558,10 @@ def run_procedure(
             continue
         a.append(kinematics.pose_to_matrix(arm.state().tcp_pose))
         views.append(view)
+    if len(a) < 3:
+        raise UserError(
+            f"calibration: the board was seen from {len(a)} poses only ({len(refused)} moves refused, "
+            f"{len(skipped)} views without the board); the first refusal: {refused[0][1] if refused else '-'}"
+        )
     calib = solve(cfg.mode, a, [v.T_cam_board for v in views], board, cfg.outlier_factor)
-    return Run(calib, a, views, skipped, time.monotonic() - t0)
+    return Run(calib, a, views, skipped, refused, time.monotonic() - t0)

@@ -50,7 +50,7 @@ from pipeline.ranking import Ranking
 from robot import kinematics
 from robot.devices import camera_source
 from robot.interfaces import Arm, Camera, DeviceError, GripperState, VacuumGripper
-from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_pick
+from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_move, plan_pick
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +81,7 @@ PHASE: dict[str, State] = {
     "transfer": "transferring",
     "place": "transferring",
     "retreat": "releasing",
+    "move": "moving",
 }
 """The state the executor is in during each waypoint's motion."""
 POLL_S = 0.01
@@ -361,6 +362,33 @@ class Executor:
         plan = self.preview(ranking, object_id, frame_id)
         if isinstance(plan, PickPlan) and (problem := self._frame_problem(plan)):
             plan = Refusal([problem], object_id, frame_id, plan_id=plan.id)
+        return self._offer_checked(plan, object_id, frame_id)
+
+    def offer_move(self, pose: Any, label: str, q_target: Any = None) -> PickPlan | Refusal:
+        """Plan a move of the TCP to `pose` (base frame, (6,)) with no part (`robot.planning.plan_move`: a
+        calibration pose, the way home), check it against the arm now as a pick's plan is checked, and offer
+        it like a pick's: it moves only once approved, and is checked again just before motion. Any thread."""
+        frame_id = self._latest_frame or 0
+        with self._lock:
+            if self._state in BUSY:
+                return Refusal(
+                    [f"busy: plan {self._current.id if self._current else None} is executing"], 0, 0
+                )
+            if self._state in ("fault", "stopped"):
+                return Refusal([f"{self._state}: acknowledge first"], 0, frame_id)
+        try:
+            q_now = np.asarray(self.arm.state().q, float)
+            plan = plan_move(np.asarray(pose, float), label, frame_id, self.cfg, q_now, self.clock, q_target)
+            if isinstance(plan, PickPlan):
+                reasons = check_plan(plan, self.arm, self.cfg)
+                if reasons:
+                    plan = Refusal([f"{r} ({label})" for r in reasons], 0, frame_id, plan_id=plan.id)
+        except DeviceError as e:
+            plan = Refusal([f"device: {e}"], 0, frame_id)
+        return self._offer_checked(plan, 0, frame_id)
+
+    def _offer_checked(self, plan: PickPlan | Refusal, object_id: int, frame_id: int) -> PickPlan | Refusal:
+        """Make a checked plan the offered one (or report the refusal). Any thread."""
         with self._lock:
             if isinstance(plan, Refusal):
                 self._emit(self._state, "refused: " + plan.reason, plan.plan_id, "executor", plan.to_json())
@@ -506,7 +534,10 @@ class Executor:
 
     def _frame_problem(self, plan: PickPlan) -> str:
         """Why `plan`'s frame may not be acted on ('' when it may): it must come from this cell's live camera,
-        have been fresh when perceived, and the camera must still be delivering. Any thread."""
+        have been fresh when perceived, and the camera must still be delivering. A move (no part, no frame:
+        `offer_move`) has no frame to check. Any thread."""
+        if plan.kind == "move":
+            return ""
         if plan.frame_source != self.live_source:
             source = repr(plan.frame_source) if plan.frame_source else "an unknown source"
             return (
@@ -643,7 +674,7 @@ class Executor:
             reasons = check_plan(plan, self.arm, self.cfg)
             if reasons:
                 raise _Abort("failed", "refused at execution: " + "; ".join(reasons))
-            if not self.gripper.state().active:
+            if plan.kind == "pick" and not self.gripper.state().active:
                 self.gripper.activate()
             holding = False
             for w in plan.waypoints:

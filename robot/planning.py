@@ -14,6 +14,11 @@ release and a retreat. Every waypoint carries its joint solution (the analytic U
 `check_plan` re-checks a plan against the live arm (before the plan is offered and again just before
 motion) and returns readable refusal reasons.
 
+`plan_move` makes the other kind of plan (`PickPlan.kind == "move"`): one joint-space move of the TCP to
+a given pose, with no part and no gripper (a hand-eye calibration pose, the way back home), checked as a
+pick is: reachable on the elbow-up branch within the joint limits, the TCP above `calibration.min_tcp_z_m`
+(the bin's walls) at the target and all along the joint-space path, then by `check_plan` against the arm.
+
 Frames: the pipeline's points are in the world frame (z up, origin at the bin floor's centre); waypoint
 poses are TCP poses `[x, y, z, rx, ry, rz]` in the robot base frame, whose pose in the world is
 `robot.base_in_world` (a position with the world's axes, or a full 4x4 transform). Heights (the carry
@@ -39,8 +44,9 @@ from robot import kinematics
 from robot.interfaces import Arm, Joints, Pose
 
 WaypointName = Literal[
-    "depart", "above", "approach", "contact", "withdraw", "lift", "transfer", "place", "retreat"
+    "depart", "above", "approach", "contact", "withdraw", "lift", "transfer", "place", "retreat", "move"
 ]
+PlanKind = Literal["pick", "move"]
 Motion = Literal["move_j", "move_l"]
 
 MOVED_TOL_RAD = 0.01
@@ -122,6 +128,9 @@ class PickPlan:
     frames of this cell's live camera."""
     frame_age_s: float | None = None
     """How old the frame was when perception started on it (`PipelineResult.frame_age_s`)."""
+    kind: PlanKind = "pick"
+    """pick: the pick of `object_id`; move: a move of the TCP with no part (`plan_move`: `category` says
+    what for, `point_world` is the target TCP position, `object_id` 0)."""
 
     def waypoint(self, name: WaypointName) -> Waypoint:
         return next(w for w in self.waypoints if w.name == name)
@@ -133,6 +142,7 @@ class PickPlan:
     def to_json(self) -> dict[str, Any]:
         return {
             "id": self.id,
+            "kind": self.kind,
             "frame_id": self.frame_id,
             "object_id": self.object_id,
             "created": self.created,
@@ -443,6 +453,71 @@ def plan_pick(
     )
 
 
+def plan_move(
+    pose: Pose,
+    label: str,
+    frame_id: int,
+    cfg: CellConfig,
+    q_now: Joints,
+    clock: Callable[[], float],
+    q_target: Joints | None = None,
+) -> PickPlan | Refusal:
+    """A move of the TCP to `pose` (base frame) from the arm's joints `q_now` (6,), or why not (see the module
+    docstring). The target joints are the elbow-up solution nearest `q_now`, or `q_target` (6,) when given
+    (its pose must be `pose`). `label` names the move in events and refusals ("calibration pose 3 of 15")."""
+
+    def refuse(*reasons: str) -> Refusal:
+        return Refusal([f"{r} ({label})" for r in reasons], 0, frame_id)
+
+    rc = cfg.robot
+    T_wb = rc.T_world_base()
+    tool = kinematics.tool_matrix(rc.tool_offset_m)
+    pose = np.asarray(pose, float)
+    q0 = np.asarray(q_now, float)
+    min_z = cfg.calibration.min_tcp_z_m
+    if not np.all(np.isfinite(pose)):
+        return refuse("bad_pose: the target pose is not finite")
+    target_w = T_wb @ kinematics.pose_to_matrix(pose)
+    if target_w[2, 3] < min_z:
+        return refuse(
+            f"walls: the target puts the TCP at z = {target_w[2, 3]:.3f} m, below calibration.min_tcp_z_m "
+            f"= {min_z:g} m (the bin's walls)"
+        )
+    try:
+        if q_target is None:
+            q = _ik_elbow_up(pose, q0, tool, "target")
+        else:
+            q = np.asarray(q_target, float)
+            reached = kinematics.matrix_to_pose(kinematics.forward(q, tool))
+            if not np.allclose(reached[:3], pose[:3], atol=1e-4):
+                raise _PlanError("bad_target: the joint target does not reach the target pose")
+            if np.any(np.abs(q) > kinematics.JOINT_LIMIT) or abs(q[2]) > ELBOW_LIMIT:
+                raise _PlanError("joint_limit: the joint target is beyond the joint limits")
+        _check_high(q0, q, tool, min_z + TRANSFER_DIP_M, T_wb, "the move")
+    except _PlanError as e:
+        msg = str(e).replace("transfer_low: ", "walls: ")
+        return refuse(msg)
+    vj, aj = rc.max_joint_speed, rc.joint_acceleration
+    duration = trapezoid_duration(float(np.abs(q - q0).max()), vj, aj)
+    now = clock()
+    tilt = tilt_deg(pose, T_wb)
+    return PickPlan(
+        id=uuid.uuid4().hex[:12],
+        frame_id=frame_id,
+        object_id=0,
+        created=now,
+        expires_at=now + cfg.executor.approval_ttl_s,
+        category=label,
+        point_world=target_w[:3, 3].copy(),
+        normal_world=-target_w[:3, 2],
+        tilt_deg=tilt,
+        score=0.0,
+        waypoints=[Waypoint("move", "move_j", pose, q, vj, aj, duration)],
+        q_start=q0,
+        kind="move",
+    )
+
+
 def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
     """Refusal reasons for executing `plan` on `arm` now (empty: go).
 
@@ -467,16 +542,24 @@ def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
     if reasons:
         return reasons
     T_wb = cfg.robot.T_world_base()
-    contact = plan.waypoint("contact")
-    point = (T_wb @ kinematics.pose_to_matrix(contact.pose))[:3, 3]
-    lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
-    if np.any(point < lo - 1e-9) or np.any(point > hi + 1e-9):
-        reasons.append(f"outside_workspace: contact point {np.round(point, 3).tolist()} is outside the box")
-    t = tilt_deg(contact.pose, T_wb)
-    if t > cfg.robot.max_tilt_deg + TILT_TOL_DEG:
-        reasons.append(
-            f"tilt_limit: the tool tilts {t:.1f} deg from vertical (limit {cfg.robot.max_tilt_deg})"
-        )
+    if plan.kind == "move":
+        for w in plan.waypoints:
+            z = float((T_wb @ kinematics.pose_to_matrix(w.pose))[2, 3])
+            if z < cfg.calibration.min_tcp_z_m - 1e-9:
+                reasons.append(f"walls: the {w.name} target puts the TCP at z = {z:.3f} m, below the walls")
+    else:
+        contact = plan.waypoint("contact")
+        point = (T_wb @ kinematics.pose_to_matrix(contact.pose))[:3, 3]
+        lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
+        if np.any(point < lo - 1e-9) or np.any(point > hi + 1e-9):
+            reasons.append(
+                f"outside_workspace: contact point {np.round(point, 3).tolist()} is outside the box"
+            )
+        t = tilt_deg(contact.pose, T_wb)
+        if t > cfg.robot.max_tilt_deg + TILT_TOL_DEG:
+            reasons.append(
+                f"tilt_limit: the tool tilts {t:.1f} deg from vertical (limit {cfg.robot.max_tilt_deg})"
+            )
     q_now = np.asarray(st.q, float)
     if plan.q_start is not None and np.abs(q_now - plan.q_start).max() > MOVED_TOL_RAD:
         reasons.append("moved: the arm is no longer where the plan starts; plan again")

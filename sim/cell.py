@@ -571,6 +571,14 @@ class SimCell:
         self.d.mocap_pos[self.board_mocap] = plate[:3, 3]
         self.d.mocap_quat[self.board_mocap] = Rotation.from_matrix(plate[:3, :3]).as_quat(scalar_first=True)
 
+    def show_arm_at(self, q: npt.ArrayLike) -> None:
+        """Place the twin (and a board on its tool) at joints `q` (6,) without simulating a motion: the
+        simulated camera then sees where another arm (the fake-ur emulator's) holds the board. Any thread;
+        no arm motion may run."""
+        with self.lock:
+            self._set_twin(np.asarray(q, float))
+            mujoco.mj_forward(self.m, self.d)
+
     def mount_board(self, where: str | None) -> None:
         """Put the ChArUco plate on the tool ("tool", eye-to-hand), on the bin floor ("floor", eye-in-hand)
         or away (None). Any thread; no arm motion may run."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import cv2
 import numpy as np
@@ -157,11 +158,75 @@ def test_the_sim_renders_the_board_where_it_is():
         cell.close()
 
 
-def test_calibrate_refuses_a_real_arm(tmp_path, capsys):
+@pytest.mark.slow
+def test_calibrate_moves_the_ur_emulator_through_the_executor(tmp_path, capsys, fake_ur):
+    """The real ur_rtde client on the fake-ur emulator; the simulated camera renders the board where the
+    emulator's arm holds it. Every move went to the controller as the executor's capped moveJ."""
+    ur = fake_ur(speed=10.0)
     cell_file = tmp_path / "cell.toml"
-    cell_file.write_text('[robot]\nbackend = "ur5e"\n')
-    assert main(["calibrate", "--config", str(cell_file), "--json"]) == 2
-    assert "simulated cell only" in capsys.readouterr().err
+    cell_file.write_text(
+        f'[robot]\nbackend = "ur5e"\nhost = "{ur.host}"\n[gripper]\nbackend = "robotiq"\nhost = "{ur.host}"\n'
+    )
+    assert main(["calibrate", "--config", str(cell_file), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["arm"] == "ur5e" and result["approved_by"] == "calibrate --json (unattended)"
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    moves = ur.query("moves")
+    visited = result["poses_used"] + result["poses_dropped"] + result["poses_without_board"]
+    assert len(moves) == visited + 1  # and back home
+    assert all(m["type"] == "moveJ" and m["result"] == "done" and m["asynchronous"] for m in moves)
+    assert max(m["speed"] for m in moves) <= CellConfig().robot.max_joint_speed
+    np.testing.assert_allclose(moves[-1]["target"], CellConfig().robot.home_q, atol=1e-3)
+
+
+def test_calibrate_without_json_asks_a_person(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("sys.stdin.isatty", lambda: False)
+    assert main(["calibrate"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: calibrate: without --json every move waits for a person's `y`")
+
+
+def test_a_calibration_move_is_a_plan_checked_like_a_pick():
+    from robot import kinematics
+    from robot.executor import Executor
+    from robot.kinematic_arm import InstantGripper, KinematicArm
+    from robot.planning import PickPlan, Refusal
+
+    cfg = CellConfig()
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m, speedup=50.0)
+    arm.connect()
+    t_bw = np.linalg.inv(cfg.robot.T_world_base())
+    down = np.diag([1.0, -1.0, -1.0])
+
+    def pose(x: float, y: float, z: float) -> np.ndarray:  # TCP pointing down at a world position
+        return kinematics.matrix_to_pose(t_bw @ cal._mat(down, [x, y, z]))
+
+    with Executor(arm, InstantGripper(), cfg) as ex:
+        low = ex.offer_move(pose(0.0, 0.0, 0.1), "calibration pose 1 of 3")
+        assert isinstance(low, Refusal) and low.reason.startswith(
+            "walls: the target puts the TCP at z = 0.100"
+        )
+        assert low.reason.endswith("(calibration pose 1 of 3)")
+        far = ex.offer_move(pose(0.0, 1.2, 0.3), "calibration pose 2 of 3")
+        assert isinstance(far, Refusal) and far.reason.startswith("no_ik: target pose unreachable")
+        plan = ex.offer_move(pose(0.05, 0.0, 0.3), "calibration pose 3 of 3")
+        assert (
+            isinstance(plan, PickPlan)
+            and plan.kind == "move"
+            and [w.name for w in plan.waypoints] == ["move"]
+        )
+        time.sleep(0.1)
+        assert arm.moves == []  # nothing moves before the approval
+        arm.safe = lambda p: False  # the controller's safety limits changed after the offer
+        assert ex.approve(plan.id, "ingrid").accepted and ex.wait_idle(5.0)
+        assert ex.state == "failed" and arm.moves == []
+        assert ex.events()[-1].reason.startswith("refused at execution: safety_limits: move pose")
+        arm.safe = lambda p: True
+        plan = ex.offer_move(pose(0.05, 0.0, 0.3), "calibration pose 3 of 3")
+        assert ex.approve(plan.id, "ingrid").accepted and ex.wait_idle(5.0) and ex.state == "done"
+        assert [m[0] for m in arm.moves] == ["move_j"]
+        world = cfg.robot.T_world_base() @ kinematics.pose_to_matrix(arm.state().tcp_pose)
+        np.testing.assert_allclose(world[:3, 3], [0.05, 0.0, 0.3], atol=1e-4)
 
 
 def test_the_sim_holds_the_board_where_the_config_says():

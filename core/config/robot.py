@@ -184,3 +184,6 @@ class CalibrationConfig:
     """A view with fewer detected ChArUco corners is not used."""
     outlier_factor: float = 3.0
     """A pose whose residual exceeds this many times the median residual (and 1 mm / 0.2 deg) is dropped."""
+    min_tcp_z_m: float = 0.15
+    """No calibration move takes the TCP below this world height, at its target or along its joint-space
+    path (the bin's walls, 0.12 m in the simulated cell, plus a margin), metres."""

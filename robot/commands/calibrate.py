@@ -4,15 +4,21 @@ Examples:
 
     seg2grasp calibrate board --out board.pdf            # print at 100 %, measure a square
     seg2grasp calibrate board --out board.png --dpi 300
-    seg2grasp calibrate --config cell.toml --json        # unattended, in the simulated cell
-    seg2grasp calibrate --config cell.toml --write       # and store camera.T_base_camera in the cell file
+    seg2grasp calibrate --config cell.toml               # a person approves each move on this terminal
+    seg2grasp calibrate --config cell.toml --json        # unattended: --json approves every move itself
+    seg2grasp calibrate --config cell.toml --json --write  # and store camera.T_base_camera in the cell file
 
-The procedure (eye-to-hand): the simulated cell's tool holds the board (`calibration.board_in_tool`), the
-arm visits `calibration.poses` poses in a cone in front of the camera, each frame's board pose is found,
-and the hand-eye solvers are compared (docs/cameras.md). It prints the camera pose in the robot base frame,
-the residuals and, in the simulated cell, the error against the simulator's true camera pose. The arm is
-moved directly through its Arm interface (robot.calibration.move_arm_directly): this runs only in the
-simulated cell until the moves go through the executor.
+The procedure (eye-to-hand): the tool holds the board (`calibration.board_in_tool`; the simulated cell mounts
+it), the arm visits `calibration.poses` poses in a cone in front of the camera, each frame's board pose is
+found, and the hand-eye solvers are compared (docs/cameras.md). Every move is a plan of the executor, the
+only code that moves the arm: checked as a pick's is (reachable, joint limits, the TCP above the bin's walls,
+the controller's safety limits and IK) when planned and again just before motion, and executed only once
+approved. Without --json each move is shown and waits for `y` on the terminal; with --json nobody is asked:
+running it unattended is the approval (for the simulated cell and scripts), so watch a real arm as it moves.
+It prints the camera pose in the robot base frame and the residuals; with the simulated camera also the
+error against the simulator's true camera pose. The arm is the cell file's: the simulated cell's, or a UR5e
+(or the `seg2grasp fake-ur` emulator, through ur_rtde); with `camera.backend = "sim"` and a UR5e the
+simulated camera renders the board where the arm holds it (a dry run of the procedure on the emulator).
 """
 
 from __future__ import annotations
@@ -21,7 +27,10 @@ import argparse
 import json
 import math
 import re
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -52,82 +61,140 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.write and not args.config:
         raise UserError("--write needs --config FILE (the cell file to update)")
-    result = calibrate_sim(cfg)
+    if args.json:
+        result = calibrate(cfg, approve=lambda plan: True, who="calibrate --json (unattended)")
+    else:
+        import sys
+
+        if not sys.stdin.isatty():
+            raise UserError(
+                "calibrate: without --json every move waits for a person's `y` on a terminal; scripts run "
+                "--json (unattended: it approves every move itself)"
+            )
+        result = calibrate(cfg, approve=_ask, who="calibrate (terminal)")
     if args.write:
         write_camera_pose(Path(args.config), result["T_base_camera"])
     if args.json:
         print(json.dumps(result))
     else:
+        truth = (
+            f"; against the simulator's camera {result['error_vs_truth_mm']:.2f} mm / "
+            f"{result['error_vs_truth_deg']:.3f} deg"
+            if "error_vs_truth_mm" in result
+            else ""
+        )
         print(
             f"T_base_camera from {result['poses_used']} poses ({result['solver']}): residual "
-            f"{result['residual_mm']:.2f} mm / {result['residual_deg']:.3f} deg; against the simulator's "
-            f"camera {result['error_vs_truth_mm']:.2f} mm / {result['error_vs_truth_deg']:.3f} deg "
+            f"{result['residual_mm']:.2f} mm / {result['residual_deg']:.3f} deg{truth} "
             f"({result['seconds']:.0f} s)" + (f"; written to {args.config}" if args.write else "")
         )
     return 0
 
 
-def calibrate_sim(cfg: object) -> dict:
-    """The eye-to-hand procedure in the simulated cell; the --json object."""
+def _ask(plan: object) -> bool:
+    """A person's approval of one move, on the terminal."""
+    from robot.planning import PickPlan
+
+    assert isinstance(plan, PickPlan)
+    p = ", ".join(f"{v:.3f}" for v in plan.point_world)
+    answer = input(f"{plan.category}: TCP to ({p}) m in the world, {plan.duration_s:.1f} s. Move? [y/N] ")
+    return answer.strip().lower() in ("y", "yes")
+
+
+def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
+    """The eye-to-hand procedure in the cell the configuration names, every move through the executor; the
+    --json object. `approve(plan)` decides on each move's plan (True: move)."""
     from core.config import CellConfig
     from core.errors import UserError
     from robot import calibration as cal
-    from robot import kinematics
-    from sim import scene
-    from sim.cell import SimCell
+    from robot import devices, kinematics
+    from robot.executor import Executor
+    from robot.interfaces import DeviceError
+    from robot.planning import plan_move
 
     assert isinstance(cfg, CellConfig)
-    if cfg.robot.backend != "sim" or cfg.camera.backend != "sim":
-        raise UserError(
-            'calibrate: runs in the simulated cell only (robot.backend and camera.backend "sim"); a real arm '
-            "moves for calibration only through the executor, which this version does not do yet"
-        )
     if cfg.calibration.mode != "eye-to-hand":
-        raise UserError(
-            "calibrate: the simulated cell's camera is fixed: calibration.mode must be eye-to-hand"
-        )
-    board = cal.Board.from_config(cfg.calibration)
-    cell = SimCell(cfg, heap=[], time_scale=0.0)
+        raise UserError("calibrate: only eye-to-hand (a fixed camera, the board on the tool) runs so far")
+    if cfg.camera.backend == "replay":
+        raise UserError('calibrate: camera.backend = "replay" shows no board that the arm moves')
+    sim_cell = None
+    if cfg.robot.backend == "sim" or cfg.camera.backend == "sim":
+        from sim.cell import SimCell
+
+        sim_cell = SimCell(cfg, heap=[], time_scale=0.0)
     try:
-        cell.arm.connect()
-        cell.camera.connect()
-        cell.mount_board("tool")
+        arm = devices.make_arm(cfg, sim_cell)
+        gripper = devices.make_gripper(cfg, sim_cell)  # never used: calibration moves carry no part
+        camera = devices.make_camera(cfg, sim_cell)
         t_bw = np.linalg.inv(cfg.robot.T_world_base())
-        truth = t_bw @ cell.T_world_camera()
+        truth = t_bw @ sim_cell.T_world_camera() if cfg.camera.backend == "sim" and sim_cell else None
         believed = cfg.camera.T_base_camera
+        if not believed and truth is None:
+            raise UserError(
+                "calibrate: set a rough camera.T_base_camera (a tape measure's) first: the poses are aimed "
+                "with it"
+            )
         rough = np.asarray(believed, float) if believed else truth
-        wall = scene.bin_spec(cell.bin).inner[2]
-        t_wb = cfg.robot.T_world_base()
+        try:
+            arm.connect()
+            camera.connect()
+        except DeviceError as e:
+            raise UserError(f"calibrate: {e}") from None
+        mirror = sim_cell is not None and cfg.robot.backend != "sim"
+        if sim_cell is not None:
+            sim_cell.mount_board("tool")
+        home = np.asarray(cfg.robot.home_q, float)
 
         def reachable(tool: np.ndarray) -> bool:
             pose = kinematics.matrix_to_pose(tool)
-            return (
-                cell.arm.inverse_kinematics(pose, np.asarray(cfg.robot.home_q)) is not None
-                and cell.arm.is_pose_within_safety_limits(pose)
-                and float((t_wb @ tool)[2, 3]) > wall + 0.03
-            )
+            plan = plan_move(pose, "candidate", 0, cfg, home, lambda: 0.0)
+            return not isinstance(plan, cal.Refusal) and arm.is_pose_within_safety_limits(pose)
 
         poses = cal.generate_poses(
-            cfg.calibration, board, rough, cal.T_tool_board_nominal(cfg.calibration, board), reachable
+            cfg.calibration,
+            cal.Board.from_config(cfg.calibration),
+            rough,
+            cal.T_tool_board_nominal(cfg.calibration, cal.Board.from_config(cfg.calibration)),
+            reachable,
         )
         if len(poses) < 3:
             raise UserError(f"calibrate: only {len(poses)} reachable poses in the cone; check calibration.*")
-        run = cal.run_procedure(
-            cell.arm, cell.camera, cfg.calibration, poses, cal.move_arm_directly, cfg.camera.max_frame_age_s
-        )
-        cell.arm.move_j(np.asarray(cfg.robot.home_q), 1.0, 1.0)
+        sim_arm = cfg.robot.backend == "sim"
+        clock = (lambda: arm.state().timestamp) if sim_arm else time.monotonic
+        with Executor(arm, gripper, cfg, motion_clock=clock) as ex:
+            through = cal.move_through_executor(ex, approve, who)
+
+            def move(target: np.ndarray, label: str) -> str:
+                why = through(target, label)
+                if not why and mirror:  # the simulated camera sees the board where the real arm holds it
+                    sim_cell.show_arm_at(np.asarray(arm.state().q, float))
+                return why
+
+            try:
+                run = cal.run_procedure(arm, camera, cfg.calibration, poses, move, cfg.camera.max_frame_age_s)
+            finally:
+                q = np.asarray(cfg.robot.home_q, float)
+                pose = kinematics.matrix_to_pose(
+                    kinematics.forward(q, kinematics.tool_matrix(cfg.robot.tool_offset_m))
+                )
+                plan = ex.offer_move(pose, "back home", q_target=q)
+                if not isinstance(plan, cal.Refusal) and approve(plan) and ex.approve(plan.id, who).accepted:
+                    ex.wait_idle(120.0)
+        arm.disconnect()
+        camera.disconnect()
     finally:
-        cell.close()
+        if sim_cell is not None:
+            sim_cell.close()
     best = run.calibration.best
-    err_mm, err_deg = cal.pose_error(best.X, truth)
     used = run.calibration.used
-    return {
+    result = {
         "T_base_camera": [[round(float(v), 6) for v in row] for row in best.X],
         "residual_mm": round(best.rms_mm, 3),
         "residual_deg": round(best.rms_deg, 4),
         "poses_used": len(used),
         "poses_dropped": len(run.calibration.dropped),
         "poses_without_board": len(run.skipped),
+        "poses_refused": [{"pose": i + 1, "reason": why} for i, why in run.refused],
         "solver": best.solver,
         "solvers": {
             k: {"mm": round(mm, 3), "deg": round(deg, 4)} for k, (mm, deg) in run.calibration.solvers.items()
@@ -137,10 +204,15 @@ def calibrate_sim(cfg: object) -> dict:
             for mm, deg in zip(best.residual_mm, best.residual_deg, strict=True)
         ],
         "median_rotation_between_poses_deg": round(cal.median_rotation_between_deg(poses), 1),
-        "error_vs_truth_mm": round(err_mm, 3),
-        "error_vs_truth_deg": round(err_deg, 4),
+        "arm": cfg.robot.backend,
+        "approved_by": who,
         "seconds": round(run.seconds, 1),
     }
+    if truth is not None:
+        err_mm, err_deg = cal.pose_error(best.X, truth)
+        result["error_vs_truth_mm"] = round(err_mm, 3)
+        result["error_vs_truth_deg"] = round(err_deg, 4)
+    return result
 
 
 def write_camera_pose(path: Path, matrix: list[list[float]]) -> None:
