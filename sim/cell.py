@@ -54,6 +54,7 @@ from robot.interfaces import (
     Arm,
     ArmState,
     Camera,
+    CameraHealth,
     DeviceError,
     GripperState,
     InProcessDevice,
@@ -574,6 +575,14 @@ class SimCell:
         self.d.mocap_pos[self.board_mocap] = plate[:3, 3]
         self.d.mocap_quat[self.board_mocap] = Rotation.from_matrix(plate[:3, :3]).as_quat(scalar_first=True)
 
+    def show_arm_at(self, q: npt.ArrayLike) -> None:
+        """Place the twin (and a board on its tool) at joints `q` (6,) without simulating a motion: the
+        simulated camera then sees where another arm (the fake-ur emulator's) holds the board. Any thread;
+        no arm motion may run."""
+        with self.lock:
+            self._set_twin(np.asarray(q, float))
+            mujoco.mj_forward(self.m, self.d)
+
     def mount_board(self, where: str | None) -> None:
         """Put the ChArUco plate on the tool ("tool", eye-to-hand), on the bin floor ("floor", eye-in-hand)
         or away (None). Any thread; no arm motion may run."""
@@ -885,13 +894,41 @@ _on_gl = _GL.call
 
 
 class SimCamera(InProcessDevice, Camera):
-    """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`: any thread."""
+    """The cell's RGB-D camera (Azure Kinect NFOV-like, 640x576). `capture()`, `health()`, `stop_delivering()`
+    and `resume()`: any thread.
+
+    `stop_delivering(reason)` stands for a camera that stopped (unplugged, frozen timestamps): `capture()`
+    then raises DeviceError and `health()` says lost, as a real backend's (`robot.cameras.base`); `resume()`
+    is the camera back, and the next `capture()` delivers again (a reconnect)."""
 
     def __init__(self, cell: SimCell) -> None:
         self.cell = cell
+        self._stopped = ""
+        """Why the camera stopped delivering ("" while it delivers)."""
+        self._reconnects = 0
+
+    def stop_delivering(self, reason: str = "unplugged") -> None:
+        self._stopped = reason or "stopped"
+
+    def resume(self) -> None:
+        if self._stopped:
+            self._stopped = ""
+            self._reconnects += 1
+
+    def health(self) -> CameraHealth:
+        if not self.is_connected:
+            return CameraHealth("disconnected", reconnects=self._reconnects)
+        if self._stopped:
+            return CameraHealth("lost", self._lost_reason(), reconnects=self._reconnects)
+        return CameraHealth("ok", reconnects=self._reconnects)
+
+    def _lost_reason(self) -> str:
+        return f"camera lost: sim: {self._stopped} (reconnecting)"
 
     @requires_connection
     def capture(self) -> Frame:
+        if self._stopped:
+            raise DeviceError(self._lost_reason())
         return self.cell.render()
 
 

@@ -4,6 +4,11 @@
     seg2grasp serve --config cell.toml --port 8090   # the backends the cell file names
     seg2grasp serve --host 0.0.0.0 --tls-cert cert.pem --tls-key key.pem   # other machines: HTTPS only
     SEG2GRASP_TOKEN_FILE=~/.cell-token seg2grasp serve                     # a fixed token for scripts
+    seg2grasp serve --config fake-ur.toml --dry-run  # a real arm (or the emulator) with the simulated camera
+
+A real arm (`robot.backend = "ur5e"`) acts only on what a live camera sees: with the simulated camera, a
+recording or a RealSense playback file the server refuses to start, unless `--dry-run` says that the arm is
+the `seg2grasp fake-ur` emulator or is to move without a part (it then prints DRY RUN and runs).
 
 Prints the login link `http://HOST:PORT/?token=...`: it signs a browser in as integrator once (then the
 link is spent) until the token expires (`app.token_ttl_s`, 12 h); the same token works for scripts as
@@ -46,6 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--tls-cert", default=None, help="serve HTTPS with this PEM certificate (with --tls-key)"
     )
     parser.add_argument("--tls-key", default=None, help="the PEM private key of --tls-cert")
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="allow a real arm with a camera that does not see its bin (simulated, replayed, played "
+        "back): the arm is the fake-ur emulator, or moves without a part",
+    )
 
 
 def start_up_token(args: argparse.Namespace) -> str | None:
@@ -75,6 +86,7 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
     token = start_up_token(args)
     check_tls(args.tls_cert, args.tls_key)  # bad input fails before the cell is built
     Auth.check(cfg.app, token)
+    dry_run = _check_the_arm_sees_its_bin(cfg, replay, args.dry_run)
     host = args.host or cfg.app.host
     port = cfg.app.port if args.port is None else args.port
     sim_kwargs = {"level": args.level, "seed": args.seed} if cfg.robot.backend == "sim" else {}
@@ -99,12 +111,36 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
+    if dry_run:
+        print(
+            f"DRY RUN: the {cfg.robot.backend} arm at {cfg.robot.host} moves on frames of {dry_run}",
+            flush=True,
+        )
     print(f"Seg2Grasp dashboard: {server.login_link}", flush=True)
     try:
         server.serve_forever()
     finally:
         server.close()
     return 0
+
+
+def _check_the_arm_sees_its_bin(cfg: CellConfig, replay: str | None, dry_run: bool) -> str:
+    """Refuse (UserError, one line) a real arm with a camera that does not see its bin, unless `dry_run`.
+    Returns what the arm would act on when that is allowed only as a dry run ("" otherwise)."""
+    from robot.devices import camera_source, sees_the_bin
+
+    if cfg.robot.backend == "sim":
+        return ""
+    if replay is None and sees_the_bin(cfg):
+        return ""
+    seen = "a recording" if replay is not None else f"camera.backend = {camera_source(cfg)!r}"
+    if dry_run:
+        return seen
+    raise UserError(
+        f'robot.backend = "{cfg.robot.backend}" with {seen}: the real arm would act on frames that are not '
+        "its bin. Use a live camera (camera.backend realsense, orbbec or azure-kinect), or pass --dry-run "
+        "when the arm is the fake-ur emulator or is to move without a part"
+    )
 
 
 def _teach_untaught_sim_classifier(cfg: CellConfig, classifier: Classifier, replay: str | None) -> None:

@@ -103,6 +103,7 @@ RANGES: dict[str, Range] = {
     "calibration.roll_deg": _r(0.0, 180.0),
     "calibration.min_corners": _r(4, 1000),
     "calibration.outlier_factor": Range(1.0, 100.0, lo_open=True),
+    "calibration.min_tcp_z_m": _r(-1.0, 3.0),
     "robot.base_in_world": _r(-10.0, 10.0),
     "robot.tool_offset_m": _r(0.0, 1.0),
     "robot.max_joint_speed": _pos(math.pi, "a UR5e joint turns at most 180 deg/s"),
