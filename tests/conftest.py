@@ -10,6 +10,26 @@ from hypothesis import settings
 
 from robot.fake_ur.process import FakeURProcess, start_fake_ur
 
+CHROMIUM = "/usr/bin/chromium"
+"""Debian's Chromium: the browser tests never run `playwright install`."""
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--use-gl=angle",
+    "--use-angle=swiftshader-webgl",
+    "--enable-unsafe-swiftshader",
+]
+"""Software WebGL (SwiftShader through ANGLE): these machines have no GPU."""
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    """One headless Chromium per test module, driven by Playwright (skipped where Playwright is missing)."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
 
 @pytest.fixture
 def fake_ur() -> Iterator[Callable[..., FakeURProcess]]:

@@ -16,12 +16,6 @@ from robot.planning import PickPlan, plan_pick
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 sync_api = pytest.importorskip("playwright.sync_api")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-gl=angle",
-    "--use-angle=swiftshader-webgl",
-    "--enable-unsafe-swiftshader",
-]
 READY = "() => !document.body.innerText.includes('Connecting...')"
 HAS_NODE = "(n) => window.__viserMutable?.nodeRefFromName[n] != null"
 NODE_POS = """(n) => { const r = window.__viserMutable.nodeRefFromName[n];
@@ -39,14 +33,6 @@ def server(tmp_path_factory):
     teach_ground_truth(s)
     yield s
     s.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def labelled_input(page, label: str):

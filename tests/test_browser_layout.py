@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 from dashboard_helpers import make_server
-from test_browser import CHROMIUM_ARGS, HAS_NODE, PROJECT, login
+from test_browser import HAS_NODE, PROJECT, login
 
 from app.scene import initial_view
 
@@ -35,14 +35,6 @@ def server(tmp_path_factory):
     s = make_server(tmp_path_factory.mktemp("layout"), seed=2)
     yield s
     s.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def bin_corners(cfg) -> list[list[float]]:

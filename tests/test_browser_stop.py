@@ -9,7 +9,7 @@ import time
 
 import pytest
 from dashboard_helpers import PASSWORDS, TOKEN, make_server, teach_ground_truth, wait_for
-from test_browser import CHROMIUM_ARGS, HAS_NODE, READY, login
+from test_browser import HAS_NODE, READY, login
 
 from app.control import commands as cmds
 
@@ -26,14 +26,6 @@ def server(tmp_path_factory):
     teach_ground_truth(s)
     yield s
     s.close()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 def start_pick(server) -> int:

@@ -554,22 +554,18 @@ def test_tls_serves_https_with_secure_cookies(tmp_path):
 
 
 @pytest.mark.browser
-def test_the_sign_out_button_ends_the_session_in_a_browser(server):
-    sync_api = pytest.importorskip("playwright.sync_api")
-    args = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader-webgl", "--enable-unsafe-swiftshader"]
-    with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=args)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(server.url + "/login")
-            page.fill("#name", "otto")
-            page.fill("#password", PASSWORDS["otto"])
-            page.click("button[type=submit]")
-            page.wait_for_url(server.url + "/")
-            page.wait_for_function("() => !document.body.innerText.includes('Connecting...')", timeout=60000)
-            page.get_by_role("button", name="Sign out").click()
-            page.wait_for_url(server.url + "/login")
-            page.goto(server.url + "/")
-            assert page.url == server.url + "/login"  # the session is gone
-        finally:
-            browser.close()
+def test_the_sign_out_button_ends_the_session_in_a_browser(server, browser):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    try:
+        page.goto(server.url + "/login")
+        page.fill("#name", "otto")
+        page.fill("#password", PASSWORDS["otto"])
+        page.click("button[type=submit]")
+        page.wait_for_url(server.url + "/")
+        page.wait_for_function("() => !document.body.innerText.includes('Connecting...')", timeout=60000)
+        page.get_by_role("button", name="Sign out").click()
+        page.wait_for_url(server.url + "/login")
+        page.goto(server.url + "/")
+        assert page.url == server.url + "/login"  # the session is gone
+    finally:
+        page.close()
