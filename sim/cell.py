@@ -79,6 +79,32 @@ EDGE_JUMP_M = 0.012
 EDGE_DROP_P, DARK_DROP_P, DARK_LUMA = 0.6, 0.7, 30
 
 
+@dataclass(frozen=True)
+class SensorModel:
+    """The depth camera's noise and holes and the colour camera's gain and noise. The defaults are the
+    bench's ToF-like model (the constants above); the dataset generator (`sim.dataset`) draws others."""
+
+    sigma_a: float = NOISE_SIGMA_A
+    sigma_b: float = NOISE_SIGMA_B
+    """Depth noise sigma(z) = sigma_a + sigma_b z^2, metres."""
+    edge_jump_m: float = EDGE_JUMP_M
+    edge_window_px: int = 3
+    edge_drop_p: float = EDGE_DROP_P
+    """Readings drop out with this probability where the depth steps more than edge_jump_m (+ 1 %) within
+    an edge_window_px square."""
+    dark_drop_p: float = DARK_DROP_P
+    dark_luma: float = DARK_LUMA
+    bright_drop_p: float = 0.0
+    """Readings drop out with this probability on specular highlights (luma >= 245): shiny surfaces."""
+    speckle_p: float = 0.0
+    """Readings drop out at random with this probability anywhere."""
+    gain: tuple[float, float] = (0.85, 1.15)
+    tint: float = 0.05
+    pixel_sigma: float = 2.0
+    """Colour: an RGB gain drawn in `gain`, times a per-channel tint within +-tint, plus Gaussian pixel noise
+    of this sigma (of 255)."""
+
+
 BUILD_BATCH = 3
 """Objects that land on the bare floor are released this many at a time (those that land on the heap one at
 a time); each release settles before the next."""
@@ -160,24 +186,30 @@ class SimCell:
         cfg: CellConfig,
         level: str = "easy",
         seed: int = 0,
-        bin: str = "yellow",  # noqa: A002 - the issue's name
+        bin: str | scene.BinSpec = "yellow",  # noqa: A002 - the issue's name
         camera_height: float | None = None,
         n_objects: int | None = None,
         time_scale: float = 1.0,
         heap: list[tuple[ObjectSpec, int]] | None = None,
         drop_jitter_m: float = 0.0,
+        textures: tuple[scene.Texture, ...] = (),
     ) -> None:
         """`time_scale`: simulated seconds per wall second for arm motions (0: as fast as possible).
         `heap` replaces the level's seeded heap (tests build small scenes this way). `drop_jitter_m`: every
         drop position of a heap build is moved by a seeded uniform offset of up to this (metres; 0: none):
-        a 1e-9 m jitter stands in for another CPU's floating-point order (the reproducibility check)."""
+        a 1e-9 m jitter stands in for another CPU's floating-point order (the reproducibility check).
+        `bin`: one of `scene.BINS` by name, or a `scene.BinSpec` of another size or colour; `textures`:
+        materials that the heap's objects may name (the dataset generator's; none in the bench)."""
         if not 0.0 <= drop_jitter_m <= 0.01:
             raise ValueError(f"drop jitter {drop_jitter_m} m is outside 0..0.01 m")
         self.drop_jitter_m = float(drop_jitter_m)
         self.cfg = cfg
         self.lock = threading.RLock()
         self.time_scale = time_scale
-        self.bin = scene.bin_spec(bin).name
+        self.bin: str | scene.BinSpec = bin if isinstance(bin, scene.BinSpec) else scene.bin_spec(bin).name
+        self.textures = tuple(textures)
+        self.camera_pose: npt.NDArray[np.float64] | None = None
+        """T_world_camera set by `set_camera_pose` (None: looking straight down from `camera_height`)."""
         self.camera_height = float(camera_height if camera_height is not None else cfg.camera.height_m)
         if not 0.3 <= self.camera_height <= 2.5:
             raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
@@ -216,12 +248,14 @@ class SimCell:
                 self.bin = scene.bin_spec(bin).name
             self.heap = heap if heap is not None else make_heap(level, seed, n_objects)
             self.specs = [s for s, _ in self.heap]
-            xml = scene.build_xml(self.cfg, self.bin, self.specs, self.camera_height)
+            xml = scene.build_xml(self.cfg, self.bin, self.specs, self.camera_height, self.textures)
             self.m = mujoco.MjModel.from_xml_string(xml, scene.assets(self.cfg))
             self.d = mujoco.MjData(self.m)
             self._index()
             self.rng = np.random.default_rng([seed, 7])
             self._light()
+            if self.camera_pose is not None:
+                self.set_camera_pose(self.camera_pose)
             _close_renderers(self._renderers)
             self.renderer = mujoco.Renderer(self.m, scene.IMAGE_HEIGHT, scene.IMAGE_WIDTH)
             self._renderers.append(self.renderer)
@@ -587,6 +621,16 @@ class SimCell:
         with self.lock:
             return [i + 1 for i in range(len(self.specs)) if self.active[i] and self._in_bin(i)]
 
+    def take_out(self, object_ids: list[int], settle_s: float = 0.6) -> None:
+        """Park the objects (1-based ids) as if picked, let the heap settle for up to `settle_s` and park
+        what left the bin: a partly emptied heap (the dataset generator's). Caller's thread, no arm motion
+        running (it holds the lock throughout)."""
+        with self.lock:
+            for oid in object_ids:
+                self._park(oid - 1)
+            self._settle(max_s=settle_s, min_s=0.1, building=True)
+            mujoco.mj_forward(self.m, self.d)
+
     def workspace(self) -> WorkspaceConfig:
         """The pipeline's workspace box for this cell's bin (the yellow bin matches the defaults)."""
         lx, ly, h = scene.bin_spec(self.bin).inner
@@ -613,13 +657,29 @@ class SimCell:
 
     def T_world_camera(self) -> npt.NDArray[np.float64]:  # noqa: N802 - the frame format's name
         """Camera pose in the world, OpenCV axes (x right, y down, z forward), 4x4."""
+        if self.camera_pose is not None:
+            return self.camera_pose.copy()
         t = np.eye(4)
         t[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         t[:3, 3] = (0.0, 0.0, self.camera_height)
         return t
 
-    def render(self, noise: bool = True) -> Frame:
-        """One RGB-D frame with ground truth (any thread): masks of the visible objects, objects.json."""
+    def set_camera_pose(self, T_world_camera: npt.ArrayLike) -> None:  # noqa: N803 - the frame format's name
+        """Move the RGB-D camera to `T_world_camera` (4x4, OpenCV axes), e.g. a higher or tilted view (the
+        dataset generator's); kept across `reset`. Any thread. The bench's camera looks straight down from
+        `camera_height`."""
+        t = np.asarray(T_world_camera, dtype=np.float64)
+        rot = t[:3, :3]
+        # MuJoCo's camera looks along its -z with y up: OpenCV's x, -y, -z.
+        mj = np.column_stack([rot[:, 0], -rot[:, 1], -rot[:, 2]])
+        with self.lock:
+            self.m.cam_pos[self.cam_id] = t[:3, 3]
+            self.m.cam_quat[self.cam_id] = Rotation.from_matrix(mj).as_quat(scalar_first=True)
+            self.camera_pose = t.copy()
+
+    def render(self, noise: bool = True, sensor: SensorModel | None = None) -> Frame:
+        """One RGB-D frame with ground truth (any thread): masks of the visible objects, objects.json.
+        `sensor`: the noise model when `noise` (default: the bench's `SensorModel()`)."""
         with self.lock:
             r = self.renderer
             assert r is not None
@@ -645,8 +705,8 @@ class SimCell:
                 info["visible_px"] = int(np.count_nonzero(masks == oid))
                 objects[str(int(oid))] = info
         if noise:
-            rgb, depth = self._sensor_noise(rgb, depth, rng)
-        meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": self.bin}
+            rgb, depth = self._sensor_noise(rgb, depth, rng, sensor or SensorModel())
+        meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": scene.bin_spec(self.bin).name}
         meta.update(timestamp_s=sim_time, received_monotonic=time.monotonic())
         # The pose the cell file believes (camera.T_base_camera) when set, else the simulator's true one.
         pose = self.cfg.T_world_camera()
@@ -662,24 +722,27 @@ class SimCell:
 
     @staticmethod
     def _sensor_noise(
-        rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], rng: np.random.Generator
+        rgb: npt.NDArray[np.uint8], depth: npt.NDArray[np.float32], rng: np.random.Generator, sm: SensorModel
     ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32]]:
         """ToF-like depth (noise ~ z^2, holes at depth edges and on dark surfaces) and an RGB gain."""
         z = depth
-        kernel = np.ones((3, 3), np.uint8)
+        kernel = np.ones((sm.edge_window_px, sm.edge_window_px), np.uint8)
         jump = cv2.dilate(z, kernel) - cv2.erode(z, kernel)
-        edge = jump > EDGE_JUMP_M + 0.01 * z
+        edge = jump > sm.edge_jump_m + 0.01 * z
         luma = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
-        dark = luma < DARK_LUMA
+        dark = luma < sm.dark_luma
         u = rng.random(z.shape, dtype=np.float32)
-        holes = (edge & (u < EDGE_DROP_P)) | (dark & (u < DARK_DROP_P)) | (z < MIN_RANGE_M)
-        sigma = NOISE_SIGMA_A + NOISE_SIGMA_B * z * z
+        holes = (edge & (u < sm.edge_drop_p)) | (dark & (u < sm.dark_drop_p)) | (z < MIN_RANGE_M)
+        sigma = sm.sigma_a + sm.sigma_b * z * z
         noisy = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
         noisy[holes] = 0.0
-        gain = rng.uniform(0.85, 1.15) * rng.uniform(0.95, 1.05, 3)
-        col = rgb.astype(np.float32) * gain.astype(np.float32) + rng.normal(0.0, 2.0, rgb.shape).astype(
-            np.float32
-        )
+        gain = rng.uniform(*sm.gain) * rng.uniform(1.0 - sm.tint, 1.0 + sm.tint, 3)
+        col = rgb.astype(np.float32) * gain.astype(np.float32) + rng.normal(
+            0.0, sm.pixel_sigma, rgb.shape
+        ).astype(np.float32)
+        if sm.bright_drop_p > 0 or sm.speckle_p > 0:  # extra hole models, drawn after the bench's draws
+            v = rng.random(z.shape, dtype=np.float32)
+            noisy[((luma >= 245) & (v < sm.bright_drop_p)) | (v > 1.0 - sm.speckle_p)] = 0.0
         return np.clip(col, 0, 255).astype(np.uint8), noisy.astype(np.float32)
 
     # ---- the bench's direct pick routine -------------------------------------------------------------------

@@ -93,6 +93,8 @@ class ObjectSpec:
     ycb: str = ""
     """The YCB item this object is the hull of ("" for procedural objects)."""
     novel: bool = False
+    material: str = ""
+    """A textured material of the scene (`sim.scene.Texture`'s name) drawn under `rgba`; "" for plain."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def ground_truth(self) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -48,8 +49,11 @@ BINS: dict[str, BinSpec] = {
 `robot.lift_m` (0.15 m) so a part lifted off the floor clears them before the transfer."""
 
 
-def bin_spec(name: str) -> BinSpec:
-    """The bin called `name`. Raises ValueError naming the choices."""
+def bin_spec(name: str | BinSpec) -> BinSpec:
+    """The bin called `name` (a `BinSpec` is its own spec: a bin of another size or colour, as the dataset
+    generator makes them). Raises ValueError naming the choices."""
+    if isinstance(name, BinSpec):
+        return name
     if name not in BINS:
         raise ValueError(f"unknown bin {name!r}: choose one of {', '.join(BINS)}")
     return BINS[name]
@@ -137,11 +141,12 @@ def _object_xml(i: int, spec: ObjectSpec) -> str:
     vols = [_part_volume(p) for p in spec.parts]
     total = sum(vols)
     geoms = []
+    material = f' material="{spec.material}"' if spec.material else ""
     for k, (p, v) in enumerate(zip(spec.parts, vols, strict=True)):
         shape = f'mesh="{p.mesh}"' if p.type == "mesh" else f'size="{_f(p.size)}"'
         geoms.append(
             f'<geom name="obj{i}_{k}" type="{p.type}" {shape} pos="{_f(p.pos)}" quat="{_f(p.quat)}" '
-            f'mass="{spec.mass_kg * v / total:.6g}" rgba="{_f(spec.rgba)}" group="0"/>'
+            f'mass="{spec.mass_kg * v / total:.6g}" rgba="{_f(spec.rgba)}"{material} group="0"/>'
         )
     pos = _f(park_position(i))
     joint = f'<freejoint name="obj{i}_joint"/>'
@@ -234,8 +239,46 @@ CAMERA_FOVY_DEG = 65.0
 give 70.5 x 65)."""
 
 
-def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_height: float) -> str:
-    """The whole cell as MJCF text."""
+@dataclass(frozen=True)
+class Texture:
+    """A surface pattern from MuJoCo's built-in texture generator (a cube map, so it covers every primitive
+    and the YCB hulls): the appearance randomisation of the dataset generator (`sim.dataset`)."""
+
+    name: str
+    builtin: Literal["checker", "gradient", "flat"]
+    rgb1: tuple[float, float, float]
+    rgb2: tuple[float, float, float]
+    mark: Literal["none", "edge", "cross", "random"] = "none"
+    markrgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    random: float = 0.0
+    """Share of the pixels marked with `markrgb` for mark="random" (printed-like noise)."""
+    size_px: int = 64
+    specular: float = 0.0
+    shininess: float = 0.0
+    reflectance: float = 0.0
+    """Material terms: a shiny-looking surface."""
+
+    def xml(self) -> str:
+        """The texture and its material (both named `name`) for the MJCF `<asset>` block."""
+        return (
+            f'<texture name="{self.name}" type="cube" builtin="{self.builtin}" rgb1="{_f(self.rgb1)}" '
+            f'rgb2="{_f(self.rgb2)}" mark="{self.mark}" markrgb="{_f(self.markrgb)}" '
+            f'random="{self.random:.4g}" '
+            f'width="{self.size_px}" height="{self.size_px}"/>'
+            f'<material name="{self.name}" texture="{self.name}" specular="{self.specular:.4g}" '
+            f'shininess="{self.shininess:.4g}" reflectance="{self.reflectance:.4g}"/>'
+        )
+
+
+def build_xml(
+    cfg: CellConfig,
+    bin_name: str | BinSpec,
+    heap: list[ObjectSpec],
+    camera_height: float,
+    textures: tuple[Texture, ...] = (),
+) -> str:
+    """The whole cell as MJCF text. `textures`: extra materials the objects may name (`ObjectSpec.material`;
+    none in the bench's cell)."""
     b = bin_spec(bin_name)
     r = cfg.grasp.cup_radius_m
     tool = cfg.robot.tool_offset_m
@@ -264,7 +307,7 @@ def build_xml(cfg: CellConfig, bin_name: str, heap: list[ObjectSpec], camera_hei
   <default>
     <geom friction="0.7 0.01 0.001" solref="0.004 1" condim="3"/>
   </default>
-  <asset>{"".join(meshes)}
+  <asset>{"".join(meshes)}{"".join(t.xml() for t in textures)}
     <texture name="charuco" type="2d" file="charuco.png"/>
     <material name="charuco" texture="charuco" specular="0" shininess="0"/>
   </asset>
