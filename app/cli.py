@@ -21,9 +21,17 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "pipeline.commands.bench_perception",
         "time every pipeline stage on a 20-object frame",
     ),
+    "train-segmenter": (
+        "pipeline.commands.train_segmenter",
+        "train the learned segmenter (or the paper's Mask2Former) on simulated frames",
+    ),
     "export-ply": ("app.commands.export_ply", "write a frame's or a recording's point cloud as PLY"),
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
+    "dataset": (
+        "sim.commands.dataset",
+        "write randomised simulated frames with ground truth (segmenter data)",
+    ),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
     "cameras": ("robot.commands.cameras", "list the RGB-D cameras connected now"),
     "capture": ("robot.commands.capture", "write one frame from the cell's camera"),

@@ -8,8 +8,8 @@ says. The result is then ranked (`pipeline.ranking.rank`: SP_opt per object and 
 weights); a weight change re-ranks the same result without running the pipeline again.
 
 Timings (milliseconds, wall clock): "segmentation" includes input preparation and the image-space
-normals (computed once, shared by the geometric segmenter and Alg. 2); "grasping" is Alg. 2 and Eq. 2
-with its filtered cloud;
+normals (computed once, shared by the geometric or learned segmenter and Alg. 2); "grasping" is Alg. 2 and
+Eq. 2 with its filtered cloud;
 "classification" is the classifier's own time in its worker threads (it overlaps filtering and
 grasping); "total" is the whole call.
 
@@ -37,7 +37,7 @@ from pipeline.fusion import prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
 from pipeline.result import Candidates, ObjectResult, PipelineResult
-from pipeline.segment import Segmenter, make_segmenter
+from pipeline.segment import ReusesNormals, Segmenter, make_segmenter
 from pipeline.segment.geometric import GeometricSegmenter
 
 
@@ -94,6 +94,10 @@ class Pipeline:
             if isinstance(seg, GeometricSegmenter):
                 ids_image = seg.segment_with_normals(
                     frame, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
+                )
+            elif isinstance(seg, ReusesNormals):  # the learned segmenter
+                ids_image = seg.segment_reusing_normals(
+                    frame, prep.fused, prep.valid, prep.workspace, normals_cam, normal_ok
                 )
             else:
                 ids_image = seg.segment(frame, prep.fused, prep.valid, prep.workspace)

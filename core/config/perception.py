@@ -29,14 +29,18 @@ class WorkspaceConfig:
 class SegmentationConfig:
     """Class-agnostic instance segmentation (paper: Mask Proposal)."""
 
-    backend: Literal["geometric", "mask2former"] = "geometric"
-    """Which segmenter proposes the class-agnostic instance masks."""
+    backend: Literal["geometric", "learned", "mask2former"] = "geometric"
+    """Which segmenter proposes the class-agnostic instance masks: geometric (depth edges, no weights),
+    learned (the U-Net trained on the simulated cell, docs/models.md), mask2former (a saved model)."""
     min_area_px: int = 120
     """Masks smaller than this many pixels are dropped."""
     depth_jump_m: float = 0.008
     """geometric: a depth step larger than this (scaled with depth) between neighbours is an edge."""
     concave_angle_deg: float = 25.0
     """geometric: a concave crease whose normals differ by more than this is an edge."""
+    learned_checkpoint: str = ""
+    """learned: the model file written by `seg2grasp train-segmenter` ("": the shipped
+    models/segmenter/model.pt of the repository)."""
     mask2former_checkpoint: str = ""
     """mask2former: local directory of a saved Mask2FormerForUniversalSegmentation (config + weights)."""
     mask2former_score_threshold: float = 0.5

@@ -34,7 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--weights", metavar="W_THETA,W_D,W_G", help="score weights (non-negative; normalised to sum to 1)"
     )
-    parser.add_argument("--segmenter", choices=("geometric", "mask2former"), help="segmentation backend")
+    parser.add_argument(
+        "--segmenter", choices=("geometric", "learned", "mask2former"), help="segmentation backend"
+    )
     parser.add_argument(
         "--target-rule", choices=("highest", "nearest", "highest-free"), help="Alg. 1's target rule"
     )
