@@ -8,13 +8,16 @@ from a local directory (`segmentation.mask2former_checkpoint`, as written by `sa
 1. Input: I in [0, 1] is scaled to 0-255 uint8 and given to the image processor saved beside the model;
    without one, a `Mask2FormerImageProcessor` that keeps the native resolution (no resize), rescales by
    1/255, normalises with the ImageNet mean and std and pads to a multiple of 32.
-2. Class-agnostic scores: for each query, p_object = 1 - p("no object") (every other class counts as an
-   object), times the mask quality (the mean sigmoid over the pixels its mask claims, as in Mask2Former's
-   instance post-processing). Queries scoring below `mask2former_score_threshold` are dropped.
-3. Masks: mask logits are upsampled to the padded input, cropped to the image, resized to the frame and
-   thresholded at sigmoid 0.5; a pixel claimed by several masks goes to the best-scoring one; masks are
-   restricted to the workspace, those under `min_area_px` are dropped, and ids 1..N follow the score
-   (1 = best).
+2. Masks: mask logits are upsampled to the padded input, cropped to the image, resized to the frame and
+   thresholded at sigmoid 0.5.
+3. Class-agnostic scores: for each query, p_object = 1 - p("no object") (every other class counts as an
+   object), times the mask quality, the mean sigmoid over the pixels its mask claims at the frame's
+   resolution: transformers' `post_process_instance_segmentation` (tests/test_mask2former.py compares the
+   two; with one object class its class score is p_object). Queries scoring below
+   `mask2former_score_threshold` are dropped.
+4. Overlaps: a pixel claimed by several masks goes to the best-scoring one (transformers paints the masks
+   in the order of an unsorted top-k instead); masks are restricted to the workspace, those under
+   `min_area_px` are dropped, and ids 1..N follow the score (1 = best).
 
 Weights are never downloaded (`local_files_only`). The model is loaded once, in the constructor, so a bad
 directory fails at start-up with one `UserError` line naming the path.
@@ -106,8 +109,9 @@ class Mask2FormerSegmenter:
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.float32]]:
         """Run the network on the fused image (H, W, 3) in [0, 1].
 
-        Returns the class-agnostic score of every query, (Q,); the queries scoring at least the threshold,
-        (M,); and their mask logits at the frame's resolution, (M, H, W).
+        Returns the class-agnostic score of every query, (Q,) (0 for a query whose p_object alone is under
+        the threshold); the queries scoring at least the threshold, (M,); and their mask logits at the
+        frame's resolution, (M, H, W).
         """
         torch = self._torch
         h, w = fused.shape[:2]
@@ -127,22 +131,25 @@ class Mask2FormerSegmenter:
             cls = out.class_queries_logits[0].float()  # (Q, C + 1), the last class is "no object"
             low = out.masks_queries_logits[0].float()  # (Q, hp / 4, wp / 4)
             p_object = 1.0 - cls.softmax(dim=-1)[:, -1]
-            # mask quality at the network's resolution, over the un-padded part of the image
-            lh = max(1, round(low.shape[-2] * hr / hp))
-            lw = max(1, round(low.shape[-1] * wr / wp))
-            prob = low[:, :lh, :lw].sigmoid()
-            claimed = prob > 0.5
-            quality = (prob * claimed).flatten(1).sum(1) / claimed.flatten(1).sum(1).clamp_min(1)
-            scores = p_object * quality
-            keep = torch.nonzero(scores >= self.cfg.mask2former_score_threshold).flatten()
-            if keep.numel():
+            # Mask quality at the frame's resolution, a few queries at a time (100 full-size maps are large).
+            # A query whose p_object is under the threshold cannot pass: its mask is not kept.
+            quality = torch.zeros_like(p_object)
+            maybe = torch.nonzero(p_object >= self.cfg.mask2former_score_threshold).flatten()
+            masks = []
+            for chunk in maybe.split(16) if maybe.numel() else ():
                 up = torch.nn.functional.interpolate(
-                    low[keep][None], size=(hp, wp), mode="bilinear", align_corners=False
+                    low[chunk][None], size=(hp, wp), mode="bilinear", align_corners=False
                 )[:, :, :hr, :wr]
                 up = torch.nn.functional.interpolate(up, size=(h, w), mode="bilinear", align_corners=False)[0]
-            else:
-                up = torch.zeros((0, h, w))
-        return scores.cpu().numpy(), keep.cpu().numpy(), up.cpu().numpy()
+                prob = up.sigmoid()
+                claimed = up > 0
+                quality[chunk] = (prob * claimed).flatten(1).sum(1) / (claimed.flatten(1).sum(1) + 1e-6)
+                masks.append(up)
+            scores = p_object * quality
+            logits = torch.cat(masks) if masks else torch.zeros((0, h, w))
+            passed = scores[maybe] >= self.cfg.mask2former_score_threshold
+            keep, logits = maybe[passed], logits[passed]
+        return scores.cpu().numpy(), keep.cpu().numpy(), logits.cpu().numpy()
 
     def segment(
         self,
