@@ -4,6 +4,9 @@ Examples:
     seg2grasp bench-perception                      # 20 objects, median of 15 runs
     seg2grasp bench-perception --objects 8 --repeat 30 --json
     seg2grasp bench-perception --quality 5          # segmentation rate on 5 bins of 8, 20 and 30 objects
+    seg2grasp bench-perception --quality 5 --segmenter learned
+    seg2grasp bench-perception --quality 0 --data data/seg/test --segmenter learned   # a held-out split
+    seg2grasp bench-perception --segmenter learned  # stage timings with the learned segmenter
     make bench-perception
 
 Reports the median wall time of each stage (input preparation, geometric segmentation, normals, Alg. 1
@@ -45,7 +48,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--quality",
         type=int,
         metavar="SEEDS",
-        help="instead: the geometric segmenter's +-20 %% rate on SEEDS bins each of 8, 20 and 30 objects",
+        help="instead: the segmenter's +-20 %% rate on SEEDS synthetic bins each of 8, 20 and 30 objects "
+        "(and on the frames of --data)",
+    )
+    parser.add_argument(
+        "--segmenter",
+        choices=("geometric", "learned", "mask2former"),
+        default=None,
+        help="segmentation backend (default: the configuration's)",
+    )
+    parser.add_argument(
+        "--data", metavar="DIR", help="--quality: also the frames of DIR (seg2grasp dataset), per group"
     )
 
 
@@ -70,18 +83,38 @@ def _median_ms(fn: Callable[[], Any], repeat: int, name: str = "") -> tuple[floa
     return statistics.median(times), out
 
 
-def _quality(cfg: Any, seeds: int, first_seed: int, as_json: bool) -> int:
-    """The segmentation rate by the paper's rule over `seeds` synthetic bins per object count."""
+def _quality(cfg: Any, seeds: int, first_seed: int, as_json: bool, data: str | None) -> int:
+    """The segmentation rate by the paper's rule over `seeds` synthetic bins per object count, and over the
+    frames of `data` per group (each frame with its own workspace box, scene.json's)."""
+    from pathlib import Path
+
     from pipeline.fusion import prepare
     from pipeline.metrics import segmentation_counts
-    from pipeline.segment.geometric import GeometricSegmenter
+    from pipeline.segment import make_segmenter
+    from pipeline.segment.frames import evaluate, frame_dirs
     from pipeline.synthetic import synthetic_scene
 
-    if seeds < 1:
-        raise UserError("--quality needs at least 1 seed")
-    segmenter = GeometricSegmenter(cfg.segmentation, cfg.workspace)
-    doc = {}
-    for n in (8, 20, 30):
+    if seeds < 0 or (seeds == 0 and data is None):
+        raise UserError("--quality needs at least 1 seed (0 only with --data)")
+    segmenter = make_segmenter(cfg)
+    doc: dict[str, Any] = {"segmenter": cfg.segmentation.backend}
+    if not as_json:
+        print(f"segmenter: {cfg.segmentation.backend}")
+    if data is not None:
+
+        def run(frame: Any, ws: Any) -> Any:
+            prep = prepare(frame, ws)
+            return segmenter.segment(frame, prep.fused, prep.valid, prep.workspace)
+
+        dirs = frame_dirs(Path(data), allow_test=True)
+        groups = evaluate(run, dirs, cfg.segmentation.min_area_px)
+        doc["data"] = {"dir": data, "frames": len(dirs), "groups": groups}
+        if not as_json:
+            for g in ("easy", "medium", "hard", "all"):
+                if g in groups:
+                    r = groups[g]
+                    print(f"{data} {g:>6}: {r['segmented']}/{r['objects']} within +-20 % ({r['sr']})")
+    for n in (8, 20, 30) if seeds else ():
         good = total = 0
         for seed in range(first_seed, first_seed + seeds):
             frame = synthetic_scene(n, seed)
@@ -111,8 +144,12 @@ def run(args: argparse.Namespace) -> int:
     if args.objects < 1 or args.repeat < 1 or args.reference_repeat < 1:
         raise UserError("--objects, --repeat and --reference-repeat must be at least 1")
     cfg = load_config(args.config)
+    if args.segmenter:
+        cfg.segmentation.backend = args.segmenter
+    if args.data is not None and args.quality is None:
+        raise UserError("--data goes with --quality")
     if args.quality is not None:
-        return _quality(cfg, args.quality, args.seed, args.json)
+        return _quality(cfg, args.quality, args.seed, args.json, args.data)
     frame = synthetic_scene(args.objects, args.seed)
     assert frame.gt_masks is not None and frame.T_world_camera is not None
     gt = frame.gt_masks
@@ -128,6 +165,16 @@ def run(args: argparse.Namespace) -> int:
         args.repeat,
         "segmentation_geometric",
     )
+    backend = cfg.segmentation.backend
+    if backend != "geometric":
+        from pipeline.segment import make_segmenter
+
+        chosen = make_segmenter(cfg)
+        figures[f"segmentation_{backend}"], labels = _median_ms(
+            lambda: chosen.segment(frame, prep.fused, prep.valid, prep.workspace),
+            args.repeat,
+            f"segmentation_{backend}",
+        )
     figures["normals"], (normals_cam, ok) = _median_ms(
         lambda: estimate_normals(prep.depth, prep.valid, k), args.repeat, "normals"
     )
@@ -202,7 +249,12 @@ def run(args: argparse.Namespace) -> int:
             "median_best_point_gap_m": round(statistics.median(gaps), 4) if gaps else None,
         },
         "segmentation_within_20pct": f"{good}/{total}",
-        "targets": {"normals_filtering_grasping_ms": 40, "segmentation_ms": 150, "speedup": 20},
+        "targets": {
+            "normals_filtering_grasping_ms": 40,
+            "segmentation_ms": 150 if backend == "geometric" else 250,
+            "pipeline_total_ms": 400,
+            "speedup": 20,
+        },
     }
     if args.json:
         print(json.dumps(doc, indent=1))
@@ -214,6 +266,11 @@ def run(args: argparse.Namespace) -> int:
     rows = [
         ("input preparation (Eq. 1, cloud, workspace)", "preparation"),
         ("geometric segmentation", "segmentation_geometric"),
+        *(
+            [(f"{backend} segmentation (incl. its normals)", f"segmentation_{backend}")]
+            if backend != "geometric"
+            else []
+        ),
         ("image-space normals", "normals"),
         ("mask filtering (Alg. 1, RANSAC)", "filtering"),
         ("suction grasping (Alg. 2 + Eq. 2)", "grasping_alg2"),
@@ -241,5 +298,5 @@ def run(args: argparse.Namespace) -> int:
         f"  reference agreement: same pickability {agree}/{len(candidates)}, median best-point gap "
         f"{doc['reference_agreement']['median_best_point_gap_m']} m"
     )
-    print(f"  geometric segmentation: {good}/{total} objects within +-20 % of their true area")
+    print(f"  {backend} segmentation: {good}/{total} objects within +-20 % of their true area")
     return 0

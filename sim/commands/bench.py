@@ -5,6 +5,7 @@ Examples:
     seg2grasp bench --level hard --sets 3 --seed 10 --planner highest-point
     seg2grasp bench --level medium --sets 2 --seed 0 --camera-height 1.0 --bin basket --json
     seg2grasp bench --paper --sets 2 --seed 0 --out bench/paper.md   # all levels, heights, bins, planners
+    seg2grasp bench --level hard --sets 3 --seed 0 --segmenter learned   # the learned segmenter
 
 Sets use seeds S, S+1, ..., S+N-1; every planner runs on the same heaps. The classifier (the default
 exemplar one) is taught first from separate teaching heaps (one per level, seed 900000).
@@ -48,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="move every drop position of the heap build by a seeded offset of up to this, m (1e-9: another "
         "CPU's floating-point order; the reproducibility check in docs/sim.md)",
     )
+    parser.add_argument(
+        "--segmenter",
+        choices=("geometric", "learned", "mask2former"),
+        default=None,
+        help="segmentation backend (default: the configuration's)",
+    )
     parser.add_argument("--json", action="store_true", help="print the JSON document")
     parser.add_argument("--paper", action="store_true", help="Table I and both studies, one Markdown report")
     parser.add_argument("--out", default="bench/paper.md", help="--paper: where the report goes")
@@ -61,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.drop_jitter_m <= 0.01:
         raise UserError(f"--drop-jitter-m {args.drop_jitter_m}: must lie between 0 and 0.01 m")
     cfg = cell_config(args)
+    if args.segmenter:
+        cfg.segmentation.backend = args.segmenter
     bench = Bench(cfg)
     try:
         if args.paper:
@@ -82,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         ]
         doc = summarise(args.level, sets)
         doc["planner"] = args.planner
+        doc["segmenter"] = cfg.segmentation.backend
         doc["drop_jitter_m"] = args.drop_jitter_m
         doc["wall_s"] = round(time.perf_counter() - t0, 1)
     finally:
