@@ -9,7 +9,8 @@ APT_PACKAGES := libusb-1.0-0 libosmesa6 chromium
 export MUJOCO_GL := osmesa
 export PYOPENGL_PLATFORM := osmesa
 
-.PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean extra-orbbec extra-azure-kinect
+.PHONY: demo test lint format system-deps venv lock check-floors bench-perception clean extra-orbbec extra-azure-kinect \
+	segmenter-data segmenter
 
 # Debian packages: open3d imports libusb, MuJoCo renders offscreen through OSMesa, the browser tests drive Chromium.
 system-deps:
@@ -69,6 +70,19 @@ format: venv
 
 bench-perception: venv
 	$(BIN)/seg2grasp bench-perception
+
+# The learned segmenter's recipe (docs/models.md): the randomised simulated frames, then the training that writes
+# the shipped models/segmenter/model.pt. Both resume when interrupted (rerun the same target).
+SEG_FRAMES ?= 3200
+SEG_EPOCHS ?= 10
+segmenter-data: venv
+	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/val --frames 160 --seed 1000000 --workers 2
+	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/test --frames 400 --seed 1100000 --workers 2
+	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/train --frames $(SEG_FRAMES) --seed 0 --workers 2
+
+segmenter: segmenter-data
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
+	  --epochs $(SEG_EPOCHS)
 
 clean:
 	rm -rf $(VENV) .venv-floors .pytest_cache .ruff_cache

@@ -215,3 +215,21 @@ def test_the_shipped_model_segments_sparse_synthetic_bins():
         n_s, n_o = segmentation_counts(frame.gt_masks, ids, cfg.segmentation.min_area_px)
         good, total = good + n_s, total + n_o
     assert total >= 22 and good / total >= 0.8
+
+
+def test_folding_the_batch_norms_keeps_the_outputs():
+    from pipeline.segment.learned import fuse_batch_norms
+
+    torch.manual_seed(0)
+    model = UNet((4, 8, 16))
+    model.train()
+    with torch.no_grad():  # batch statistics away from the initial 0 / 1
+        for _ in range(3):
+            model(torch.rand(2, 10, 40, 48) * 255)
+    model.eval()
+    x = torch.rand(1, 10, 40, 48) * 255
+    with torch.no_grad():
+        before = model(x)
+        after = fuse_batch_norms(model)(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    torch.testing.assert_close(after, before, rtol=1e-4, atol=1e-4)

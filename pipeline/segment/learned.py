@@ -330,7 +330,17 @@ def load_model(path: Path, device: str = "cpu") -> tuple[UNet, dict[str, Any]]:
         model.load_state_dict(doc["state_dict"])
     except Exception as e:  # a corrupt or foreign file: one line for a person
         raise UserError(f"segmentation.learned_checkpoint: {path} does not load: {one_line(e)}") from None
-    return model.to(torch.device(device)).eval(), dict(doc.get("meta", {}))
+    return fuse_batch_norms(model.eval()).to(torch.device(device)), dict(doc.get("meta", {}))
+
+
+def fuse_batch_norms(model: UNet) -> UNet:
+    """Fold every batch norm into the convolution before it (inference only: the same outputs, fewer
+    passes over memory)."""
+    for m in model.modules():
+        if isinstance(m, nn.Sequential) and len(m) == 3 and isinstance(m[1], nn.BatchNorm2d):
+            m[0] = torch.nn.utils.fuse_conv_bn_eval(m[0], m[1])
+            m[1] = nn.Identity()
+    return model
 
 
 class LearnedSegmenter:
