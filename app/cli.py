@@ -30,7 +30,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
     "dataset": (
         "sim.commands.dataset",
-        "write randomised simulated frames with ground truth (segmenter data)",
+        "write a training data set from the simulated cell (the segmenter's frames, --mask-category)",
+    ),
+    "train-classifier": (
+        "pipeline.commands.train_classifier",
+        "tune Mask-CLIP's mask prompts (or fine-tune CLIP) on a mask-category folder",
     ),
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
     "cameras": ("robot.commands.cameras", "list the RGB-D cameras connected now"),

@@ -1,4 +1,4 @@
-"""The dashboard's viser server: the shared status, camera image and chart, per-client controls by role
+"""The dashboard's viser server: the shared folders (`app.gui.status`), per-client controls by role
 (`app.gui.panel`), scene clicks and the UR5e twin.
 
 viser listens on 127.0.0.1 only (share button off); browsers reach it through the FastAPI pass-through
@@ -20,7 +20,6 @@ import contextlib
 import io
 import secrets
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -30,14 +29,12 @@ import viser.uplot
 
 from app.auth import Principal
 from app.control.controller import Controller, Snapshot
-from app.drawing import overlay_image
 from app.gui.panel import Panel
-from app.scene import Scene
+from app.gui.status import StatusPanels
+from app.scene import Scene, initial_view
 from core.config import CellConfig
 
 ANONYMOUS = Principal("anonymous", "viewer")
-ORDER_STATUS, ORDER_CAMERA, ORDER_CHART = 1.0, 2e6, 3e6
-"""Side-panel order of the shared folders (each client's tabs sit between them, `app.gui.panel`)."""
 
 
 class Dashboard:
@@ -56,13 +53,13 @@ class Dashboard:
         # dashboard's login link (viser is reachable through the pass-through only), so it is swallowed.
         with contextlib.redirect_stdout(io.StringIO()):
             self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-        self.started_t = time.time()
         self.server.gui.configure_theme(show_share_button=False, control_width="large")
+        self.server.gui.main_panel.dock_right()  # the canvas (and the bin in its middle) is what is left
         self.scene = Scene(self.server, cfg)
         self.panels: dict[int, Panel] = {}
         self._principals: dict[str, Principal] = {}
         self._lock = threading.Lock()
-        self._build_status()
+        self.status = StatusPanels(self)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.server.scene.on_click()(self._on_click)
@@ -114,6 +111,28 @@ class Dashboard:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         self.add_panel(self.principal_of(client), client.gui, client)
+        fitted: dict[str, Any] = {}
+
+        def fit(camera: Any) -> None:
+            """Frame the bin for this browser's canvas (a phone held upright gets a farther view with the
+            bin above its panel): at its first camera report, and again when the canvas changes size (the
+            panel docked, the phone turned) while the camera is still where the last fit put it. Never
+            fights the operator's own orbit."""
+            if not camera.image_height:
+                return
+            size = (camera.image_width, camera.image_height)
+            if fitted.get("size") == size:
+                return
+            if "at" in fitted and np.linalg.norm(camera.position - fitted["at"]) > 1e-3:
+                fitted["size"] = size  # moved by the operator: left alone
+                return
+            pos, look = initial_view(self.cfg, camera.aspect, camera.fov)
+            fitted.update(size=size, at=np.asarray(pos, float))
+            with client.atomic():
+                camera.position = pos  # (moves the look-at along with it)
+                camera.look_at = look
+
+        client.camera.on_update(fit)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -128,9 +147,9 @@ class Dashboard:
     # controller thread
 
     def _on_snapshot(self, snap: Snapshot) -> None:
+        self.scene.draw_places(self._places())  # first: object labels keep clear of the trays'
         self.scene.render(snap)
-        self.scene.draw_places(self._places())
-        self._update_status(snap)
+        self.status.update(snap)
         for p in self.panel_list():
             p.sync(snap)
 
@@ -142,62 +161,6 @@ class Dashboard:
         if voc.sort_unknown:
             out.append(("unknown", tuple(voc.unknown_place)))
         return out  # type: ignore[return-value]
-
-    def _build_status(self) -> None:
-        # Order in the side panel: the status text, then each client's tabs (plan, Approve, the clicked
-        # object's info: what an operator needs without scrolling), then the camera image and the chart.
-        gui = self.server.gui
-        with gui.add_folder("Status", order=ORDER_STATUS):
-            self.status_md = gui.add_markdown("Starting...")
-        with gui.add_folder("Camera and masks", order=ORDER_CAMERA):
-            self.image = gui.add_image(np.zeros((36, 40, 3), np.uint8), label=None, format="jpeg")
-        with gui.add_folder("Picks over time", order=ORDER_CHART):
-            self.chart = gui.add_uplot(
-                chart_data([], self.started_t, self.started_t),
-                (
-                    viser.uplot.Series(label="time"),
-                    viser.uplot.Series(label="attempts", stroke="blue", width=2),
-                    viser.uplot.Series(label="successes", stroke="green", width=2),
-                ),
-                scales={"x": viser.uplot.Scale(time=True, auto=True), "y": viser.uplot.Scale(auto=True)},
-                title="Picks (attempts, successes)",
-                aspect=2.0,
-            )
-
-    def _update_status(self, snap: Snapshot) -> None:
-        st = self.controller.status()
-        if not st:
-            return
-        robot, grip, stats = st["robot"], st["gripper"], st["stats"]
-        where = f" ({snap.source})" if snap.dry_run else ""
-        lat = ", ".join(f"{k} {v:.0f}" for k, v in st.get("latency_ms", {}).items())
-        lines = [
-            f"**Mode** {st['mode']}{' (frozen)' if st['frozen'] else ''} | **frame** {st['frame_id']} | "
-            f"**camera** {st['camera']['source']}{where} {st['camera']['fps']:.2f} fps",
-            f"**Robot** {robot['backend']} {'connected' if robot['connected'] else 'DISCONNECTED'}, "
-            f"{robot['state']}, link {robot.get('link', '?')} | **gripper** {grip.get('object', '?')}",
-            f"**Latency ms** {lat}",
-            f"**Picks** attempts {stats['attempts']}, successes {stats['successes']}, pr {stats['pr']:.2f}, "
-            f"or {stats['or']:.2f}, {stats['picks_per_hour']:.0f}/h",
-        ]
-        if robot["state"] in ("stopped", "fault"):
-            lines.insert(
-                0,
-                f"**ROBOT {robot['state'].upper()}**: nothing moves until an "
-                "operator presses *Acknowledge fault* (Pick tab).",
-            )
-        if st.get("recording"):
-            lines.append(f"**Recording** {st['recording']}")
-        if st.get("error"):
-            lines.append(f"**Last error** {st['error']}")
-        self.status_md.content = "  \n".join(lines)
-        self.chart.data = chart_data(list(self.controller.stats.history), self.started_t, time.time())
-        if (
-            snap.changed in ("frame", "rerank", "plan")
-            and snap.frame is not None
-            and snap.ranking is not None
-        ):
-            self.image.image = overlay_image(snap.frame, snap.ranking.result, snap.target)
 
     # twin thread
 
@@ -215,7 +178,7 @@ class Dashboard:
             # The gripper as the controller last published it (a dict replaced whole: safe to read here).
             holding = (self.controller.status() or {}).get("gripper", {}).get("object") == "held"
             if last is None or np.max(np.abs(q - last)) > 1e-4 or holding != last_holding:
-                self.scene.update_twin(q, holding)
+                self.scene.update_twin(q, holding, self.controller.tuning.grasp.cup_radius_m)
                 last, last_holding = q, holding
 
     def _joints(self) -> Any:
@@ -224,22 +187,3 @@ class Dashboard:
             return js.get("q") if isinstance(js, dict) else js
         arm = self.controller.executor.arm
         return arm.state().q if arm.is_connected else None
-
-
-def chart_data(
-    history: list[tuple[float, int, int]], start_t: float, now: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The "Picks" chart's series: time (seconds since the epoch, what uPlot's time axis expects), the
-    cumulative attempts and successes. Starts at 0 at the session's start, steps up at each outcome of
-    `history` ((time, attempts, successes) rows) and runs on to `now`, so the axis always spans the
-    session in local clock time. Returns three (N,) float64 arrays."""
-    t, a, s = [start_t], [0.0], [0.0]
-    for ht, ha, hs in history:
-        # Counters step at an outcome: the old value up to its time, then the new one (no ramps).
-        t += [float(ht), float(ht)]
-        a += [a[-1], float(ha)]
-        s += [s[-1], float(hs)]
-    t.append(max(float(now), t[-1]))
-    a.append(a[-1])
-    s.append(s[-1])
-    return np.array(t), np.array(a), np.array(s)

@@ -58,6 +58,10 @@ class FilteringConfig:
     paper, the default) or nearest to the camera ("nearest", the authors' released code); "highest-free":
     the highest among masks with at most 10 % of their border under a higher neighbour (not pinned under
     others; better on deep heaps, see docs/perception.md)."""
+    hold_tilt_deg: float = 90.0
+    """The target rule considers first the objects whose suction point's surface tilts at most this from up
+    (a heavy part held on a steep face slips: friction at the planned tilt), and the others only when none
+    does. 90: off (the paper)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004
@@ -126,7 +130,14 @@ class ClassificationConfig:
     clip_model: str = "ViT-B-32"
     """open_clip model name, or a local model-config JSON file (registered with open_clip before loading)."""
     clip_checkpoint: str = ""
-    """Local path of the open_clip checkpoint (never downloaded)."""
+    """Local path of the open_clip checkpoint, or a pretrained tag of clip_model ("laion2b_s34b_b79k",
+    "openai") found in clip_cache_dir. Never downloaded."""
+    clip_cache_dir: str = ""
+    """Where pretrained tags are looked up, in open_clip's cache layout (the Hugging Face hub cache, or the
+    download URL's file name); Hugging Face tokenizers are read from here too. "": open_clip's defaults."""
+    mask_prompts: str = ""
+    """clip: tuned Mask-CLIP prompt tokens (`seg2grasp train-classifier`), loaded with the checkpoint; "":
+    plain CLIP on the masked crop."""
     exemplar_weight: float = 0.5
     """clip+exemplar: weight alpha of the exemplar's probabilities; its "none of the taught" mass goes to
     CLIP (p = (1 - alpha) p_clip + alpha (p_exemplar + novel_mass p_clip))."""
