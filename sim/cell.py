@@ -722,6 +722,10 @@ class SimCell:
         with self.lock:
             self.m.cam_pos[self.cam_id] = t[:3, 3]
             self.m.cam_quat[self.cam_id] = Rotation.from_matrix(mj).as_quat(scalar_first=True)
+            # The camera hangs from the world body, whose kinematics MuJoCo's sleeping (on after the build)
+            # no longer recomputes in mj_forward: the rendered pose is written here as well.
+            self.d.cam_xpos[self.cam_id] = t[:3, 3]
+            self.d.cam_xmat[self.cam_id] = mj.ravel()
             self.camera_pose = t.copy()
 
     def render(self, noise: bool = True, sensor: SensorModel | None = None) -> Frame:
