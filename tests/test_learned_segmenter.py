@@ -4,6 +4,7 @@ and the shipped weights on sparse synthetic bins (a robust floor, not the exact 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -126,6 +127,38 @@ def test_grouping_recovers_the_objects_from_ideal_outputs(grouping):
     ws[:, :50] = False
     ids = group(ideal_outputs(y), net, (90, 120), ws, 20, grouping)
     assert not ids[:, :50].any() and ids.max() == 2
+
+
+@pytest.mark.parametrize("holes", [0.0, 0.4])
+def test_ideal_outputs_segment_every_object_of_a_frame_even_over_depth_holes(holes):
+    """The whole inference path (input, scale, crop, grouping, mask region) with a network that outputs
+    the training targets of the frame's true masks must segment every object, also where a dark or
+    shiny surface left the depth without readings (the masks then cover pixels the workspace lacks)."""
+    frame = synthetic_scene(8, 21)
+    rng = np.random.default_rng(0)
+    gt = frame.gt_masks
+    depth = frame.depth.copy()
+    for k in np.unique(gt[gt > 0]):  # blocks of holes over a share of every object
+        rr, cc = np.nonzero(gt == k)
+        for _ in range(int(holes * rr.size / 36)):
+            j = int(rng.integers(rr.size))
+            depth[rr[j] - 3 : rr[j] + 3, cc[j] - 3 : cc[j] + 3] = 0.0
+    frame = dataclasses.replace(frame, depth=depth)
+    seg = LearnedSegmenter(CFG.segmentation, Path("unused"), UNet((4, 8)), {"ppm": 600.0})
+
+    def ideal(net: NetInput) -> torch.Tensor:
+        y0, y1, x0, x1 = net.roi
+        labels = cv2.resize(
+            gt[y0:y1, x0:x1].astype(np.uint8), net.x.shape[1::-1], interpolation=cv2.INTER_NEAREST
+        )
+        return ideal_outputs(labels)
+
+    seg.forward = ideal  # type: ignore[method-assign]
+    prep = prepare(frame, CFG.workspace)
+    assert holes == 0 or (~prep.valid & (gt > 0)).sum() > 0.25 * (gt > 0).sum()
+    ids = seg.segment(frame, prep.fused, prep.valid, prep.workspace, grouping="offsets")
+    n_s, n_o = segmentation_counts(gt, ids, CFG.segmentation.min_area_px)
+    assert n_o >= 7 and n_s == n_o
 
 
 def tiny_frames(root: Path, seeds: range) -> Path:

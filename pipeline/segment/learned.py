@@ -19,7 +19,8 @@ shipped weights are `models/segmenter/model.pt` (docs/models.md has the model ca
    - "watershed": cores are the connected regions where the distance output exceeds 0.5, grown over the
      foreground in order of decreasing distance (a watershed by levels of 0.05); a foreground region
      without a core is an object of its own.
-   Masks are restricted to the workspace; masks under `min_area_px` are dropped; ids 1..N by area.
+   Masks are restricted to the workspace and the depth holes inside its outline (`mask_region`: the
+   network sees colour there); masks under `min_area_px` are dropped; ids 1..N by area.
 
 Thread ownership: `segment` is called by the pipeline's thread (one call at a time per instance); torch
 runs it on its own intra-op threads.
@@ -291,6 +292,20 @@ def _group_watershed(full: torch.Tensor, fg: torch.Tensor) -> npt.NDArray[np.uin
     return labels
 
 
+def mask_region(workspace: npt.NDArray[np.bool_], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+    """Where masks may lie, (H, W): the workspace pixels and the pixels without a depth reading inside the
+    workspace's convex hull in the image. The network sees colour where depth has holes (dark, shiny or
+    edge pixels), so its masks cover them as the true masks do; the workspace alone holds valid pixels only
+    and would cut holes into every mask (with the dataset's sensor models, a true mask cut to its valid
+    pixels keeps its area within 20 % for only about 60 % of the objects)."""
+    if not workspace.any():
+        return workspace
+    pts = cv2.findNonZero(workspace.astype(np.uint8))
+    hull = np.zeros(workspace.shape, np.uint8)
+    cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
+    return workspace | ((hull > 0) & ~valid)
+
+
 def _relabel_by_area(ids: npt.NDArray[np.uint16], min_area: int) -> npt.NDArray[np.uint16]:
     """Drop masks under `min_area` pixels; number the rest 1..N by decreasing area."""
     counts = np.bincount(ids.ravel())
@@ -390,7 +405,7 @@ class LearnedSegmenter:
             out,
             net,
             valid.shape,
-            workspace,
+            mask_region(workspace, valid),
             self.cfg.min_area_px,
             grouping or self.grouping,
             self.heat_threshold,
