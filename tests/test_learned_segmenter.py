@@ -29,6 +29,7 @@ from pipeline.segment.learned import (
     default_checkpoint,
     frame_input,
     group,
+    mask_region,
     save_model,
 )
 from pipeline.segment.training import TrainSettings, flip_turn, targets, train
@@ -161,6 +162,19 @@ def test_ideal_outputs_segment_every_object_of_a_frame_even_over_depth_holes(hol
     assert n_o >= 7 and n_s == n_o
 
 
+def test_the_mask_region_adds_the_depth_holes_inside_the_workspace_outline_only():
+    valid = np.ones((60, 80), bool)
+    valid[20:30, 30:40] = False  # a hole inside the bin
+    valid[0:5, 0:5] = False  # a hole outside it
+    workspace = np.zeros((60, 80), bool)
+    workspace[10:50, 15:70] = True
+    workspace &= valid
+    region = mask_region(workspace, valid)
+    assert region[20:30, 30:40].all() and region[workspace].all()
+    assert not region[0:5, 0:5].any() and region.sum() == 40 * 55
+    assert not mask_region(np.zeros_like(valid), valid).any()
+
+
 def tiny_frames(root: Path, seeds: range) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     for s in seeds:
@@ -196,7 +210,11 @@ def test_a_few_training_steps_resume_and_write_a_model_the_cell_file_loads(tmp_p
     frame = synthetic_scene(5, 7, width=160, height=144)
     prep = prepare(frame, CFG.workspace)
     ids = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
-    assert ids.dtype == np.uint16 and ids.shape == frame.shape and not ids[~prep.workspace].any()
+    assert (
+        ids.dtype == np.uint16
+        and ids.shape == frame.shape
+        and not ids[~mask_region(prep.workspace, prep.valid)].any()
+    )
 
     with pytest.raises(UserError, match="trained with other settings"):
         train(data, out, TrainSettings(epochs=2, batch=2, crop=48, widths=(4, 8), ppm=150.0), progress=False)
@@ -244,7 +262,7 @@ def test_the_shipped_model_segments_sparse_synthetic_bins():
         frame = synthetic_scene(8, seed)
         prep = prepare(frame, cfg.workspace)
         ids = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
-        assert not ids[~prep.workspace].any()
+        assert not ids[~mask_region(prep.workspace, prep.valid)].any()
         n_s, n_o = segmentation_counts(frame.gt_masks, ids, cfg.segmentation.min_area_px)
         good, total = good + n_s, total + n_o
     assert total >= 22 and good / total >= 0.8
