@@ -73,8 +73,8 @@ bench-perception: venv
 
 # The learned segmenter's recipe (docs/models.md): the randomised simulated frames, then the training that writes
 # the shipped models/segmenter/model.pt. Both resume when interrupted (rerun the same target).
-SEG_FRAMES ?= 3200
-SEG_EPOCHS ?= 10
+SEG_FRAMES ?= 852
+SEG_EPOCHS ?= 7
 segmenter-data: venv
 	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/val --frames 160 --seed 1000000 --workers 2
 	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/test --frames 400 --seed 1100000 --workers 2
@@ -82,7 +82,7 @@ segmenter-data: venv
 
 segmenter: segmenter-data
 	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
-	  --epochs $(SEG_EPOCHS)
+	  --epochs $(SEG_EPOCHS) --crop 160 --val-frames 12
 
 clean:
 	rm -rf $(VENV) .venv-floors .pytest_cache .ruff_cache

@@ -6,12 +6,12 @@ models with each grouping, and the segmentation step's time, all on the same fra
 
 Each frame: input preparation and the pipeline's normals once (as `Pipeline.run` computes them), then the
 geometric segmenter on them (`segment_with_normals`, the pipeline's call) and, per model, one network
-forward grouped by centre offsets and by the watershed. sr is the paper's rule (`pipeline.metrics`),
-pooled per group (`easy` 1-12 objects, `medium` 13-24, `hard` 25+, `empty`) and over all frames; each frame
-is scored against its own workspace box (scene.json). Times (median ms per frame): `geometric` its whole
-call; for a model `forward` (input at network scale and the network), `offsets` and `watershed` (forward
-plus that grouping: the learned segmenter's whole `segment_reusing_normals` call). The machine's load
-changes the times: say what else ran.
+forward grouped by centre offsets, by the watershed and by the boundary (`learned.GROUPINGS`). sr is the
+paper's rule (`pipeline.metrics`), pooled per group (`easy` 1-12 objects, `medium` 13-24, `hard` 25+,
+`empty`) and over all frames; each frame is scored against its own workspace box (scene.json). Times
+(median ms per frame): `geometric` its whole call; for a model `forward` (input at network scale and the
+network), then per grouping the forward plus that grouping (the learned segmenter's whole
+`segment_reusing_normals` call). The machine's load changes the times: say what else ran.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.normals import estimate_normals, scale_for
     from pipeline.segment.frames import frame_dirs, frame_group, frame_workspace, spread
     from pipeline.segment.geometric import GeometricSegmenter
-    from pipeline.segment.learned import LearnedSegmenter, group, mask_region, prepared_input
+    from pipeline.segment.learned import GROUPINGS, LearnedSegmenter, group, mask_region, prepared_input
 
     parser = argparse.ArgumentParser(prog="python -m bench.seg_split", description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", required=True, help="a split written by seg2grasp dataset")
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             t_fwd = (time.perf_counter() - t0) * 1e3
             times.setdefault(f"{path} forward", []).append(t_fwd)
             region = mask_region(prep.workspace, prep.valid)
-            for grouping in ("offsets", "watershed"):
+            for grouping in GROUPINGS:
                 t1 = time.perf_counter()
                 ids = group(out, net, prep.valid.shape, region, min_area, grouping, seg.heat_threshold)  # type: ignore[arg-type]
                 times.setdefault(f"{path} {grouping}", []).append(t_fwd + (time.perf_counter() - t1) * 1e3)

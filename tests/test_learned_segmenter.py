@@ -111,7 +111,7 @@ def ideal_outputs(y: np.ndarray) -> torch.Tensor:
     return out
 
 
-@pytest.mark.parametrize("grouping", ["offsets", "watershed"])
+@pytest.mark.parametrize("grouping", ["offsets", "watershed", "boundary"])
 def test_grouping_recovers_the_objects_from_ideal_outputs(grouping):
     y = np.zeros((90, 120), np.uint8)
     cv2.circle(y, (30, 30), 18, 1, -1)
@@ -218,6 +218,14 @@ def test_a_few_training_steps_resume_and_write_a_model_the_cell_file_loads(tmp_p
 
     with pytest.raises(UserError, match="trained with other settings"):
         train(data, out, TrainSettings(epochs=2, batch=2, crop=48, widths=(4, 8), ppm=150.0), progress=False)
+
+    # a warm restart from the model file: its weights, a fresh optimiser
+    warm = TrainSettings(epochs=1, batch=2, crop=48, widths=(4, 8), ppm=150.0, init=str(out / "model.pt"))
+    assert train(data, tmp_path / "warm", warm, progress=False, max_steps=1)["step"] == 1
+    assert "starting from the weights of" in (tmp_path / "warm" / "train.log").read_text()
+    with pytest.raises(UserError, match="other widths or channels"):
+        other = dataclasses.replace(warm, widths=(4, 8, 16))
+        train(data, tmp_path / "warm2", other, progress=False, max_steps=1)
 
 
 def test_the_held_out_split_is_never_trained_on(tmp_path):

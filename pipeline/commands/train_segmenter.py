@@ -40,7 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crop", type=int, default=224, help="unet: training crop, network pixels")
     parser.add_argument("--ppm", type=float, default=600.0, help="unet: network pixels per metre")
     parser.add_argument("--channels", default="rgbd", help="unet: input channels, rgbd or depth")
-    parser.add_argument("--grouping", default="offsets", help="unet: offsets or watershed")
+    parser.add_argument("--grouping", default="offsets", help="unet: offsets, watershed or boundary")
+    parser.add_argument(
+        "--init",
+        default="",
+        metavar="MODEL_PT",
+        help="unet: start from this model file's weights (a warm restart; same widths and channels)",
+    )
     parser.add_argument("--m2f-size", default="small", help="mask2former: tiny, small or swin-t")
     parser.add_argument("--image", default="288x320", help="mask2former: network input HxW (default 288x320)")
 
@@ -76,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             ppm=args.ppm,
             channels=args.channels,
             grouping=args.grouping,
+            init=args.init,
             **common,
         )
         record = train(data, out, settings, val, max_steps=args.max_steps)

@@ -18,7 +18,11 @@ shipped weights are `models/segmenter/model.pt` (docs/models.md has the model ca
      for p + offset and joins the nearest centre;
    - "watershed": cores are the connected regions where the distance output exceeds 0.5, grown over the
      foreground in order of decreasing distance (a watershed by levels of 0.05); a foreground region
-     without a core is an object of its own.
+     without a core is an object of its own;
+   - "boundary": cores are the connected foreground regions off the predicted boundary (p < 0.5) of at
+     least a quarter of `min_area_px`, grown one pixel per step over the rest of the foreground (the
+     boundary band); a foreground region without a core is an object of its own. Boundaries are local
+     (a depth step, a crease, a colour edge), so this needs less training than centres and offsets.
    Masks are restricted to the workspace and the depth holes inside its outline (`mask_region`: the
    network sees colour there); masks under `min_area_px` are dropped; ids 1..N by area.
 
@@ -56,7 +60,8 @@ HEIGHT_STEP_M, HEIGHT_MIN_M = 0.002, -0.02
 CROP_MARGIN_PX = 6
 MAX_SIDE_PX = 768
 """The network input's longer side is capped (a close camera over a large box)."""
-Grouping = Literal["offsets", "watershed"]
+Grouping = Literal["offsets", "watershed", "boundary"]
+GROUPINGS: tuple[Grouping, ...] = ("offsets", "watershed", "boundary")
 
 
 @dataclass(frozen=True)
@@ -238,8 +243,10 @@ def group(
     fg = (full[0] > 0) & ws
     if grouping == "offsets":
         labels = _group_offsets(out, full, fg, net.scale, heat_threshold)
-    else:
+    elif grouping == "watershed":
         labels = _group_watershed(full, fg)
+    else:
+        labels = _group_boundary(full, fg, min_area)
     ids[y0:y1, x0:x1] = labels
     return _relabel_by_area(ids, min_area)
 
@@ -304,6 +311,34 @@ def mask_region(workspace: npt.NDArray[np.bool_], valid: npt.NDArray[np.bool_]) 
     hull = np.zeros(workspace.shape, np.uint8)
     cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
     return workspace | ((hull > 0) & ~valid)
+
+
+def _group_boundary(full: torch.Tensor, fg: torch.Tensor, min_area: int) -> npt.NDArray[np.uint16]:
+    fgn = fg.cpu().numpy()
+    inner = fgn & (full[1] < 0).cpu().numpy()
+    n, cores = cv2.connectedComponents(inner.astype(np.uint8), connectivity=4)
+    area = np.bincount(cores.ravel(), minlength=n)
+    area[0] = 0
+    cores[(area < max(1, min_area // 4))[cores]] = 0
+    return _grow(cores.astype(np.uint16), fgn, fgn)
+
+
+def _grow(
+    labels: npt.NDArray[np.uint16], allowed: npt.NDArray[np.bool_], fgn: npt.NDArray[np.bool_]
+) -> npt.NDArray[np.uint16]:
+    """Grow the labelled cores one pixel per step (3 x 3) into `allowed`, then give each foreground region
+    without a core an id of its own."""
+    kernel = np.ones((3, 3), np.uint8)
+    for _ in range(512):
+        grown = cv2.dilate(labels, kernel)
+        new = allowed & (labels == 0) & (grown > 0)
+        if not new.any():
+            break
+        labels[new] = grown[new]
+    n_fg, comp = cv2.connectedComponents((fgn & (labels == 0)).astype(np.uint8), connectivity=4)
+    orphan = comp > 0
+    labels[orphan] = (int(labels.max()) + comp[orphan]).astype(np.uint16)
+    return labels
 
 
 def _relabel_by_area(ids: npt.NDArray[np.uint16], min_area: int) -> npt.NDArray[np.uint16]:

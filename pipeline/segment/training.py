@@ -50,10 +50,12 @@ from core.frame import Frame, load_frame
 from pipeline.segment.frames import evaluate, frame_dirs, frame_workspace, spread
 from pipeline.segment.learned import (
     CHANNEL_SETS,
+    GROUPINGS,
     OFFSET_UNIT,
     LearnedSegmenter,
     UNet,
     frame_input,
+    load_model,
     parameter_count,
     save_model,
 )
@@ -78,8 +80,11 @@ class TrainSettings:
     channels: str = "rgbd"
     """A key of `learned.CHANNEL_SETS`: "rgbd" (all ten channels) or "depth" (normals and height)."""
     grouping: str = "offsets"
-    """The grouping written into the model file ("offsets" or "watershed")."""
+    """The grouping written into the model file ("offsets", "watershed" or "boundary")."""
     seed: int = 0
+    init: str = ""
+    """A model file (`save_model`) whose weights the training starts from ("": random); a fresh optimiser
+    and schedule (a warm restart)."""
     checkpoint_s: float = 300.0
     val_frames: int = 80
     device: str = "cpu"
@@ -270,8 +275,8 @@ def train(
 
     if settings.channels not in CHANNEL_SETS:
         raise UserError(f"--channels {settings.channels}: choose one of {', '.join(CHANNEL_SETS)}")
-    if settings.grouping not in ("offsets", "watershed"):
-        raise UserError(f"--grouping {settings.grouping}: choose offsets or watershed")
+    if settings.grouping not in GROUPINGS:
+        raise UserError(f"--grouping {settings.grouping}: choose {', '.join(GROUPINGS)}")
     if settings.epochs < 1 or settings.batch < 1 or settings.crop < 32:
         raise UserError("--epochs and --batch must be at least 1 and --crop at least 32")
     if settings.device.startswith("cuda") and not torch.cuda.is_available():
@@ -313,6 +318,13 @@ def train(
             history = History(**state["history"])
             say(f"resumed at epoch {epoch + 1}, step {step} of {total}")
         else:
+            if settings.init:
+                init = load_model(Path(settings.init))[1]  # checks the file; then the unfused weights:
+                doc = torch.load(settings.init, map_location=device, weights_only=True)
+                if tuple(doc["widths"]) != model.widths or tuple(doc["channels"]) != model.channels:
+                    raise UserError(f"--init {settings.init}: other widths or channels than this training's")
+                model.load_state_dict(doc["state_dict"])
+                say(f"starting from the weights of {settings.init} ({init.get('trained', {})})")
             say(
                 f"training {parameter_count(model)} parameters on {len(files)} frames of {data} "
                 f"({steps_per_epoch} steps per epoch, {settings.epochs} epochs); settings {asdict(settings)}"
