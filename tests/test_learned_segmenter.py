@@ -32,7 +32,15 @@ from pipeline.segment.learned import (
     mask_region,
     save_model,
 )
-from pipeline.segment.training import TrainSettings, flip_turn, targets, train
+from pipeline.segment.training import (
+    TrainSettings,
+    flip_turn,
+    loss_terms,
+    sample,
+    targets,
+    total_loss,
+    train,
+)
 from pipeline.synthetic import default_intrinsics as intrinsics
 from pipeline.synthetic import look_down_pose, random_objects, render, synthetic_scene
 
@@ -173,6 +181,44 @@ def test_the_mask_region_adds_the_depth_holes_inside_the_workspace_outline_only(
     assert region[20:30, 30:40].all() and region[workspace].all()
     assert not region[0:5, 0:5].any() and region.sum() == 40 * 55
     assert not mask_region(np.zeros_like(valid), valid).any()
+
+
+def test_every_loss_term_falls_when_trained_together():
+    """No term may drown the others in the shared features: 80 steps on 8 fixed crops bring the
+    foreground's BCE under 0.8 of its start (0.34 alone; with the heat weighted 100 it stayed at 0.9, and the
+    first full-size training learned nothing) and the offsets' L1 under 0.4 of its start."""
+    rng = np.random.default_rng(0)
+    xs, ts = [], []
+    for s in range(4):
+        frame = synthetic_scene(12, s)
+        net = frame_input(frame, CFG.workspace, 300.0)
+        y0, y1, x0, x1 = net.roi
+        labels = cv2.resize(
+            frame.gt_masks[y0:y1, x0:x1].astype(np.uint8), net.x.shape[1::-1], interpolation=cv2.INTER_NEAREST
+        )
+        for _ in range(2):
+            xc, yc = sample(net.x, labels, 64, rng)
+            xs.append(xc.transpose(2, 0, 1))
+            ts.append(targets(yc))
+    x, t = torch.from_numpy(np.stack(xs)).float(), torch.from_numpy(np.stack(ts))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        torch.manual_seed(0)
+        model = UNet((8, 16, 32))
+        opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+        with torch.no_grad():
+            first = {k: float(v) for k, v in loss_terms(model(x), t).items()}
+        for _ in range(80):
+            loss = total_loss(loss_terms(model(x), t))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            last = {k: float(v) / first[k] for k, v in loss_terms(model(x), t).items()}
+    finally:
+        torch.set_num_threads(threads)
+    assert last["foreground"] < 0.8 and last["offset"] < 0.4 and last["heat"] < 0.5
 
 
 def tiny_frames(root: Path, seeds: range) -> Path:

@@ -14,8 +14,8 @@ works). Frames of the held-out test split (their `scene.json` or the directory's
    centroid is not well inside the mask), a Gaussian heat map (sigma `HEAT_SIGMA_PX`) over the object,
    the offset of every object pixel to its centre (in `OFFSET_UNIT` pixels) and the distance to the border
    normalised by the object's largest.
-4. **Loss**: BCE(foreground) + BCE(boundary, positives x 2) + 100 MSE(heat) + L1(offsets, on objects)
-   + BCE(distance, on objects).
+4. **Loss**: BCE(foreground) + BCE(boundary, positives x 2) + 10 MSE(heat) + L1(offsets, on objects)
+   + 0.5 BCE(distance, on objects) (`LOSS_WEIGHTS`).
 5. **Loop**: AdamW (lr `lr`, weight decay 1e-4), batch `batch`, a cosine learning rate over all epochs
    after a 100-step warm-up; an epoch is one crop of every training frame, in a seeded order. A checkpoint
    (`checkpoint.pt`: weights, optimiser, epoch, step, history) every `checkpoint_s` seconds and at the end
@@ -63,7 +63,10 @@ from pipeline.segment.learned import (
 CACHE_VERSION = 1
 HEAT_SIGMA_PX = 4.0
 """The centre heat map's Gaussian, network pixels."""
-LOSS_WEIGHTS = {"foreground": 1.0, "boundary": 1.0, "heat": 100.0, "offset": 1.0, "distance": 1.0}
+LOSS_WEIGHTS = {"foreground": 1.0, "boundary": 1.0, "heat": 10.0, "offset": 1.0, "distance": 0.5}
+"""Heat at 100 (Panoptic-DeepLab's scale, for 10^5 steps) drowned the other terms in the shared features: on
+8 fixed crops the foreground's BCE fell from 0.69 to 0.57 in 80 steps (0.18 in 40 alone) and the training
+loss stalled near 4.1 with a validation sr of 0 after 300 steps. At 10 all terms fall together."""
 WARMUP_STEPS = 100
 
 
