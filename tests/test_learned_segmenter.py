@@ -263,7 +263,11 @@ def test_a_few_training_steps_resume_and_write_a_model_the_cell_file_loads(tmp_p
     )
 
     with pytest.raises(UserError, match="trained with other settings"):
-        train(data, out, TrainSettings(epochs=2, batch=2, crop=48, widths=(4, 8), ppm=150.0), progress=False)
+        train(data, out, TrainSettings(epochs=1, batch=2, crop=64, widths=(4, 8), ppm=150.0), progress=False)
+    # another --epochs goes on from the checkpoint (a longer schedule)
+    longer = dataclasses.replace(settings, epochs=2)
+    assert train(data, out, longer, val, progress=False)["step"] == 4
+    assert "--epochs 1 -> 2: the schedule now ends at step 4" in (out / "train.log").read_text()
 
     # a warm restart from the model file: its weights, a fresh optimiser
     warm = TrainSettings(epochs=1, batch=2, crop=48, widths=(4, 8), ppm=150.0, init=str(out / "model.pt"))

@@ -19,9 +19,10 @@ works). Frames of the held-out test split (their `scene.json` or the directory's
 5. **Loop**: AdamW (lr `lr`, weight decay 1e-4), batch `batch`, a cosine learning rate over all epochs
    after a 100-step warm-up; an epoch is one crop of every training frame, in a seeded order. A checkpoint
    (`checkpoint.pt`: weights, optimiser, epoch, step, history) every `checkpoint_s` seconds and at the end
-   of every epoch; a rerun resumes from it. After every epoch: validation sr (the paper's rule) on
-   `val_frames` validation frames (evenly spaced) with the model's grouping, `model.pt` (the inference
-   file), `history.json`, `curve.png` (loss and validation sr) and a line in `train.log`.
+   of every epoch; a rerun resumes from it (with another `epochs` it goes on with the same weights and
+   optimiser, the cosine stretched or shortened to the new length). After every epoch: validation sr (the
+   paper's rule) on `val_frames` validation frames (evenly spaced) with the model's grouping, `model.pt`
+   (the inference file), `history.json`, `curve.png` (loss and validation sr) and a line in `train.log`.
 
 Everything runs on the caller's thread (torch uses its own intra-op threads).
 """
@@ -310,7 +311,8 @@ def train(
         ckpt = out / "checkpoint.pt"
         if ckpt.is_file():
             state = torch.load(ckpt, map_location=device, weights_only=False)
-            if state["settings"] != _settings_key(settings):
+            saved = {k: v for k, v in state["settings"].items() if k != "epochs"}
+            if saved != {k: v for k, v in _settings_key(settings).items() if k != "epochs"}:
                 raise UserError(
                     f"{ckpt} was trained with other settings ({state['settings']}); use another --out "
                     "or delete it"
@@ -319,6 +321,9 @@ def train(
             opt.load_state_dict(state["optimizer"])
             epoch, step = state["epoch"], state["step"]
             history = History(**state["history"])
+            before = state["settings"].get("epochs", settings.epochs)
+            if before != settings.epochs:  # a longer or shorter run: the cosine follows the new length
+                say(f"--epochs {before} -> {settings.epochs}: the schedule now ends at step {total}")
             say(f"resumed at epoch {epoch + 1}, step {step} of {total}")
         else:
             if settings.init:
