@@ -33,7 +33,9 @@ from pipeline.segment.learned import (
     save_model,
 )
 from pipeline.segment.training import (
+    HEAT_THRESHOLDS,
     TrainSettings,
+    calibrate_model,
     flip_turn,
     loss_terms,
     sample,
@@ -238,13 +240,17 @@ def test_a_few_training_steps_resume_and_write_a_model_the_cell_file_loads(tmp_p
     assert not (out / "model.pt").exists()
     record = train(data, out, settings, val, progress=False)  # resumes at step 1 and finishes the epoch
     assert record["epoch"] == 1 and record["step"] == 2
-    assert record["val_offsets"]["all"]["objects"] > 0
+    assert record["val_offsets"]["all"]["objects"] > 0 and record["heat_threshold"] in HEAT_THRESHOLDS
     log = (out / "train.log").read_text()
     assert "resumed at epoch 1, step 1 of 2" in log and "epoch 1/1" in log
     history = json.loads((out / "history.json").read_text())
     assert len(history["epochs"]) == 1
     curve = cv2.imread(str(out / "curve.png"))
     assert curve is not None and curve.shape[1] > curve.shape[0]
+    # the heat threshold chosen on validation frames goes into the model file
+    calibration = calibrate_model(out / "model.pt", val, 2)
+    assert calibration["heat_threshold"] in HEAT_THRESHOLDS and calibration["frames"] == 2
+    assert torch.load(out / "model.pt", weights_only=True)["meta"]["calibration"] == calibration
     # a rerun of a finished training changes nothing
     assert train(data, out, settings, val, progress=False)["step"] == 2
 

@@ -47,6 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="MODEL_PT",
         help="unet: start from this model file's weights (a warm restart; same widths and channels)",
     )
+    parser.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="unet: only choose the heat threshold of OUT/model.pt on --val (--val-frames) and write it in",
+    )
     parser.add_argument("--m2f-size", default="small", help="mask2former: tiny, small or swin-t")
     parser.add_argument("--image", default="288x320", help="mask2former: network input HxW (default 288x320)")
 
@@ -55,6 +60,14 @@ def run(args: argparse.Namespace) -> int:
     data, out = Path(args.data), Path(args.out)
     val = Path(args.val) if args.val else None
     common = dict(seed=args.seed, val_frames=args.val_frames, device=args.device, threads=args.threads)
+    if args.calibrate:
+        from pipeline.segment.training import calibrate_model
+
+        if val is None:
+            raise UserError("--calibrate needs --val")
+        doc = calibrate_model(out / "model.pt", val, args.val_frames)
+        print(f"{out / 'model.pt'}: heat threshold {doc['heat_threshold']} ({doc['sr_all']})")
+        return 0
     if args.arch == "mask2former":
         from pipeline.segment.m2f_training import M2FSettings, train_mask2former
 

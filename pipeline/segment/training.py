@@ -21,8 +21,10 @@ works). Frames of the held-out test split (their `scene.json` or the directory's
    (`checkpoint.pt`: weights, optimiser, epoch, step, history) every `checkpoint_s` seconds and at the end
    of every epoch; a rerun resumes from it (with another `epochs` it goes on with the same weights and
    optimiser, the cosine stretched or shortened to the new length). After every epoch: validation sr (the
-   paper's rule) on `val_frames` validation frames (evenly spaced) with the model's grouping, `model.pt`
-   (the inference file), `history.json`, `curve.png` (loss and validation sr) and a line in `train.log`.
+   paper's rule) on `val_frames` validation frames (evenly spaced) with the model's grouping (offsets: at
+   the heat threshold of `HEAT_THRESHOLDS` that scores best there, written into the model file:
+   `calibrate_heat_threshold`), `model.pt` (the inference file), `history.json`, `curve.png` (loss and
+   validation sr) and a line in `train.log`.
 
 Everything runs on the caller's thread (torch uses its own intra-op threads).
 """
@@ -264,6 +266,70 @@ def learned_segment(
     return run
 
 
+HEAT_THRESHOLDS = (0.05, 0.1, 0.15, 0.2, 0.3)
+
+
+def calibrate_heat_threshold(
+    seg: LearnedSegmenter, dirs: list[Path], thresholds: tuple[float, ...] = HEAT_THRESHOLDS
+) -> tuple[float, dict[float, dict[str, Any]]]:
+    """The centre heat map's threshold with the best validation sr (offsets grouping; ties: the higher),
+    and `evaluate`'s figures at every threshold, from one forward pass per frame. A network that is still
+    learning predicts low peaks, so a fixed threshold would hide what it has learned."""
+    from pipeline.fusion import prepare
+    from pipeline.metrics import segmentation_counts
+    from pipeline.segment.frames import frame_group
+    from pipeline.segment.learned import group, mask_region, prepared_input
+
+    min_area = seg.cfg.min_area_px
+    acc: dict[float, dict[str, list[int]]] = {t: {} for t in thresholds}
+    for d in dirs:
+        frame = load_frame(d)
+        assert frame.gt_masks is not None
+        prep = prepare(frame, frame_workspace(d))
+        net = prepared_input(frame, prep.fused, prep.valid, prep.workspace, seg.ppm)
+        out = seg.forward(net)
+        region = mask_region(prep.workspace, prep.valid)
+        for t in thresholds:
+            ids = group(out, net, prep.valid.shape, region, min_area, "offsets", t)
+            n_s, n_o = segmentation_counts(frame.gt_masks, ids, min_area)
+            for g in ("all", frame_group(d)):
+                a = acc[t].setdefault(g, [0, 0])
+                a[0] += n_s
+                a[1] += n_o
+    per = {
+        t: {
+            g: {"sr": round(s / o, 4) if o else None, "segmented": s, "objects": o} for g, (s, o) in v.items()
+        }
+        for t, v in acc.items()
+    }
+    best = max(thresholds, key=lambda t: (per[t]["all"]["segmented"], t))
+    return best, per
+
+
+def calibrate_model(path: Path, val: Path, n_frames: int) -> dict[str, Any]:
+    """`calibrate_heat_threshold` on `n_frames` validation frames of `val` (evenly spaced) for the model
+    file `path`, written into its meta (`heat_threshold`, `calibration`). Returns the calibration."""
+    from pipeline.segment.learned import load_model
+
+    model, meta = load_model(path)
+    seg = LearnedSegmenter(CellConfig().segmentation, path, model, meta)
+    dirs = spread(frame_dirs(val), n_frames)
+    best, per = calibrate_heat_threshold(seg, dirs)
+    doc = torch.load(path, map_location="cpu", weights_only=True)
+    calibration = {
+        "heat_threshold": best,
+        "frames": len(dirs),
+        "val": str(val),
+        "sr_all": {str(t): r["all"]["sr"] for t, r in per.items()},
+    }
+    doc["meta"]["heat_threshold"] = best
+    doc["meta"]["calibration"] = calibration
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(doc, tmp)
+    os.replace(tmp, path)
+    return calibration
+
+
 # ---- the loop ---------------------------------------------------------------------------------------------
 def train(
     data: Path,
@@ -449,8 +515,16 @@ def _end_of_epoch(
     record: dict[str, Any] = {"epoch": epoch, "step": step, "seconds": round(seconds, 1)}
     if val_dirs:
         seg = LearnedSegmenter(CellConfig().segmentation, out / "model.pt", model, meta)
-        run = learned_segment(seg, settings.grouping)
-        record[f"val_{settings.grouping}"] = evaluate(run, val_dirs, CellConfig().segmentation.min_area_px)
+        if settings.grouping == "offsets":
+            best, per = calibrate_heat_threshold(seg, val_dirs)
+            meta["heat_threshold"] = best
+            record["heat_threshold"] = best
+            record["val_offsets"] = per[best]
+        else:
+            run = learned_segment(seg, settings.grouping)
+            record[f"val_{settings.grouping}"] = evaluate(
+                run, val_dirs, CellConfig().segmentation.min_area_px
+            )
     history.epochs.append(record)
     meta["validation"] = record
     tmp = out / ".model.pt.tmp"
