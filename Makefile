@@ -74,15 +74,19 @@ bench-perception: venv
 # The learned segmenter's recipe (docs/models.md): the randomised simulated frames, then the training that writes
 # the shipped models/segmenter/model.pt. Both resume when interrupted (rerun the same target).
 SEG_FRAMES ?= 852
-SEG_EPOCHS ?= 7
+SEG_EPOCHS ?= 6
 segmenter-data: venv
 	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/val --frames 160 --seed 1000000 --workers 2
 	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/test --frames 400 --seed 1100000 --workers 2
 	nice -n 10 $(BIN)/seg2grasp dataset --out data/seg/train --frames $(SEG_FRAMES) --seed 0 --workers 2
 
 segmenter: segmenter-data
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out data/runs/unet \
+	  --epochs $(SEG_EPOCHS) --crop 160 --val-frames 8
 	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
-	  --epochs $(SEG_EPOCHS) --crop 160 --val-frames 12
+	  --epochs 4 --crop 160 --val-frames 8 --lr 1e-3 --init data/runs/unet/model.pt
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
+	  --calibrate --val-frames 40
 
 clean:
 	rm -rf $(VENV) .venv-floors .pytest_cache .ruff_cache
