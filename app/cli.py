@@ -21,10 +21,17 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "pipeline.commands.bench_perception",
         "time every pipeline stage on a 20-object frame",
     ),
+    "train-segmenter": (
+        "pipeline.commands.train_segmenter",
+        "train the learned segmenter (or the paper's Mask2Former) on simulated frames",
+    ),
     "export-ply": ("app.commands.export_ply", "write a frame's or a recording's point cloud as PLY"),
     "sim-frame": ("sim.commands.sim_frame", "write one simulated frame with ground truth"),
     "bench": ("sim.commands.bench", "run picking episodes in the simulated cell (Table I metrics)"),
-    "dataset": ("sim.commands.dataset", "write a training data set from the simulated cell"),
+    "dataset": (
+        "sim.commands.dataset",
+        "write a training data set from the simulated cell (the segmenter's frames, --mask-category)",
+    ),
     "train-classifier": (
         "pipeline.commands.train_classifier",
         "tune Mask-CLIP's mask prompts (or fine-tune CLIP) on a mask-category folder",

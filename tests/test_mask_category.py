@@ -64,7 +64,10 @@ def test_dataset_refuses_to_overwrite_and_needs_a_mode(tmp_path, capsys):
     assert main(["dataset", "--mask-category", "--out", str(tmp_path / "there")]) == 2
     assert "already exists" in capsys.readouterr().err
     assert main(["dataset", "--out", str(tmp_path / "new")]) == 2
-    assert capsys.readouterr().err == "error: choose one kind of data set: --mask-category\n"
+    assert capsys.readouterr().err == (
+        "error: choose one kind of data set: --frames N (the segmenter's frames, the default) "
+        "or --mask-category\n"
+    )
     assert main(["dataset", "--mask-category", "--out", str(tmp_path / "x"), "--only", "nothing"]) == 2
     assert "no catalogue object's name starts with that" in capsys.readouterr().err
     assert not (tmp_path / "x").exists() and not (tmp_path / "new").exists()
