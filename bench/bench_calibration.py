@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from core.config import CellConfig
 from robot.calibration import pose_error
-from robot.commands.calibrate import write_camera_pose
+from sim.commands.calibrate import write_camera_pose
 
 OFFSET_M = (0.02, 0.0, 0.0)
 TURN_DEG = 3.0

@@ -1,1 +1,3 @@
-"""Command-line entry points of the simulated cell: `seg2grasp sim-frame` and `seg2grasp bench`."""
+"""Command-line entry points of the simulated cell and of what needs it besides the devices:
+`seg2grasp sim-frame`, `bench`, `dataset`, and `capture` and `calibrate` (a real camera and arm, or the
+simulated cell's)."""
