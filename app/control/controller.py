@@ -40,77 +40,32 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
-
-import numpy as np
+from typing import Any
 
 from app.auth import Principal, allowed
 from app.control import commands as cmds
-from app.control.commands import Command, Invalid, Mode, Reply
+from app.control.commands import Command, Invalid, Reply
 from app.control.documents import detections_doc, status_doc
 from app.control.picking import Picking
 from app.control.recordings import Recordings
+from app.control.snapshot import PipelineLike, Snapshot
 from app.control.stats import PickStats
 from app.control.tuning import Tuning
 from app.control.vocabulary import Vocabulary
 from app.events import EventBus
 from app.recording import RecordingCamera
-from core.config import CellConfig, GraspConfig
+from core.config import CellConfig
 from core.frame import Frame
 from pipeline.memory import FailureMemory
 from pipeline.ranking import Ranking, rank
-from pipeline.result import PipelineResult, Weights
-from robot.executor import Event, Executor, ExecutorStatus
+from pipeline.result import PipelineResult
+from robot.executor import Event, Executor
 from robot.interfaces import Camera
-from robot.planning import PickPlan
 
 CAMERA_PROBE_S = 0.5
 """Between captures, the cell camera's health is read this often (see the module docstring)."""
 CAMERA_RETRY_S = 0.5
 """While the camera is lost, a capture is tried this often."""
-
-
-class PipelineLike(Protocol):
-    classifier: Any
-
-    def run(self, frame: Frame, masks: np.ndarray | None = None) -> PipelineResult: ...
-
-    def regrasp(self, frame: Frame, result: PipelineResult, grasp_cfg: GraspConfig) -> PipelineResult: ...
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    """What listeners draw: one consistent, immutable view of the cell after one change."""
-
-    frame_id: int
-    frame: Frame | None
-    ranking: Ranking | None
-    executor: ExecutorStatus
-    plan: PickPlan | None
-    """The plan offered for this frame, or on a replayed frame the preview that cannot be approved."""
-    dry_run: bool
-    """The frame is replayed: `plan` shows what would have been planned, and cannot be executed."""
-    refusal: str | None
-    """Why no plan is offered for the target (a planning refusal), or None."""
-    grasp: GraspConfig
-    mode: Mode
-    frozen: bool
-    source: str
-    """"cell", or "replay <recording> frame i of n"."""
-    changed: str
-    """What changed: "frame", "rerank", "plan", "status"."""
-
-    @property
-    def result(self) -> PipelineResult | None:
-        return self.ranking.result if self.ranking is not None else None
-
-    @property
-    def target(self) -> int | None:
-        return self.ranking.target if self.ranking is not None else None
-
-    @property
-    def weights(self) -> Weights | None:
-        return self.ranking.weights if self.ranking is not None else None
 
 
 @dataclass
