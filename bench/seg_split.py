@@ -5,7 +5,7 @@ models with each grouping, and the segmentation step's time, all on the same fra
     .venv/bin/python -m bench.seg_split --data data/seg/test --model a.pt --model b.pt --frames 100
 
 Each frame: input preparation and the pipeline's normals once (as `Pipeline.run` computes them), then the
-geometric segmenter on them (`segment_with_normals`, the pipeline's call) and, per model, one network
+geometric segmenter on them (`segment_reusing_normals`, the pipeline's call) and, per model, one network
 forward grouped by centre offsets, by the watershed and by the boundary (`learned.GROUPINGS`). sr is the
 paper's rule (`pipeline.metrics`), pooled per group (`easy` 1-12 objects, `medium` 13-24, `hard` 25+,
 `empty`) and over all frames; each frame is scored against its own workspace box (scene.json). Times
@@ -70,8 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         normals, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
         if geo is not None:
             t0 = time.perf_counter()
-            ids = geo.segment_with_normals(
-                frame, prep.valid, prep.workspace, prep.points_camera, normals, normal_ok
+            ids = geo.segment_reusing_normals(
+                frame, prep.fused, prep.valid, prep.workspace, prep.points_camera, normals, normal_ok
             )
             times.setdefault("geometric", []).append((time.perf_counter() - t0) * 1e3)
             add("geometric", grp, *segmentation_counts(gt, ids, min_area))

@@ -38,7 +38,6 @@ from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
 from pipeline.result import Candidates, ObjectResult, PipelineResult
 from pipeline.segment import ReusesNormals, Segmenter, make_segmenter
-from pipeline.segment.geometric import GeometricSegmenter
 
 
 class Pipeline:
@@ -92,13 +91,9 @@ class Pipeline:
         normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
         if masks is None:
             seg = self.segmenter
-            if isinstance(seg, GeometricSegmenter):
-                ids_image = seg.segment_with_normals(
-                    frame, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
-                )
-            elif isinstance(seg, ReusesNormals):  # the learned segmenter
+            if isinstance(seg, ReusesNormals):
                 ids_image = seg.segment_reusing_normals(
-                    frame, prep.fused, prep.valid, prep.workspace, normals_cam, normal_ok
+                    frame, prep.fused, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
                 )
             else:
                 ids_image = seg.segment(frame, prep.fused, prep.valid, prep.workspace)

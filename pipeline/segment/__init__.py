@@ -36,8 +36,8 @@ class Segmenter(Protocol):
 
 @runtime_checkable
 class ReusesNormals(Protocol):
-    """A segmenter that can take the pipeline's camera-frame normals (computed once per frame, also for
-    Alg. 2) instead of computing them again: the `learned` backend."""
+    """A segmenter that can take the pipeline's camera-frame cloud and normals (computed once per frame,
+    also for Alg. 2) instead of computing them again: the `geometric` and `learned` backends."""
 
     def segment_reusing_normals(
         self,
@@ -45,10 +45,12 @@ class ReusesNormals(Protocol):
         fused: npt.NDArray[np.float32],
         valid: npt.NDArray[np.bool_],
         workspace: npt.NDArray[np.bool_],
+        points_camera: npt.NDArray[np.float32],
         normals: npt.NDArray[np.float32],
         normal_ok: npt.NDArray[np.bool_],
     ) -> npt.NDArray[np.uint16]:
-        """`Segmenter.segment` with `pipeline.normals.estimate_normals`'s normals (H, W, 3) and validity."""
+        """`Segmenter.segment` with the camera-frame points (H, W, 3; 0 where depth is invalid) and
+        `pipeline.normals.estimate_normals`'s normals (H, W, 3) and validity."""
         ...
 
 

@@ -65,11 +65,12 @@ class GeometricSegmenter:
         normals, ok = estimate_normals(depth, valid, frame.intrinsics, *scale_for(depth, valid))
         points = frame.points_camera()
         points[~valid] = 0.0  # NaN depth gives NaN points
-        return self.segment_with_normals(frame, valid, workspace, points, normals, ok)
+        return self.segment_reusing_normals(frame, fused, valid, workspace, points, normals, ok)
 
-    def segment_with_normals(
+    def segment_reusing_normals(
         self,
         frame: Frame,
+        fused: npt.NDArray[np.float32],
         valid: npt.NDArray[np.bool_],
         workspace: npt.NDArray[np.bool_],
         points_camera: npt.NDArray[np.float32],
@@ -78,7 +79,7 @@ class GeometricSegmenter:
     ) -> npt.NDArray[np.uint16]:
         """`segment` reusing the caller's camera-frame cloud and normals ((H, W, 3) each) and normal
         validity (H, W), as `pipeline.normals.estimate_normals` gives them (the pipeline computes them
-        once for segmentation and grasping)."""
+        once for segmentation and grasping; `pipeline.segment.ReusesNormals`). `fused` is not used."""
         cfg = self.cfg
         depth = np.where(valid, frame.depth, 0).astype(np.float32)
         pose = frame.T_world_camera

@@ -452,10 +452,12 @@ class LearnedSegmenter:
         fused: npt.NDArray[np.float32],
         valid: npt.NDArray[np.bool_],
         workspace: npt.NDArray[np.bool_],
+        points_camera: npt.NDArray[np.float32],
         normals: npt.NDArray[np.float32],
         normal_ok: npt.NDArray[np.bool_],
     ) -> npt.NDArray[np.uint16]:
-        """`segment` with the pipeline's normals (`pipeline.segment.ReusesNormals`)."""
+        """`segment` with the pipeline's normals (`pipeline.segment.ReusesNormals`; the network does not
+        use the points)."""
         return self.segment(frame, fused, valid, workspace, normals=(normals, normal_ok))
 
 
