@@ -48,16 +48,11 @@ import numpy.typing as npt
 
 from core.config import CellConfig
 from core.errors import UserError
+from sim.levels import make_object
 from sim.objects import (
     YCB_OBJECTS,
     ObjectSpec,
     Part,
-    make_bottle,
-    make_box,
-    make_compound,
-    make_cylinder,
-    make_sphere,
-    make_ycb,
 )
 from sim.scene import BINS, BinSpec, Texture
 
@@ -191,21 +186,8 @@ def _scaled(spec: ObjectSpec, s: float) -> ObjectSpec:
 
 
 def _make(kind: str, rng: np.random.Generator, mass: tuple[float, float]) -> ObjectSpec:
-    if kind == "box":
-        return make_box(rng, mass)
-    if kind == "flat":
-        return make_box(rng, mass, flat=True)
-    if kind == "can":
-        return make_cylinder(rng, mass)
-    if kind == "ball":
-        return make_sphere(rng, mass)
-    if kind == "bottle":
-        return make_bottle(rng, mass)
-    if kind == "toy":
-        return make_compound(rng, mass)
-    if kind == "ycb":
-        names = sorted(YCB_OBJECTS)
-        return make_ycb(names[int(rng.integers(len(names)))], rng, mass)
+    if kind in ("box", "flat", "can", "ball", "bottle", "toy", "ycb"):  # the levels' families, every YCB hull
+        return make_object(kind, rng, mass, sorted(YCB_OBJECTS))
     m = float(rng.uniform(*mass))
     if kind == "stick":  # a pen, a tube: a capsule
         r, half = float(rng.uniform(0.007, 0.016)), float(rng.uniform(0.03, 0.08))

@@ -92,7 +92,7 @@ def make_heap(level: str, seed: int, count: int | None = None) -> list[tuple[Obj
     for i in range(n_regular):
         kind = kinds[int(rng.choice(len(kinds), p=p / p.sum()))]
         wave = min(lv.waves - 1, i * lv.waves // max(1, n_regular))
-        out.append((_make(kind, rng, lv.mass_kg, ycb_known), wave))
+        out.append((make_object(kind, rng, lv.mass_kg, ycb_known), wave))
     for _ in range(lv.heavy_top):
         spec = make_box(rng, (0.8, 1.0), flat=bool(rng.random() < 0.5))
         spec.name = "heavy " + spec.name
@@ -100,7 +100,11 @@ def make_heap(level: str, seed: int, count: int | None = None) -> list[tuple[Obj
     return out
 
 
-def _make(kind: str, rng: np.random.Generator, mass: tuple[float, float], ycb_known: list[str]) -> ObjectSpec:
+def make_object(
+    kind: str, rng: np.random.Generator, mass: tuple[float, float], ycb_known: list[str]
+) -> ObjectSpec:
+    """One seeded object of a family ("box", "flat", "can", "ball", "bottle", "toy", "ycb" drawn from
+    `ycb_known`, "ycb_novel"), its mass drawn from `mass` (kg)."""
     if kind == "box":
         return make_box(rng, mass)
     if kind == "flat":
