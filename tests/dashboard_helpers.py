@@ -22,6 +22,20 @@ PASSWORDS = {"vera": "viewer-pass", "otto": "operator-pass", "ingrid": "integrat
 ROLES = {"vera": "viewer", "otto": "operator", "ingrid": "integrator"}
 TOKEN = "test-token-0123456789"
 
+HELLO = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [0.0, -0.75, 0.85],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 100.0,
+    "image_height": 600,
+    "image_width": 800,
+    "look_at": [0.0, 0.0, 0.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
+"""A browser's first camera report: viser counts a client as connected after it."""
+
 
 def dashboard_config(tmp_path: Path) -> CellConfig:
     cfg = load_config(None)

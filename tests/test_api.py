@@ -9,7 +9,7 @@ import time
 
 import httpx
 import pytest
-from dashboard_helpers import PASSWORDS, ROLES, TOKEN, make_server, teach_ground_truth, wait_for
+from dashboard_helpers import HELLO, PASSWORDS, ROLES, TOKEN, make_server, teach_ground_truth, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -436,19 +436,7 @@ def test_raw_websocket_messages_are_checked_by_the_server(server):
 
     def hello(ws) -> None:
         """viser counts a client as connected after its first camera message."""
-        cam = {
-            "type": "ViewerCameraMessage",
-            "wxyz": [1.0, 0.0, 0.0, 0.0],
-            "position": [0.0, -0.75, 0.85],
-            "fov": 1.0,
-            "near": 0.01,
-            "far": 100.0,
-            "image_height": 600,
-            "image_width": 800,
-            "look_at": [0.0, 0.0, 0.0],
-            "up_direction": [0.0, 0.0, 1.0],
-        }
-        ws.send(msgspec.msgpack.encode(cam))
+        ws.send(msgspec.msgpack.encode(HELLO))
 
     def panel_of(name: str):
         wait_for(lambda: any(p.who.name == name for p in server.dashboard.panel_list()), 20, "the panel")

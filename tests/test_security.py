@@ -25,7 +25,7 @@ import pytest
 import viser
 import websockets
 import websockets.sync.client
-from dashboard_helpers import PASSWORDS, TOKEN, make_server, wait_for
+from dashboard_helpers import HELLO, PASSWORDS, TOKEN, make_server, wait_for
 
 from app.auth import Auth, LoginThrottle, hash_password, hash_problem, verify_password
 from app.commands import serve
@@ -36,18 +36,6 @@ from core.errors import UserError
 
 pytestmark = pytest.mark.slow
 SUBPROTOCOL = f"viser-v{viser.__version__}"
-HELLO = {
-    "type": "ViewerCameraMessage",
-    "wxyz": [1.0, 0.0, 0.0, 0.0],
-    "position": [0.0, -0.75, 0.85],
-    "fov": 1.0,
-    "near": 0.01,
-    "far": 100.0,
-    "image_height": 600,
-    "image_width": 800,
-    "look_at": [0.0, 0.0, 0.0],
-    "up_direction": [0.0, 0.0, 1.0],
-}
 """viser counts a client as connected after its first camera message."""
 
 
