@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import uvicorn
 
 from app.auth import Auth
@@ -52,6 +53,10 @@ class Cell:
     refill: Callable[[], str] | None = None
     """The simulated cell's *Refill bin* (a new heap of the same level, the next seed); None on a real
     cell or a replay."""
+    mount_board: Callable[[str | None], None] | None = None
+    """The simulated cell's ChArUco plate on the tool ("tool") or away (None), for the Calibrate tab."""
+    true_camera: Callable[[], Any] | None = None
+    """The simulated camera's true pose in the robot base frame (the calibration's error against it)."""
 
 
 def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: Any) -> Cell:
@@ -86,7 +91,16 @@ def build_cell(cfg: CellConfig, replay: str | Path | None = None, **sim_kwargs: 
     refill = None
     if sim_cell is not None and replay is None and cfg.robot.backend == "sim" and cfg.camera.backend == "sim":
         refill = _refiller(sim_cell, sim_kwargs.get("n_objects"))
-    return Cell(camera, arm, gripper, backend, joint_states, closers, refill)
+    mount_board = true_camera = None
+    if sim_cell is not None and replay is None and cfg.camera.backend == "sim" and cfg.robot.backend == "sim":
+        # The board rides on the simulated arm's tool (a real arm's moves are not mirrored here: the
+        # emulator's dry run of the procedure is `seg2grasp calibrate`'s).
+        mount_board = sim_cell.mount_board
+
+        def true_camera() -> Any:
+            return np.linalg.inv(cfg.robot.T_world_base()) @ sim_cell.T_world_camera()
+
+    return Cell(camera, arm, gripper, backend, joint_states, closers, refill, mount_board, true_camera)
 
 
 def _refiller(sim_cell: Any, n_objects: int | None) -> Callable[[], str]:
@@ -115,7 +129,9 @@ class DashboardServer:
         ground_truth_masks: bool = False,
         tls_cert: str | None = None,
         tls_key: str | None = None,
+        config_path: str | None = None,
     ) -> None:
+        """`config_path`: the cell file (`serve --config`) that an accepted calibration is written to."""
         from pipeline.run import Pipeline
         from robot.executor import Executor
 
@@ -134,6 +150,9 @@ class DashboardServer:
             camera_period_s=camera_period_s,
             ground_truth_masks=ground_truth_masks,
             refill=cell.refill,
+            config_path=config_path,
+            mount_board=cell.mount_board,
+            true_camera=cell.true_camera,
         )
         self.dashboard = Dashboard(self.controller, cfg, joint_states=cell.joint_states)
         self.app = make_app(

@@ -18,6 +18,7 @@ checked as a pick's, approved, and checked again just before motion.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import zlib
@@ -32,7 +33,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from core.config import CalibrationConfig
+from core.config import CalibrationConfig, CellConfig
 from core.errors import UserError
 from core.frame import Frame
 from robot import kinematics
@@ -163,6 +164,8 @@ class View:
     """ChArUco corners used."""
     reprojection_px: float
     """RMS reprojection error of those corners."""
+    image_points: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    """The corners found, pixels (N, 2) (what `draw_view` marks)."""
 
 
 def camera_matrix(frame: Frame) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
@@ -202,7 +205,39 @@ def detect(
     t = np.eye(4)
     t[:3, :3] = cv2.Rodrigues(rvec)[0]
     t[:3, 3] = tvec.ravel()
-    return View(t, len(ids), rms)
+    return View(t, len(ids), rms, img)
+
+
+def detect_in(frame: Frame, board: Board, min_corners: int = 8) -> View | None:
+    """`detect` on a frame's colour image with its own intrinsics and distortion."""
+    return detect(frame.color, board, *camera_matrix(frame), min_corners)
+
+
+def draw_view(
+    rgb: npt.NDArray[np.uint8],
+    view: View | None,
+    board: Board,
+    mat: npt.NDArray[np.float64],
+    dist: npt.NDArray[np.float64] | None,
+    caption: str = "",
+) -> npt.NDArray[np.uint8]:
+    """A copy of `rgb` with the board as detected drawn over it: each corner found (green), the board's
+    axes at its origin (x red, y green, z blue; z points into the board), and a caption (with "board not
+    found" when `view` is None). What the Calibrate tab shows live."""
+    out = np.ascontiguousarray(rgb.copy())
+    if view is not None:
+        for u, v in view.image_points:
+            cv2.circle(out, (round(u), round(v)), 4, (40, 220, 60), 2, cv2.LINE_AA)
+        rvec = cv2.Rodrigues(view.T_cam_board[:3, :3])[0]
+        cv2.drawFrameAxes(out, mat, dist, rvec, view.T_cam_board[:3, 3], board.square_m * 2, 3)
+        text = f"{view.corners} corners, {view.reprojection_px:.2f} px"
+    else:
+        text = "board not found"
+    for line, y in ((text, 28), (caption, 56)):
+        if line:
+            cv2.putText(out, line, (12, y), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 5, cv2.LINE_AA)
+            cv2.putText(out, line, (12, y), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
+    return out
 
 
 # ---- solving -------------------------------------------------------------------------------------
@@ -479,24 +514,38 @@ DeviceError when the arm failed (a fault, a stop), UserError when a person did n
 
 
 def move_through_executor(
-    executor: Executor, approve: Callable[[PickPlan], bool], who: str, timeout_s: float = 120.0
+    executor: Executor,
+    approve: Callable[[PickPlan], bool | None],
+    who: str | Callable[[], str],
+    timeout_s: float = 120.0,
 ) -> MoveFn:
     """Calibration moves as the executor's plans (`Executor.offer_move`: reachable, joint limits, above the
     walls, the controller's safety limits and IK, checked when offered and again just before motion); each
-    is executed only when `approve(plan)` says yes, in `who`'s name."""
+    is executed only when `approve(plan)` says yes, in `who`'s name (a name, or a function giving the name
+    of whoever approved). `approve` returning None means that the plan's approval expired undecided: the
+    move is offered again."""
+
+    def name() -> str:
+        return who if isinstance(who, str) else who()
 
     def move(T_base_tool: Mat4, label: str) -> str:  # noqa: N803
-        plan = executor.offer_move(kinematics.matrix_to_pose(np.asarray(T_base_tool, float)), label)
-        if isinstance(plan, Refusal):
-            return plan.reason
-        if not approve(plan):
-            executor.reject(plan.id, who)
-            raise UserError(f"calibration stopped: {label} was not approved")
-        d = executor.approve(plan.id, who)
-        if not d.accepted:
-            return f"approval refused: {d.reason}"
+        while True:
+            plan = executor.offer_move(kinematics.matrix_to_pose(np.asarray(T_base_tool, float)), label)
+            if isinstance(plan, Refusal):
+                return plan.reason
+            decision = approve(plan)
+            if decision is None:
+                continue
+            if not decision:
+                executor.reject(plan.id, name())
+                raise UserError(f"calibration stopped: {label} was not approved")
+            d = executor.approve(plan.id, name())
+            if d.accepted:
+                break
+            if not d.reason.startswith("expired"):
+                return f"approval refused: {d.reason}"
         if not executor.wait_idle(timeout_s):
-            executor.stop(who)
+            executor.stop(name())
             raise DeviceError(f"{label}: the move did not end within {timeout_s:g} s")
         out = executor.status().last_outcome
         reason = out.reason if out is not None and out.plan_id == plan.id else executor.state
@@ -507,6 +556,11 @@ def move_through_executor(
         raise DeviceError(f"{label}: {executor.state}: {reason}")
 
     return move
+
+
+ViewFn = Callable[[int, Frame, "View | None", "Calibration | None"], None]
+"""Told of each visited pose (its index), its frame, the board found in it (None: not found) and the
+solution from the views so far (None before three)."""
 
 
 @dataclass
@@ -530,10 +584,12 @@ def run_procedure(
     poses: Sequence[Mat4],
     move: MoveFn,
     max_frame_age_s: float,
+    on_view: ViewFn | None = None,
 ) -> Run:
     """Visit each pose (through `move`), take a frame received after the arm arrived and at most
     `max_frame_age_s` old, find the board, record the arm's actual TCP pose, then `solve`. A pose whose move
-    is refused is skipped (`Run.refused`). Caller's thread."""
+    is refused is skipped (`Run.refused`). `on_view` hears of each pose's frame and the solution so far.
+    Caller's thread."""
     t0 = time.monotonic()
     board = Board.from_config(cfg)
     a: list[Mat4] = []
@@ -552,12 +608,18 @@ def run_procedure(
             raise UserError(
                 f"calibration pose {i + 1}: the camera's frame is not fresh (received {received})"
             )
-        view = detect(frame.color, board, *camera_matrix(frame), cfg.min_corners)
+        view = detect_in(frame, board, cfg.min_corners)
         if view is None:
             skipped.append(i)
-            continue
-        a.append(kinematics.pose_to_matrix(arm.state().tcp_pose))
-        views.append(view)
+        else:
+            a.append(kinematics.pose_to_matrix(arm.state().tcp_pose))
+            views.append(view)
+        if on_view is not None:
+            so_far = None
+            if view is not None and len(a) >= 3:
+                with contextlib.suppress(UserError):
+                    so_far = solve(cfg.mode, a, [v.T_cam_board for v in views], board, cfg.outlier_factor)
+            on_view(i, frame, view, so_far)
     if len(a) < 3:
         raise UserError(
             f"calibration: the board was seen from {len(a)} poses only ({len(refused)} moves refused, "
@@ -565,3 +627,69 @@ def run_procedure(
         )
     calib = solve(cfg.mode, a, [v.T_cam_board for v in views], board, cfg.outlier_factor)
     return Run(calib, a, views, skipped, refused, time.monotonic() - t0)
+
+
+def home_pose(cfg: CellConfig) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The TCP pose (base frame, (6,)) and the joints of `robot.home_q`: where a procedure ends."""
+    q = np.asarray(cfg.robot.home_q, float)
+    tcp = kinematics.forward(q, kinematics.tool_matrix(cfg.robot.tool_offset_m))
+    return kinematics.matrix_to_pose(tcp), q
+
+
+def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat4]:  # noqa: N803
+    """Eye-to-hand: `generate_poses` aimed with a rough camera pose, keeping those that the planner
+    accepts from the home joints (`robot.planning.plan_move`) and the arm's safety limits allow. Raises
+    UserError with fewer than 3."""
+    from robot.planning import plan_move
+
+    board = Board.from_config(cfg.calibration)
+    home = np.asarray(cfg.robot.home_q, float)
+
+    def reachable(tool: Mat4) -> bool:
+        pose = kinematics.matrix_to_pose(tool)
+        plan = plan_move(pose, "candidate", 0, cfg, home, lambda: 0.0)
+        return not isinstance(plan, Refusal) and arm.is_pose_within_safety_limits(pose)
+
+    poses = generate_poses(
+        cfg.calibration,
+        board,
+        np.asarray(rough_T_base_camera, float),
+        T_tool_board_nominal(cfg.calibration, board),
+        reachable,
+    )
+    if len(poses) < 3:
+        raise UserError(f"calibrate: only {len(poses)} reachable poses in the cone; check calibration.*")
+    return poses
+
+
+def result_doc(run: Run, poses: Sequence[Mat4], truth: Mat4 | None = None) -> dict[str, Any]:
+    """The procedure's result as plain data (`seg2grasp calibrate --json`'s object, the Calibrate tab's
+    table): the camera pose in the base frame, residuals overall and per pose used, the solvers compared,
+    and with `truth` (the simulator's camera pose in the base frame) the error against it."""
+    best = run.calibration.best
+    used = run.calibration.used
+    doc: dict[str, Any] = {
+        "T_base_camera": [[round(float(v), 6) for v in row] for row in best.X],
+        "residual_mm": round(best.rms_mm, 3),
+        "residual_deg": round(best.rms_deg, 4),
+        "poses_used": len(used),
+        "poses_dropped": len(run.calibration.dropped),
+        "poses_without_board": len(run.skipped),
+        "poses_refused": [{"pose": i + 1, "reason": why} for i, why in run.refused],
+        "solver": best.solver,
+        "solvers": {
+            k: {"mm": round(mm, 3), "deg": round(deg, 4)} for k, (mm, deg) in run.calibration.solvers.items()
+        },
+        "per_pose": [
+            {"pose": i + 1, "mm": round(float(mm), 3), "deg": round(float(deg), 4)}
+            for i, mm, deg in zip(used, best.residual_mm, best.residual_deg, strict=True)
+        ],
+        "dropped": [i + 1 for i in run.calibration.dropped],
+        "median_rotation_between_poses_deg": round(median_rotation_between_deg(poses), 1),
+        "seconds": round(run.seconds, 1),
+    }
+    if truth is not None:
+        err_mm, err_deg = pose_error(best.X, truth)
+        doc["error_vs_truth_mm"] = round(err_mm, 3)
+        doc["error_vs_truth_deg"] = round(err_deg, 4)
+    return doc

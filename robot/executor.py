@@ -49,8 +49,17 @@ from core.config import CellConfig
 from pipeline.ranking import Ranking
 from robot import kinematics
 from robot.devices import camera_source
-from robot.interfaces import Arm, Camera, DeviceError, GripperState, VacuumGripper
-from robot.planning import IK_MATCH_TOL_RAD, PickPlan, Refusal, Waypoint, check_plan, plan_move, plan_pick
+from robot.interfaces import Arm, Camera, DeviceError, GripperState, Joints, VacuumGripper
+from robot.planning import (
+    IK_MATCH_TOL_RAD,
+    PickPlan,
+    Refusal,
+    Waypoint,
+    check_plan,
+    plan_hover,
+    plan_move,
+    plan_pick,
+)
 
 log = logging.getLogger(__name__)
 
@@ -368,6 +377,23 @@ class Executor:
         """Plan a move of the TCP to `pose` (base frame, (6,)) with no part (`robot.planning.plan_move`: a
         calibration pose, the way home), check it against the arm now as a pick's plan is checked, and offer
         it like a pick's: it moves only once approved, and is checked again just before motion. Any thread."""
+        return self._offer_planned(
+            label,
+            lambda q_now, frame_id: plan_move(pose, label, frame_id, self.cfg, q_now, self.clock, q_target),
+        )
+
+    def offer_hover(self, point_world: Any, height_m: float) -> PickPlan | Refusal:
+        """Plan and offer, as `offer_move` does, the move that holds the TCP `height_m` above a point of the
+        world (`robot.planning.plan_hover`: the check of a calibration). Any thread."""
+        return self._offer_planned(
+            "hover",
+            lambda q_now, frame_id: plan_hover(point_world, height_m, frame_id, self.cfg, q_now, self.clock),
+        )
+
+    def _offer_planned(
+        self, label: str, make: Callable[[Joints, int], PickPlan | Refusal]
+    ) -> PickPlan | Refusal:
+        """A move plan made by `make(q_now, frame_id)`, checked against the arm now and offered."""
         frame_id = self._latest_frame or 0
         with self._lock:
             if self._state in BUSY:
@@ -378,7 +404,7 @@ class Executor:
                 return Refusal([f"{self._state}: acknowledge first"], 0, frame_id)
         try:
             q_now = np.asarray(self.arm.state().q, float)
-            plan = plan_move(np.asarray(pose, float), label, frame_id, self.cfg, q_now, self.clock, q_target)
+            plan = make(q_now, frame_id)
             if isinstance(plan, PickPlan):
                 reasons = check_plan(plan, self.arm, self.cfg)
                 if reasons:
@@ -536,7 +562,7 @@ class Executor:
         """Why `plan`'s frame may not be acted on ('' when it may): it must come from this cell's live camera,
         have been fresh when perceived, and the camera must still be delivering. A move (no part, no frame:
         `offer_move`) has no frame to check. Any thread."""
-        if plan.kind == "move":
+        if plan.kind != "pick":
             return ""
         if plan.frame_source != self.live_source:
             source = repr(plan.frame_source) if plan.frame_source else "an unknown source"

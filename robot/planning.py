@@ -14,6 +14,8 @@ release and a retreat. Every waypoint carries its joint solution (the analytic U
 `check_plan` re-checks a plan against the live arm (before the plan is offered and again just before
 motion) and returns readable refusal reasons.
 
+`plan_hover` (`kind == "hover"`) brings the TCP down into the bin as a pick's approach does, to hold it
+just above a point (the calibration's check), with no part and no gripper.
 `plan_move` makes the other kind of plan (`PickPlan.kind == "move"`): one joint-space move of the TCP to
 a given pose, with no part and no gripper (a hand-eye calibration pose, the way back home), checked as a
 pick is: reachable on the elbow-up branch within the joint limits, the TCP above `calibration.min_tcp_z_m`
@@ -46,7 +48,7 @@ from robot.interfaces import Arm, Joints, Pose
 WaypointName = Literal[
     "depart", "above", "approach", "contact", "withdraw", "lift", "transfer", "place", "retreat", "move"
 ]
-PlanKind = Literal["pick", "move"]
+PlanKind = Literal["pick", "move", "hover"]
 Motion = Literal["move_j", "move_l"]
 
 MOVED_TOL_RAD = 0.01
@@ -483,9 +485,16 @@ def plan_move(
             f"walls: the target puts the TCP at z = {target_w[2, 3]:.3f} m, below calibration.min_tcp_z_m "
             f"= {min_z:g} m (the bin's walls)"
         )
+    vj, aj = rc.max_joint_speed, rc.joint_acceleration
+    waypoints: list[Waypoint] = []
     try:
+        q_start = q0
+        depart = _depart(q0, max(rc.carry_height_m, min_z + TRANSFER_DIP_M), cfg, below_z=min_z)
+        if depart is not None:  # the TCP is in the bin (after a hover): straight up first
+            waypoints.append(depart)
+            q_start = depart.q
         if q_target is None:
-            q = _ik_elbow_up(pose, q0, tool, "target")
+            q = _ik_elbow_up(pose, q_start, tool, "target")
         else:
             q = np.asarray(q_target, float)
             reached = kinematics.matrix_to_pose(kinematics.forward(q, tool))
@@ -493,12 +502,12 @@ def plan_move(
                 raise _PlanError("bad_target: the joint target does not reach the target pose")
             if np.any(np.abs(q) > kinematics.JOINT_LIMIT) or abs(q[2]) > ELBOW_LIMIT:
                 raise _PlanError("joint_limit: the joint target is beyond the joint limits")
-        _check_high(q0, q, tool, min_z + TRANSFER_DIP_M, T_wb, "the move")
+        _check_high(q_start, q, tool, min_z + TRANSFER_DIP_M, T_wb, "the move")
     except _PlanError as e:
         msg = str(e).replace("transfer_low: ", "walls: ")
         return refuse(msg)
-    vj, aj = rc.max_joint_speed, rc.joint_acceleration
-    duration = trapezoid_duration(float(np.abs(q - q0).max()), vj, aj)
+    duration = trapezoid_duration(float(np.abs(q - q_start).max()), vj, aj)
+    waypoints.append(Waypoint("move", "move_j", pose, q, vj, aj, duration))
     now = clock()
     tilt = tilt_deg(pose, T_wb)
     return PickPlan(
@@ -512,9 +521,116 @@ def plan_move(
         normal_world=-target_w[:3, 2],
         tilt_deg=tilt,
         score=0.0,
-        waypoints=[Waypoint("move", "move_j", pose, q, vj, aj, duration)],
+        waypoints=waypoints,
         q_start=q0,
         kind="move",
+    )
+
+
+def _depart(q0: Joints, up_to_z: float, cfg: CellConfig, below_z: float | None = None) -> Waypoint | None:
+    """A linear move straight up (world z) from joints `q0` to the world height `up_to_z`, keeping the
+    tool's orientation, or None when the TCP is already at `below_z` or above (default: within
+    TRANSFER_DIP_M of `up_to_z`)."""
+    rc = cfg.robot
+    T_wb = rc.T_world_base()
+    tool = kinematics.tool_matrix(rc.tool_offset_m)
+    tcp_w = T_wb @ kinematics.forward(q0, tool)
+    if float(tcp_w[2, 3]) >= (up_to_z - TRANSFER_DIP_M if below_z is None else below_z):
+        return None
+    T_bw = np.linalg.inv(T_wb)
+    start = kinematics.matrix_to_pose(T_bw @ tcp_w)
+    up = tcp_w[:3, 3].copy()
+    up[2] = up_to_z
+    pose = _to_base(T_bw, up, Rotation.from_matrix(tcp_w[:3, :3]))
+    q = _linear_ik(start, pose, q0, tool, "depart")
+    vl, al = rc.max_linear_speed, rc.linear_acceleration
+    dur = trapezoid_duration(float(np.linalg.norm(pose[:3] - start[:3])), vl, al)
+    return Waypoint("depart", "move_l", pose, q, vl, al, dur)
+
+
+def plan_hover(
+    point_world: npt.ArrayLike,
+    height_m: float,
+    frame_id: int,
+    cfg: CellConfig,
+    q_now: Joints,
+    clock: Callable[[], float],
+) -> PickPlan | Refusal:
+    """A move that brings the TCP, pointing straight down, to `height_m` above `point_world` (a point of the
+    cloud: the calibration's check, docs/cameras.md) and leaves it there: up out of the bin first when the
+    TCP is low, joint-space to above the point at the carry height, then straight down, as a pick
+    approaches (the same checks; no part, no gripper). Any thread."""
+    label = f"hover {height_m * 1000:.0f} mm above a point"
+
+    def refuse(*reasons: str) -> Refusal:
+        return Refusal([f"{r} ({label})" for r in reasons], 0, frame_id)
+
+    p = np.asarray(point_world, float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        return refuse("bad_point: the point is not three finite numbers")
+    lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
+    if np.any(p < lo) or np.any(p > hi):
+        return refuse(f"outside_workspace: point {np.round(p, 3).tolist()} is outside the workspace box")
+    rc = cfg.robot
+    T_wb = rc.T_world_base()
+    T_bw = np.linalg.inv(T_wb)
+    tool = kinematics.tool_matrix(rc.tool_offset_m)
+    hover_w = p + [0.0, 0.0, height_m]
+    carry_z = max(float(hover_w[2]) + rc.approach_offset_m, rc.carry_height_m)
+    above = _to_base(T_bw, [hover_w[0], hover_w[1], carry_z], _R_DOWN)
+    hover = _to_base(T_bw, hover_w, _R_DOWN)
+    vj, aj = rc.max_joint_speed, rc.joint_acceleration
+    al = rc.linear_acceleration
+    va = min(rc.approach_speed, rc.max_linear_speed)
+    q0 = np.asarray(q_now, float)
+    waypoints: list[Waypoint] = []
+    try:
+        q_start = q0
+        depart = _depart(q0, carry_z, cfg)
+        if depart is not None:
+            waypoints.append(depart)
+            q_start = depart.q
+        z_start = float((T_wb @ kinematics.forward(q_start, tool))[2, 3])
+        q_above = _ik_elbow_up(above, q_start, tool, "above")
+        _check_high(q_start, q_above, tool, min(carry_z, z_start), T_wb, "the move into position")
+        q_hover = _linear_ik(above, hover, q_above, tool, "approach")
+    except _PlanError as e:
+        return refuse(str(e))
+    waypoints += [
+        Waypoint(
+            "above",
+            "move_j",
+            above,
+            q_above,
+            vj,
+            aj,
+            trapezoid_duration(float(np.abs(q_above - q_start).max()), vj, aj),
+        ),
+        Waypoint(
+            "approach",
+            "move_l",
+            hover,
+            q_hover,
+            va,
+            al,
+            trapezoid_duration(float(np.linalg.norm(hover[:3] - above[:3])), va, al),
+        ),
+    ]
+    now = clock()
+    return PickPlan(
+        id=uuid.uuid4().hex[:12],
+        frame_id=frame_id,
+        object_id=0,
+        created=now,
+        expires_at=now + cfg.executor.approval_ttl_s,
+        category=label,
+        point_world=p.copy(),
+        normal_world=np.array([0.0, 0.0, 1.0]),
+        tilt_deg=0.0,
+        score=0.0,
+        waypoints=waypoints,
+        q_start=q0,
+        kind="hover",
     )
 
 
@@ -547,8 +663,8 @@ def check_plan(plan: PickPlan, arm: Arm, cfg: CellConfig) -> list[str]:
             z = float((T_wb @ kinematics.pose_to_matrix(w.pose))[2, 3])
             if z < cfg.calibration.min_tcp_z_m - 1e-9:
                 reasons.append(f"walls: the {w.name} target puts the TCP at z = {z:.3f} m, below the walls")
-    else:
-        contact = plan.waypoint("contact")
+    else:  # a pick's contact, or the point a hover holds the TCP at
+        contact = plan.waypoint("contact") if plan.kind == "pick" else plan.waypoints[-1]
         point = (T_wb @ kinematics.pose_to_matrix(contact.pose))[:3, 3]
         lo, hi = np.array(cfg.workspace.min), np.array(cfg.workspace.max)
         if np.any(point < lo - 1e-9) or np.any(point > hi + 1e-9):

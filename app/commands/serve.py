@@ -103,6 +103,7 @@ def run(args: argparse.Namespace, replay: str | None = None) -> int:
         pipeline=pipeline,
         tls_cert=args.tls_cert,
         tls_key=args.tls_key,
+        config_path=args.config,
     )
     if plain_http_beyond_loopback(host, server.tls):
         print(

@@ -386,6 +386,72 @@ class Step(Command):
         integer(self.n, "n", -MAX_STEP, MAX_STEP)
 
 
+# ---- calibration (integrator) --------------------------------------------------------------------------
+
+
+@register("calibrate_start", "integrator")
+@dataclass(frozen=True)
+class StartCalibration(Command):
+    """Start the hand-eye calibration (`app.control.calibration`); `approve_all`: every move of the run
+    is approved as it is offered (still checked twice by the executor). Manual picking mode only."""
+
+    approve_all: bool = False
+
+    def __post_init__(self) -> None:
+        _flag(self.approve_all, "approve_all")
+
+
+@register("calibrate_approve", "integrator")
+@dataclass(frozen=True)
+class ApproveMove(Command):
+    """Approve the calibration's (or the hover's) waiting move; `rest`: and the later moves of the run."""
+
+    plan_id: str
+    rest: bool = False
+
+    def __post_init__(self) -> None:
+        _plan_id(self.plan_id)
+        _flag(self.rest, "rest")
+
+
+@register("calibrate_cancel", "integrator")
+@dataclass(frozen=True)
+class CancelCalibration(Command):
+    """End the calibration after the move under way (the way home is offered)."""
+
+
+@register("calibrate_accept", "integrator")
+@dataclass(frozen=True)
+class AcceptCalibration(Command):
+    """Use the calibration's camera pose from the next frame on, and write it to the cell file."""
+
+
+@register("calibrate_discard", "integrator")
+@dataclass(frozen=True)
+class DiscardCalibration(Command):
+    """Drop the calibration's result."""
+
+
+@register("hover", "integrator")
+@dataclass(frozen=True)
+class Hover(Command):
+    """Offer the move that holds the TCP 10 mm above `point` (world, metres: a point of the cloud), to
+    check the calibration by eye; approved like a calibration move. Manual picking mode only."""
+
+    point: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.point, (list, tuple)) or len(self.point) != 3:
+            raise Invalid("point must be [x, y, z], metres in the world")
+        object.__setattr__(self, "point", tuple(number(v, "point", -10.0, 10.0) for v in self.point))
+
+
+def _flag(v: Any, name: str) -> bool:
+    if not isinstance(v, bool):
+        raise Invalid(f"{name} must be true or false, got {v!r}")
+    return v
+
+
 def parse_categories(raw: Any) -> tuple[Category, ...]:
     """Categories from a list of `Category` or of `{"name", "prompts", "place"}` dicts. Raises Invalid."""
     if not isinstance(raw, (list, tuple)) or not raw:

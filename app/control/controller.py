@@ -44,6 +44,7 @@ from typing import Any
 
 from app.auth import Principal, allowed
 from app.control import commands as cmds
+from app.control.calibration import CalibrationSession
 from app.control.commands import Command, Invalid, Reply
 from app.control.documents import detections_doc, status_doc
 from app.control.picking import Picking
@@ -68,9 +69,14 @@ CAMERA_RETRY_S = 0.5
 """While the camera is lost, a capture is tried this often."""
 
 
+@dataclass(frozen=True)
+class _Refresh:
+    """Queued by the calibration's thread: republish (the Calibrate tab's view changed)."""
+
+
 @dataclass
 class _Queued:
-    command: Command | Event
+    command: Command | Event | _Refresh
     who: Principal | None
     done: threading.Event = field(default_factory=threading.Event)
     reply: Reply | None = None
@@ -95,11 +101,15 @@ class Controller:
         camera_period_s: float = 1.0,
         ground_truth_masks: bool = False,
         refill: Callable[[], str] | None = None,
+        config_path: str | None = None,
+        mount_board: Callable[[str | None], None] | None = None,
+        true_camera: Callable[[], Any] | None = None,
     ) -> None:
         """`ground_truth_masks`: use a simulated frame's ground-truth instance masks instead of the
         segmenter (tests and debugging of the later stages). `refill`: the simulated cell's new heap
         (returns what it built, in words; called on the controller thread, never during a pick); None on
-        a real cell."""
+        a real cell. `config_path`: the cell file an accepted calibration is written to; `mount_board`
+        and `true_camera`: the simulated cell's board and true camera pose (`CalibrationSession`)."""
         self.cfg = cfg
         self.refill = refill
         self.ground_truth_masks = ground_truth_masks
@@ -117,6 +127,19 @@ class Controller:
         """Candidates near recently failed picks are rejected (failed_before), and an object that failed
         twice is skipped, as the bench does (`pipeline.memory`)."""
         self.picking = Picking(cfg.executor, executor, self.stats, self.memory, self.recordings, self.bus)
+        self.calibration = CalibrationSession(
+            cfg,
+            executor.arm,
+            camera,
+            executor,
+            notify=lambda: self._q.put(_Queued(_Refresh(), None)),
+            config_path=config_path,
+            mount_board=mount_board,
+            true_camera=true_camera,
+        )
+        self._calibrating = False
+        """Whether the calibration ran at the last look (its end asks for a new frame)."""
+        self.picking.paused = self._paused
         self._q: queue.Queue[_Queued] = queue.Queue()
         self._listeners: list[Callable[[Snapshot], None]] = []
         self._thread: threading.Thread | None = None
@@ -154,6 +177,7 @@ class Controller:
         self._thread.start()
 
     def close(self) -> None:
+        self.calibration.close()
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
@@ -209,7 +233,9 @@ class Controller:
             except queue.Empty:
                 item = None
             if item is not None:
-                if isinstance(item.command, Event):
+                if isinstance(item.command, _Refresh):
+                    self._calibration_changed()
+                elif isinstance(item.command, Event):
                     self._executor_event(item.command)
                 else:
                     item.reply = self._handle(item.command, item.who)
@@ -223,11 +249,11 @@ class Controller:
                     self.capture_requested = False
                     self.last_capture_t = time.monotonic()
                     self._publish_documents()
-            elif time.monotonic() - self._last_probe >= CAMERA_PROBE_S:
+            elif not self.calibration.active and time.monotonic() - self._last_probe >= CAMERA_PROBE_S:
                 self._probe_camera()
 
     def _capture_due(self) -> bool:
-        if self.tuning.frozen:
+        if self.tuning.frozen or self.calibration.active:  # the calibration's thread owns the camera
             return False
         if self.capture_requested:
             return True
@@ -344,6 +370,8 @@ class Controller:
                     reply.data = {"target": self.ranking.target if self.ranking else None}
                 return reply
             case cmds.Stop():
+                if self.calibration.active:
+                    self.calibration.cancel(who)
                 self._publish("status")  # Executor.stop already ran in submit's caller thread
                 return Reply(200, "stopped")
             case cmds.Acknowledge():
@@ -353,7 +381,32 @@ class Controller:
                     return Reply(409, f"acknowledge refused: {d.reason}")
                 self.capture_requested = True
                 return Reply(200, "acknowledged")
+            case cmds.StartCalibration() | cmds.Hover():
+                self._may_move_for_calibration(cmd.NAME, replaying)
+                if isinstance(cmd, cmds.Hover):
+                    reply = self.calibration.hover(cmd.point, who)
+                else:
+                    reply = self.calibration.start(who, cmd.approve_all)
+                    self._calibrating = True
+                    self.picking.offer(None, self.frame_id, replaying)  # the refusal says why
+                self._publish("calibration")
+                return reply
+            case cmds.ApproveMove():
+                return self.calibration.approve_waiting(cmd.plan_id, who, cmd.rest)
+            case cmds.CancelCalibration():
+                return self.calibration.cancel(who)
+            case cmds.AcceptCalibration():
+                reply = self.calibration.accept(who)
+                self.capture_requested = True  # the next frame carries the new camera pose
+                self._publish("calibration")
+                return reply
+            case cmds.DiscardCalibration():
+                reply = self.calibration.discard(who)
+                self._publish("calibration")
+                return reply
             case cmds.Capture():
+                if self.calibration.active:
+                    raise Invalid("capture: the calibration owns the camera until it ends", 409)
                 self._capture()
                 return Reply(200, f"frame {self.frame_id}", {"frame_id": self.frame_id})
             case cmds.RefillBin():
@@ -386,6 +439,30 @@ class Controller:
                 self._capture()
                 return Reply(200, f"frame {idx + 1} of {len(cam.frames)}", {"index": idx})
         raise Invalid(f"unknown command {type(cmd).__name__}", 404)
+
+    def _paused(self) -> str | None:
+        """Why no pick may be offered or approved now besides the camera (Picking asks), or None."""
+        return "calibration is running (Calibrate tab)" if self.calibration.active else None
+
+    def _may_move_for_calibration(self, what: str, replaying: bool) -> None:
+        """Calibration and the hover check move the arm: only on the cell's live camera, in manual mode."""
+        if replaying or self.recordings.replay is not None:
+            raise Invalid(f"{what}: a replay is showing; go back to the live camera first", 409)
+        if self.camera_lost is not None:
+            raise Invalid(f"{what}: CAMERA LOST: {self.camera_lost}", 409)
+        if self.picking.mode != "manual":
+            raise Invalid(
+                f"{what}: set the picking mode to manual first (in {self.picking.mode} mode a pick would "
+                "follow at once)",
+                409,
+            )
+
+    def _calibration_changed(self) -> None:
+        """The calibration's thread changed its view; when it has ended, a new frame is due."""
+        if self._calibrating and not self.calibration.active:
+            self._calibrating = False
+            self.capture_requested = True
+        self._publish("calibration")
 
     def _refill(self, replaying: bool) -> Reply:
         """A new heap in the simulated cell's bin. The failure memory, skips and override were about the
@@ -501,11 +578,13 @@ class Controller:
         doc = ev.to_json()
         self.recordings.log("executor", **doc)
         self.bus.publish("executor", **doc)
-        if ev.outcome is not None:
+        if ev.outcome is not None and self.calibration.owns(ev.outcome.plan_id):
+            pass  # a calibration or hover move: no pick, and the camera is the calibration's
+        elif ev.outcome is not None:
             self.picking.finished(ev.outcome, self.frame_id if self.recordings.recorder is not None else None)
             if not self.tuning.frozen:
                 self.capture_requested = True
-        elif ev.reason.startswith("expired:"):
+        elif ev.reason.startswith("expired:") and not self.calibration.owns(ev.plan_id):
             # A plan nobody decided on within executor.approval_ttl_s is offered afresh on the same frame
             # (the override stays), so the plan on screen is always one that can be approved.
             self.picking.offer(self.ranking, self.frame_id, self._replayed())
@@ -533,6 +612,7 @@ class Controller:
             frozen=self.tuning.frozen,
             source=f"replay {self.camera.position()}" if isinstance(self.camera, RecordingCamera) else "cell",
             changed=changed,
+            calibration=self.calibration.view(),
         )
 
     def _publish(self, changed: str, t_start: float | None = None) -> None:

@@ -12,6 +12,8 @@ Thread: controller thread only.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from app.control.commands import Mode, Reply
@@ -55,19 +57,26 @@ class Picking:
         self.camera_lost: str | None = None
         """Set by the controller while the cell's camera does not deliver (why): nothing is offered and no
         approval is accepted (CAMERA LOST)."""
+        self.paused: Callable[[], str | None] = lambda: None
+        """Set by the controller: why picking pauses (the calibration runs), or None."""
 
     def plan_for(self, frame_id: int, replaying: bool) -> PickPlan | None:
         """The plan shown for frame `frame_id`: the offered one, or the dry run's preview."""
         if replaying:
             return self.dry_run_plan
         offered = self.executor.status().offered
-        return offered if offered is not None and offered.frame_id == frame_id else None
+        if offered is None or offered.kind != "pick":  # a move is the Calibrate tab's to show
+            return None
+        return offered if offered.frame_id == frame_id else None
 
     def offer(self, ranking: Ranking | None, frame_id: int, replaying: bool) -> None:
         """Offer a plan for the ranking's target (a preview on a replayed frame)."""
         self.refusal, self.dry_run_plan = None, None
         if self.camera_lost is not None:
             self.refusal = f"CAMERA LOST: {self.camera_lost}"
+            return
+        if (why := self.paused()) is not None:
+            self.refusal = why
             return
         if ranking is None or ranking.target is None:
             return
@@ -118,6 +127,11 @@ class Picking:
             return Reply(409, f"approval refused: {DRY_RUN}")
         if self.camera_lost is not None:
             return Reply(409, f"approval refused: CAMERA LOST: {self.camera_lost}")
+        if (why := self.paused()) is not None:
+            return Reply(409, f"approval refused: {why}")
+        offered = self.executor.status().offered
+        if offered is not None and offered.id == plan_id and offered.kind != "pick":
+            return Reply(409, f"approval refused: plan {plan_id} is a move: approve it in the Calibrate tab")
         d = self.executor.approve(plan_id, who)
         entry = {"plan_id": plan_id, "who": who, "accepted": d.accepted, "reason": d.reason}
         self.recordings.log("approval", **entry)

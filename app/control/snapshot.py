@@ -9,6 +9,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from app.control.calibration import CalibrationView
 from app.control.commands import Mode
 from core.config import GraspConfig
 from core.frame import Frame
@@ -46,7 +47,9 @@ class Snapshot:
     source: str
     """"cell", or "replay <recording> frame i of n"."""
     changed: str
-    """What changed: "frame", "rerank", "plan", "status"."""
+    """What changed: "frame", "rerank", "plan", "status", "calibration" (only the Calibrate tab's view)."""
+    calibration: CalibrationView | None = None
+    """The hand-eye calibration's state (`app.control.calibration`)."""
 
     @property
     def result(self) -> PipelineResult | None:

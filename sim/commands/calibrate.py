@@ -107,10 +107,9 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
     from core.config import CellConfig
     from core.errors import UserError
     from robot import calibration as cal
-    from robot import devices, kinematics
+    from robot import devices
     from robot.executor import Executor
     from robot.interfaces import DeviceError
-    from robot.planning import plan_move
 
     assert isinstance(cfg, CellConfig)
     if cfg.calibration.mode != "eye-to-hand":
@@ -143,22 +142,7 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
         mirror = sim_cell is not None and cfg.robot.backend != "sim"
         if sim_cell is not None:
             sim_cell.mount_board("tool")
-        home = np.asarray(cfg.robot.home_q, float)
-
-        def reachable(tool: np.ndarray) -> bool:
-            pose = kinematics.matrix_to_pose(tool)
-            plan = plan_move(pose, "candidate", 0, cfg, home, lambda: 0.0)
-            return not isinstance(plan, cal.Refusal) and arm.is_pose_within_safety_limits(pose)
-
-        poses = cal.generate_poses(
-            cfg.calibration,
-            cal.Board.from_config(cfg.calibration),
-            rough,
-            cal.T_tool_board_nominal(cfg.calibration, cal.Board.from_config(cfg.calibration)),
-            reachable,
-        )
-        if len(poses) < 3:
-            raise UserError(f"calibrate: only {len(poses)} reachable poses in the cone; check calibration.*")
+        poses = cal.plan_poses(cfg, arm, rough)
         sim_arm = cfg.robot.backend == "sim"
         clock = (lambda: arm.state().timestamp) if sim_arm else time.monotonic
         with Executor(arm, gripper, cfg, motion_clock=clock) as ex:
@@ -173,10 +157,7 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
             try:
                 run = cal.run_procedure(arm, camera, cfg.calibration, poses, move, cfg.camera.max_frame_age_s)
             finally:
-                q = np.asarray(cfg.robot.home_q, float)
-                pose = kinematics.matrix_to_pose(
-                    kinematics.forward(q, kinematics.tool_matrix(cfg.robot.tool_offset_m))
-                )
+                pose, q = cal.home_pose(cfg)
                 plan = ex.offer_move(pose, "back home", q_target=q)
                 if not isinstance(plan, cal.Refusal) and approve(plan) and ex.approve(plan.id, who).accepted:
                     ex.wait_idle(120.0)
@@ -185,34 +166,8 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
     finally:
         if sim_cell is not None:
             sim_cell.close()
-    best = run.calibration.best
-    used = run.calibration.used
-    result = {
-        "T_base_camera": [[round(float(v), 6) for v in row] for row in best.X],
-        "residual_mm": round(best.rms_mm, 3),
-        "residual_deg": round(best.rms_deg, 4),
-        "poses_used": len(used),
-        "poses_dropped": len(run.calibration.dropped),
-        "poses_without_board": len(run.skipped),
-        "poses_refused": [{"pose": i + 1, "reason": why} for i, why in run.refused],
-        "solver": best.solver,
-        "solvers": {
-            k: {"mm": round(mm, 3), "deg": round(deg, 4)} for k, (mm, deg) in run.calibration.solvers.items()
-        },
-        "per_pose": [
-            {"mm": round(float(mm), 3), "deg": round(float(deg), 4)}
-            for mm, deg in zip(best.residual_mm, best.residual_deg, strict=True)
-        ],
-        "median_rotation_between_poses_deg": round(cal.median_rotation_between_deg(poses), 1),
-        "arm": cfg.robot.backend,
-        "approved_by": who,
-        "seconds": round(run.seconds, 1),
-    }
-    if truth is not None:
-        err_mm, err_deg = cal.pose_error(best.X, truth)
-        result["error_vs_truth_mm"] = round(err_mm, 3)
-        result["error_vs_truth_deg"] = round(err_deg, 4)
-    return result
+    result = cal.result_doc(run, poses, truth)
+    return {**result, "arm": cfg.robot.backend, "approved_by": who}
 
 
 def write_camera_pose(path: Path, matrix: list[list[float]]) -> None:

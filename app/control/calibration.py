@@ -1,0 +1,454 @@
+"""The dashboard's hand-eye calibration (the Calibrate tab, integrators only) and the hover check.
+
+The procedure is `robot.calibration.run_procedure`, the one `seg2grasp calibrate` runs: poses in a cone in
+front of the camera, each a move plan of the executor (`Executor.offer_move`: checked when offered and
+again just before motion), executed only once an integrator approves it here (or, after *Approve this and
+the rest*, as soon as it is offered), the board found in each frame, the solvers compared, outliers
+dropped. Nothing is written until the integrator accepts the result: then `camera.T_base_camera` is set
+for this session (the frames carry the new camera pose from the next one on) and written to the cell file
+that `seg2grasp serve --config` was given.
+
+Threads: the controller thread calls every public method except `view` (any thread). The procedure runs on
+its own thread, "calibration", because it waits for approvals and motions that the controller thread must
+never wait for (Stop, events). While it runs it owns the cell's camera: the controller captures nothing,
+offers no pick and accepts no pick approval (`active`). It tells the controller of each change through
+`notify` (which queues a republication on the controller thread).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from app.control.commands import Invalid, Reply
+from core.config import CellConfig
+from core.errors import UserError
+from core.frame import Frame
+from robot import calibration as cal
+from robot.executor import Executor
+from robot.interfaces import Arm, Camera, DeviceError
+from robot.planning import PickPlan, Refusal
+
+State = Literal["idle", "running", "solved", "failed"]
+PREVIEW_S = 0.7
+"""While a move waits for its approval, the camera image (with the board found in it) is renewed this
+often."""
+IMAGE_WIDTH = 480
+"""Width of the image shown in the tab, pixels."""
+HOVER_M = 0.010
+"""The hover check holds the TCP this far above the clicked point."""
+
+
+@dataclass(frozen=True)
+class CalibrationView:
+    """What the Calibrate tab shows: one consistent copy of the session (any thread)."""
+
+    state: State
+    message: str
+    """What is happening, or how it ended, in words."""
+    visited: int
+    poses: int
+    waiting: dict[str, Any] | None
+    """The move that waits for an approval: plan_id, label, point_world, duration_s."""
+    so_far: dict[str, Any] | None
+    """The solution from the views so far: poses_used, residual_mm, residual_deg (three views or more)."""
+    result: dict[str, Any] | None
+    """At the end: `robot.calibration.result_doc` (per-pose residuals, solvers, error_vs_truth_* in the
+    simulated cell)."""
+    image: npt.NDArray[np.uint8] | None
+    """The latest camera image with the board as detected drawn over it."""
+    image_seq: int
+    approve_all: bool
+    accepted: str | None
+    """After *Accept*: where the camera pose went."""
+    config_path: str | None
+
+
+class CalibrationSession:
+    """See the module docstring for the threads."""
+
+    def __init__(
+        self,
+        cfg: CellConfig,
+        arm: Arm,
+        camera: Camera,
+        executor: Executor,
+        notify: Callable[[], None],
+        config_path: str | None = None,
+        mount_board: Callable[[str | None], None] | None = None,
+        true_camera: Callable[[], npt.NDArray[np.float64]] | None = None,
+    ) -> None:
+        """`mount_board(where)`: the simulated cell puts its board on the tool ("tool") or away (None);
+        `true_camera()`: the simulator's camera pose in the base frame (the result's error against it)."""
+        self.cfg = cfg
+        self.arm = arm
+        self.camera = camera
+        self.executor = executor
+        self.notify = notify
+        self.config_path = config_path
+        self.mount_board = mount_board
+        self.true_camera = true_camera
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._decided = threading.Event()
+        self._state: State = "idle"
+        self._message = "not started"
+        self._visited = 0
+        self._poses = 0
+        self._waiting: PickPlan | None = None
+        self._approved: str | None = None
+        """The waiting plan's id once an integrator approved it (the procedure thread then executes it)."""
+        self._approver = ""
+        self._approve_all = False
+        self._cancel = False
+        self._so_far: dict[str, Any] | None = None
+        self._result: dict[str, Any] | None = None
+        self._image: npt.NDArray[np.uint8] | None = None
+        self._image_seq = 0
+        self._accepted: str | None = None
+        self._plan_ids: set[str] = set()
+
+    # ---- any thread -----------------------------------------------------------------------------------
+
+    @property
+    def active(self) -> bool:
+        """The procedure runs: it owns the camera, and no pick may be offered or approved."""
+        t = self._thread
+        return t is not None and t.is_alive()
+
+    def owns(self, plan_id: str | None) -> bool:
+        """Whether `plan_id` is one of this session's moves (not a pick: no statistics, no memory)."""
+        with self._lock:
+            return plan_id in self._plan_ids
+
+    def view(self) -> CalibrationView:
+        with self._lock:
+            w = self._waiting
+            waiting = (
+                None
+                if w is None
+                else {
+                    "plan_id": w.id,
+                    "label": w.category,
+                    "point_world": [round(float(v), 4) for v in w.point_world],
+                    "duration_s": round(w.duration_s, 2),
+                }
+            )
+            return CalibrationView(
+                self._state,
+                self._message,
+                self._visited,
+                self._poses,
+                waiting,
+                self._so_far,
+                self._result,
+                self._image,
+                self._image_seq,
+                self._approve_all,
+                self._accepted,
+                self.config_path,
+            )
+
+    def to_json(self) -> dict[str, Any]:
+        """`/api/calibration`: the view without the image."""
+        v = self.view()
+        return {
+            "state": v.state,
+            "message": v.message,
+            "visited": v.visited,
+            "poses": v.poses,
+            "waiting": v.waiting,
+            "so_far": v.so_far,
+            "result": v.result,
+            "approve_all": v.approve_all,
+            "accepted": v.accepted,
+            "config_file": v.config_path,
+        }
+
+    # ---- controller thread: commands -------------------------------------------------------------------
+
+    def start(self, who: str, approve_all: bool) -> Reply:
+        """Start the procedure (the caller checked that no pick runs and the camera is the cell's)."""
+        if self.active:
+            raise Invalid("calibration is already running", 409)
+        if self.cfg.calibration.mode != "eye-to-hand":
+            raise Invalid(
+                "calibrate: only eye-to-hand (a fixed camera, the board on the tool) runs so far", 409
+            )
+        st = self.executor.status()
+        if st.busy or st.state in ("fault", "stopped"):
+            raise Invalid(f"calibrate: the arm is {st.state}; start when it is idle", 409)
+        rough = self._rough_pose()
+        with self._lock:
+            self._state, self._message = "running", "planning the poses"
+            self._visited = self._poses = 0
+            self._waiting, self._approved, self._cancel = None, None, False
+            self._approve_all = approve_all
+            self._so_far = self._result = None
+            self._accepted = None
+        self.executor.withdraw("calibration started")
+        self._thread = threading.Thread(target=self._run, args=(who, rough), name="calibration", daemon=True)
+        self._thread.start()
+        return Reply(202, "calibration started")
+
+    def approve(self, plan_id: str, who: str, rest: bool) -> Reply:
+        """An integrator approves the waiting move (`rest`: and every later move of this run)."""
+        with self._lock:
+            w = self._waiting
+            if w is None or w.id != plan_id:
+                have = f"the waiting move is {w.id}" if w is not None else "no move waits"
+                raise Invalid(f"approve move: {plan_id} is not the waiting move ({have})", 409)
+            self._approved, self._approver = plan_id, who
+            self._approve_all = self._approve_all or rest
+        self._decided.set()
+        return Reply(202, f"approved {w.category}")
+
+    def cancel(self, who: str) -> Reply:
+        """Stop the procedure after the move under way (the arm goes back home once approved). A stop of
+        the arm itself is Stop's."""
+        if not self.active:
+            raise Invalid("no calibration is running", 409)
+        with self._lock:
+            self._cancel = True
+            self._approve_all = False
+        self._decided.set()
+        return Reply(200, f"calibration cancelled by {who}")
+
+    def accept(self, who: str) -> Reply:
+        """Use the result: frames carry the new camera pose from now on, and the cell file keeps it."""
+        with self._lock:
+            result = self._result if self._state == "solved" else None
+        if result is None:
+            raise Invalid("accept: no calibration result waits (run one first)", 409)
+        matrix = result["T_base_camera"]
+        where = "this session only (serve was started without --config: nothing to write)"
+        if self.config_path is not None:
+            from sim.commands.calibrate import write_camera_pose
+
+            try:
+                write_camera_pose(Path(self.config_path), matrix)
+            except (OSError, UserError) as e:
+                raise Invalid(f"accept: cannot write {self.config_path}: {e}", 409) from None
+            where = f"camera.T_base_camera in {self.config_path}"
+        apply_camera_pose(self.cfg, self.camera, matrix)
+        with self._lock:
+            self._accepted = where
+            self._state, self._message = "idle", f"accepted by {who}: {where}"
+        return Reply(200, f"camera pose accepted: {where}", {"T_base_camera": matrix})
+
+    def discard(self, who: str) -> Reply:
+        with self._lock:
+            if self._state not in ("solved", "failed"):
+                raise Invalid("discard: no calibration result waits", 409)
+            self._state, self._message = "idle", f"result discarded by {who}"
+            self._result = None
+        return Reply(200, "calibration result discarded")
+
+    def hover(self, point_world: tuple[float, float, float], who: str) -> Reply:
+        """Offer the move that holds the TCP HOVER_M above a clicked cloud point; it waits for an
+        approval in the Calibrate tab like a calibration pose."""
+        if self.active:
+            raise Invalid("hover: calibration is running", 409)
+        st = self.executor.status()
+        if st.busy or st.state in ("fault", "stopped"):
+            raise Invalid(f"hover: the arm is {st.state}", 409)
+        offered = self.executor.offer_hover(point_world, HOVER_M)
+        if isinstance(offered, Refusal):
+            raise Invalid(f"hover refused: {offered.reason}", 409)
+        with self._lock:
+            self._plan_ids.add(offered.id)
+            self._waiting = offered
+            self._message = f"{offered.category}: approve it below (asked by {who})"
+        return Reply(202, f"{offered.category}: waiting for approval", {"plan_id": offered.id})
+
+    def approve_hover(self, plan_id: str, who: str) -> Reply:
+        """Approve the hover move (no procedure runs: the executor takes it at once)."""
+        with self._lock:
+            w = self._waiting
+            if w is None or w.id != plan_id:
+                raise Invalid(f"approve move: {plan_id} is not the waiting move", 409)
+            self._waiting = None
+        d = self.executor.approve(plan_id, who)
+        if not d.accepted:
+            raise Invalid(f"approval refused: {d.reason}", 409)
+        with self._lock:
+            self._message = f"{w.category}: approved by {who}"
+        return Reply(202, f"approved {w.category}")
+
+    def approve_waiting(self, plan_id: str, who: str, rest: bool) -> Reply:
+        """The tab's *Approve move*: a procedure's move, or the hover's."""
+        if self.active:
+            return self.approve(plan_id, who, rest)
+        return self.approve_hover(plan_id, who)
+
+    # ---- the procedure's thread ------------------------------------------------------------------------
+
+    def _rough_pose(self) -> npt.NDArray[np.float64]:
+        believed = self.cfg.camera.T_base_camera
+        if believed:
+            return np.asarray(believed, float)
+        if self.true_camera is not None:
+            return self.true_camera()
+        raise Invalid(
+            "calibrate: set a rough camera.T_base_camera (a tape measure's) in the cell file first: the "
+            "poses are aimed with it",
+            409,
+        )
+
+    def _set(self, **kw: Any) -> None:
+        with self._lock:
+            for k, v in kw.items():
+                setattr(self, f"_{k}", v)
+        self.notify()
+
+    def _run(self, who: str, rough: npt.NDArray[np.float64]) -> None:
+        with self._lock:
+            self._approver = who
+        try:
+            if self.mount_board is not None:
+                self.mount_board("tool")
+            poses = cal.plan_poses(self.cfg, self.arm, rough)
+            self._set(poses=len(poses), message=f"{len(poses)} poses planned")
+            through = cal.move_through_executor(
+                self.executor, self._wait_for_approval, lambda: self._approver
+            )
+            try:
+                run = cal.run_procedure(
+                    self.arm,
+                    self.camera,
+                    self.cfg.calibration,
+                    poses,
+                    through,
+                    self.cfg.camera.max_frame_age_s,
+                    on_view=self._on_view,
+                )
+            finally:
+                self._home(who)
+            truth = self.true_camera() if self.true_camera is not None else None
+            result = cal.result_doc(run, poses, truth)
+            self._set(
+                state="solved",
+                result=result,
+                message=(
+                    f"{result['poses_used']} poses used: {result['residual_mm']:.2f} mm / "
+                    f"{result['residual_deg']:.3f} deg ({result['solver']}); accept to use it"
+                ),
+            )
+        except (UserError, DeviceError, Invalid) as e:
+            self._set(state="failed", message=f"calibration ended: {e}", waiting=None)
+        except Exception as e:  # noqa: BLE001 - the tab shows any failure; the thread must end cleanly
+            self._set(state="failed", message=f"calibration failed: {type(e).__name__}: {e}", waiting=None)
+        finally:
+            if self.mount_board is not None:
+                self.mount_board(None)
+            with self._lock:
+                self._waiting = None
+                if self._state == "running":
+                    self._state = "failed"
+            self.notify()
+
+    def _home(self, who: str) -> None:
+        """Back home at the end (approved like the other moves); a refusal or a stop leaves the arm where
+        it is, and the tab says so."""
+        if self.executor.status().state in ("fault", "stopped"):
+            return
+        pose, q = cal.home_pose(self.cfg)
+        if np.allclose(self.arm.state().q, q, atol=1e-3):
+            return
+        with self._lock:
+            self._cancel = False  # the way home is offered after a cancel (cancel again: the arm stays)
+        plan = self.executor.offer_move(pose, "back home", q_target=q)
+        if isinstance(plan, Refusal):
+            self._set(message=f"not moved home: {plan.reason}")
+            return
+        if self._wait_for_approval(plan) and self.executor.approve(plan.id, self._approver).accepted:
+            self.executor.wait_idle(120.0)
+
+    def _wait_for_approval(self, plan: PickPlan) -> bool | None:
+        """move_through_executor's `approve`: show the move and renew the camera image until an integrator
+        decides (True: approved, `_approver` says who), the run is cancelled (False), or the plan expires
+        undecided (None: offered again)."""
+        with self._lock:
+            self._plan_ids.add(plan.id)
+            self._waiting, self._approved = plan, None
+            auto = self._approve_all and not self._cancel
+            self._message = f"{plan.category}: {'moving' if auto else 'approve the move'}"
+        self._decided.clear()
+        if auto:
+            self._set(waiting=None)
+            return True
+        self.notify()
+        decided = True
+        while not self._decided.wait(PREVIEW_S):
+            if self.executor.clock() > plan.expires_at:
+                decided = False
+                break
+            self._preview()
+        with self._lock:
+            ok = self._approved == plan.id and not self._cancel
+            self._waiting = None
+            self._message = f"{plan.category}: {'moving' if ok else 'not approved'}"
+        self.notify()
+        if not decided and not self._cancel:
+            return None
+        return ok
+
+    def _preview(self) -> None:
+        try:
+            frame = self.camera.capture()
+        except Exception as e:  # noqa: BLE001 - a camera failure shows; the procedure's capture decides
+            self._set(message=f"camera: {e}")
+            return
+        self._show(frame, cal.detect_in(frame, cal.Board.from_config(self.cfg.calibration)), "live")
+
+    def _on_view(self, i: int, frame: Frame, view: cal.View | None, so_far: cal.Calibration | None) -> None:
+        doc = None
+        if so_far is not None:
+            best = so_far.best
+            doc = {
+                "poses_used": len(so_far.used),
+                "residual_mm": round(best.rms_mm, 3),
+                "residual_deg": round(best.rms_deg, 4),
+            }
+        with self._lock:
+            self._visited = i + 1
+            if doc is not None:
+                self._so_far = doc
+        self._show(frame, view, f"pose {i + 1} of {self._poses}")
+
+    def _show(self, frame: Frame, view: cal.View | None, caption: str) -> None:
+        board = cal.Board.from_config(self.cfg.calibration)
+        img = cal.draw_view(frame.color, view, board, *cal.camera_matrix(frame), caption=caption)
+        h, w = img.shape[:2]
+        if w > IMAGE_WIDTH:
+            img = cv2.resize(img, (IMAGE_WIDTH, round(h * IMAGE_WIDTH / w)), interpolation=cv2.INTER_AREA)
+        with self._lock:
+            self._image = img
+            self._image_seq += 1
+        self.notify()
+
+    def close(self) -> None:
+        """Cancel a running procedure and wait for its thread (server shutdown)."""
+        with self._lock:
+            self._cancel = True
+            self._approve_all = False
+        self._decided.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+
+
+def apply_camera_pose(cfg: CellConfig, camera: Camera, matrix: list[list[float]]) -> None:
+    """Use `matrix` as camera.T_base_camera from the next frame on: in the configuration (the simulated
+    camera reads it at each frame) and in a real camera's frames (`StreamingCamera.T_world_camera`)."""
+    cfg.camera.T_base_camera = [list(map(float, row)) for row in matrix]
+    if isinstance(getattr(camera, "T_world_camera", None), (np.ndarray, type(None))) and not callable(
+        getattr(camera, "T_world_camera", None)
+    ):
+        camera.T_world_camera = cfg.T_world_camera()  # type: ignore[attr-defined]

@@ -1,0 +1,162 @@
+"""The dashboard's hand-eye calibration (`app.control.calibration`, the Calibrate tab) in the simulated cell:
+every move waits for an integrator's approval and goes through the executor, picking pauses while it
+runs, the result is used and written only when accepted, and the hover check holds the TCP above a point.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from app.auth import Principal
+from app.control import commands as cmds
+from core.config import load_config
+from robot import kinematics
+from robot.calibration import pose_error
+from tests.dashboard_helpers import make_server, wait_for
+
+INGRID = Principal("ingrid", "integrator")
+OTTO = Principal("otto", "operator")
+POSES = 5
+
+
+def _configure(cfg):
+    cfg.calibration.poses = POSES
+
+
+@pytest.fixture
+def server(tmp_path):
+    cell_file = tmp_path / "cell.toml"
+    cell_file.write_text("# the integrator's cell file\n[app]\nport = 8080\n")
+    s = make_server(tmp_path, configure=_configure, config_path=str(cell_file))
+    s.cell_file = cell_file
+    yield s
+    s.close()
+
+
+def _calib(server):
+    return server.controller.calibration.view()
+
+
+def _wait_move(server, timeout=60.0):
+    wait_for(
+        lambda: _calib(server).waiting is not None or _calib(server).state != "running",
+        timeout,
+        lambda: f"a move to approve ({_calib(server).message})",
+    )
+    return _calib(server).waiting
+
+
+def test_calibration_waits_for_each_approval_pauses_picking_and_writes_only_when_accepted(server):
+    c = server.controller
+    frame_before = c.snapshot().frame_id
+    assert c.submit(cmds.StartCalibration(), OTTO).code == 403  # integrators only
+    r = c.submit(cmds.StartCalibration(), INGRID)
+    assert r.code == 202, r
+    move = _wait_move(server)
+    assert move is not None and move["label"] == f"calibration pose 1 of {POSES}"
+    # Nothing moves without the approval; the move is not a pick: the Pick tab's approval is refused.
+    q0 = np.asarray(c.executor.arm.state().q, float)
+    wait_for(lambda: _calib(server).image is not None, 10, "the live camera image")
+    assert np.allclose(c.executor.arm.state().q, q0)
+    r = c.submit(cmds.Approve(move["plan_id"]), OTTO)
+    assert r.code == 409 and "Calibrate tab" in r.message, r
+    assert c.submit(cmds.Capture(), OTTO).code == 409  # the calibration owns the camera
+    assert c.snapshot().plan is None and "calibration" in (c.snapshot().refusal or "")
+    # The first approval by hand, then the rest of the run at once.
+    assert c.submit(cmds.ApproveMove(move["plan_id"]), INGRID).code == 202
+    wait_for(lambda: _calib(server).visited >= 1, 60, "the first pose")
+    assert not np.allclose(c.executor.arm.state().q, q0, atol=1e-3)
+    move = _wait_move(server)
+    assert move is not None and move["label"].startswith("calibration pose 2")
+    assert c.submit(cmds.ApproveMove(move["plan_id"], rest=True), INGRID).code == 202
+    wait_for(lambda: _calib(server).state != "running", 180, lambda: _calib(server).message)
+    v = _calib(server)
+    assert v.state == "solved", v.message
+    res = v.result
+    assert res["poses_used"] >= 3 and len(res["per_pose"]) == res["poses_used"]
+    assert res["error_vs_truth_mm"] < 2.0 and res["error_vs_truth_deg"] < 0.3, res
+    assert v.so_far is not None and v.so_far["poses_used"] >= 3
+    # Back home, and no pick statistics from the moves.
+    np.testing.assert_allclose(c.executor.arm.state().q, server.cfg.robot.home_q, atol=1e-3)
+    assert c.stats.to_json()["attempts"] == 0
+    # Not used and not written before it is accepted.
+    assert "T_base_camera" not in server.cell_file.read_text()
+    assert not server.cfg.camera.T_base_camera
+    assert c.submit(cmds.AcceptCalibration(), OTTO).code == 403
+    r = c.submit(cmds.AcceptCalibration(), INGRID)
+    assert r.ok, r
+    text = server.cell_file.read_text()
+    assert text.startswith("# the integrator's cell file") and tomllib.loads(text)["app"]["port"] == 8080
+    stored = np.asarray(load_config(server.cell_file).camera.T_base_camera)
+    np.testing.assert_allclose(stored, res["T_base_camera"], atol=1e-5)
+    # The next frame carries the calibrated pose, and picking goes on.
+    wait_for(lambda: c.snapshot().frame_id > frame_before, 30, "a new frame after the calibration")
+    frame = c.snapshot().frame
+    calibrated = server.cfg.robot.T_world_base() @ stored
+    np.testing.assert_allclose(frame.T_world_camera, calibrated, atol=1e-9)
+    mm, deg = pose_error(calibrated, server.cfg.robot.T_world_base() @ server.cell.true_camera())
+    assert mm < 2.0 and deg < 0.3
+    assert c.snapshot().plan is not None or c.snapshot().refusal, "picking offers again"
+
+
+def test_stop_ends_the_calibration_and_an_unapproved_move_never_runs(server):
+    c = server.controller
+    assert c.submit(cmds.StartCalibration(), INGRID).code == 202
+    move = _wait_move(server)
+    q0 = np.asarray(c.executor.arm.state().q, float)
+    assert c.submit(cmds.Stop(), OTTO).ok
+    wait_for(lambda: not c.calibration.active, 30, "the calibration to end")
+    v = _calib(server)
+    assert v.state == "failed" and "not approved" in v.message, v.message
+    assert np.allclose(c.executor.arm.state().q, q0)
+    # The stopped plan can no longer be approved.
+    assert c.submit(cmds.ApproveMove(move["plan_id"]), INGRID).code == 409
+    assert c.submit(cmds.AcceptCalibration(), INGRID).code == 409  # nothing to accept
+    assert c.submit(cmds.DiscardCalibration(), INGRID).ok
+
+
+def test_calibration_is_refused_outside_manual_mode_and_twice(server):
+    c = server.controller
+    assert c.submit(cmds.SetMode("automatic"), OTTO).ok
+    r = c.submit(cmds.StartCalibration(), INGRID)
+    assert r.code == 409 and "manual" in r.message
+    assert c.submit(cmds.SetMode("manual"), OTTO).ok
+    if c.executor.status().busy:  # automatic mode picked at once: not while a pick runs
+        r = c.submit(cmds.StartCalibration(), INGRID)
+        assert r.code == 409 and "start when it is idle" in r.message
+        assert c.executor.wait_idle(60)
+    assert c.submit(cmds.StartCalibration(), INGRID).code == 202
+    r = c.submit(cmds.StartCalibration(), INGRID)
+    assert r.code == 409 and "already running" in r.message
+    assert c.submit(cmds.CancelCalibration(), INGRID).ok
+    move = _wait_move(server)
+    if move is not None:  # the pick left the arm away from home: the way home is offered; cancel it too
+        assert move["label"] == "back home"
+        q = np.asarray(c.executor.arm.state().q, float)
+        assert c.submit(cmds.CancelCalibration(), INGRID).ok
+        wait_for(lambda: _calib(server).state != "running", 30, lambda: _calib(server).message)
+        assert np.allclose(c.executor.arm.state().q, q)
+    assert _calib(server).state == "failed" and c.submit(cmds.CancelCalibration(), INGRID).code == 409
+
+
+def test_hover_holds_the_tcp_10_mm_above_the_clicked_point(server):
+    c = server.controller
+    point = (0.02, -0.01, 0.03)
+    assert c.submit(cmds.Hover(point), OTTO).code == 403
+    with pytest.raises(cmds.Invalid):
+        cmds.Hover((0.0, math.nan, 0.0))
+    r = c.submit(cmds.Hover(point), INGRID)
+    assert r.code == 202, r
+    plan_id = r.data["plan_id"]
+    assert c.submit(cmds.Approve(plan_id), OTTO).code == 409  # not a pick
+    assert c.submit(cmds.ApproveMove(plan_id), INGRID).code == 202
+    wait_for(lambda: c.executor.state == "done", 60, lambda: c.executor.state)
+    tcp_w = server.cfg.robot.T_world_base() @ kinematics.pose_to_matrix(c.executor.arm.state().tcp_pose)
+    np.testing.assert_allclose(tcp_w[:3, 3], np.add(point, (0.0, 0.0, 0.010)), atol=1e-3)
+    assert tcp_w[2, 2] < -0.999  # pointing straight down
+    r = c.submit(cmds.Hover((0.9, 0.0, 0.03)), INGRID)
+    assert r.code == 409 and "outside_workspace" in r.message
