@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from core.config import CellConfig
+from core.config import CellConfig, write_matrix
 from robot.calibration import pose_error
-from sim.commands.calibrate import write_camera_pose
 
 OFFSET_M = (0.02, 0.0, 0.0)
 TURN_DEG = 3.0
@@ -76,7 +75,7 @@ def main() -> None:
         wrong = wrong_pose(cfg)
         mm, deg = pose_error(wrong, true_T_base_camera(cfg))
         out["wrong_pose_error"] = {"mm": round(mm, 2), "deg": round(deg, 3)}
-        write_camera_pose(cell, wrong.tolist())
+        write_matrix(cell, "camera", "T_base_camera", wrong)
         out["wrong_pose"] = _run([*bench, "--config", str(cell)])
         out["calibration"] = _run(["calibrate", "--config", str(cell), "--json", "--write"])
         out["calibrated_pose"] = _run([*bench, "--config", str(cell)])

@@ -7,6 +7,7 @@
 - `core.config.app`: `AppConfig`, `User` (read by `app/`).
 - `core.config.cell`: `CellConfig` (all of them), `load_config`, `validate`, `to_dict`,
   `render_default_toml`.
+- `core.config.writer`: `write_matrix`, which sets one taught 4x4 transform in a cell file, keeping the rest.
 """
 
 from core.config.app import AppConfig, User
@@ -29,6 +30,7 @@ from core.config.robot import (
     Matrix4,
     RobotConfig,
 )
+from core.config.writer import write_matrix
 
 __all__ = [
     "AppConfig",
@@ -52,4 +54,5 @@ __all__ = [
     "render_default_toml",
     "to_dict",
     "validate",
+    "write_matrix",
 ]

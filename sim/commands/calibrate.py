@@ -25,11 +25,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import re
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from core.config import load_config
+    from core.config import load_config, write_matrix
     from core.errors import UserError
     from robot.calibration import Board, write_board
 
@@ -73,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             )
         result = calibrate(cfg, approve=_ask, who="calibrate (terminal)")
     if args.write:
-        write_camera_pose(Path(args.config), result["T_base_camera"])
+        write_matrix(args.config, "camera", "T_base_camera", result["T_base_camera"])
     if args.json:
         print(json.dumps(result))
     else:
@@ -213,36 +210,3 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
         result["error_vs_truth_mm"] = round(err_mm, 3)
         result["error_vs_truth_deg"] = round(err_deg, 4)
     return result
-
-
-def write_camera_pose(path: Path, matrix: list[list[float]]) -> None:
-    """Set `T_base_camera` in the [camera] table of the TOML file at `path`, keeping everything else."""
-    from core.config import load_config
-    from core.errors import UserError
-
-    text = path.read_text()
-    value = (
-        "T_base_camera = ["
-        + ", ".join("[" + ", ".join(f"{v:.6f}" for v in row) + "]" for row in matrix)
-        + "]"
-    )
-    lines = text.splitlines()
-    start = next((i for i, line in enumerate(lines) if line.strip() == "[camera]"), None)
-    if start is None:
-        lines += ["", "[camera]", value]
-    else:
-        end = next((i for i in range(start + 1, len(lines)) if lines[i].lstrip().startswith("[")), len(lines))
-        key = next((i for i in range(start + 1, end) if re.match(r"\s*T_base_camera\s*=", lines[i])), None)
-        if key is None:
-            lines.insert(start + 1, value)
-        else:
-            stop, depth = key, 0
-            for stop in range(key, end):  # the old value may span lines
-                depth += lines[stop].count("[") - lines[stop].count("]")
-                if depth <= 0:
-                    break
-            lines[key : stop + 1] = [value]
-    path.write_text("\n".join(lines) + "\n")
-    stored = load_config(path).camera.T_base_camera
-    if not np.allclose(stored, matrix, atol=1e-5) or not math.isfinite(float(np.sum(stored))):
-        raise UserError(f"{path}: T_base_camera did not read back as written")
