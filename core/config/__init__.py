@@ -7,7 +7,8 @@
 - `core.config.app`: `AppConfig`, `User` (read by `app/`).
 - `core.config.cell`: `CellConfig` (all of them), `load_config`, `validate`, `to_dict`,
   `render_default_toml`.
-- `core.config.writer`: `write_matrix`, which sets one taught 4x4 transform in a cell file, keeping the rest.
+- `core.config.writer`: `write_matrix`, which sets one taught 4x4 transform in a cell file keeping the
+  rest, and `toml_matrix`, the same value as TOML text.
 """
 
 from core.config.app import AppConfig, User
@@ -30,7 +31,7 @@ from core.config.robot import (
     Matrix4,
     RobotConfig,
 )
-from core.config.writer import write_matrix
+from core.config.writer import toml_matrix, write_matrix
 
 __all__ = [
     "AppConfig",
@@ -53,6 +54,7 @@ __all__ = [
     "load_config",
     "render_default_toml",
     "to_dict",
+    "toml_matrix",
     "validate",
     "write_matrix",
 ]

@@ -81,17 +81,17 @@ def write_matrix(path: str | Path, table: str, key: str, matrix: npt.ArrayLike) 
     return rows
 
 
+def toml_matrix(key: str, matrix: npt.ArrayLike) -> str:
+    """`key = [...]`: a 4x4 matrix as TOML, one row a line, 6 decimals (as `write_matrix` writes it)."""
+    rows = np.round(np.asarray(matrix, dtype=np.float64), 6) + 0.0  # no "-0.000000"
+    body = ",\n".join("    [" + ", ".join(f"{v:.6f}" for v in row) + "]" for row in rows)
+    return f"{key} = [\n{body}\n]"
+
+
 def _replace(text: str, table: str, key: str, rows: list[list[float]]) -> str:
     """`text` with `key = rows` in `[table]`: in place of the old value's lines, else right below the
     table's header (above the comment that describes its first key), else in a new table at the end."""
-    value = (
-        [f"{key} = ["]
-        + [
-            "    [" + ", ".join(f"{v:.6f}" for v in row) + "]" + ("," if i < 3 else "")
-            for i, row in enumerate(rows)
-        ]
-        + ["]"]
-    )
+    value = toml_matrix(key, rows).splitlines()
     lines = text.splitlines()
     current, depth, start, first, stop = "", 0, None, None, None
     for i, line in enumerate(lines):

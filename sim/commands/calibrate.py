@@ -1,4 +1,6 @@
-"""`seg2grasp calibrate`: hand-eye calibration with a ChArUco board; `seg2grasp calibrate board`: the board.
+"""`seg2grasp calibrate`: hand-eye calibration with a ChArUco board; `seg2grasp calibrate board`: the board;
+`seg2grasp calibrate world`: the world frame from three floor corners touched with the TCP
+(`robot.commands.calibrate_world`).
 
 Examples:
 
@@ -7,6 +9,7 @@ Examples:
     seg2grasp calibrate --config cell.toml               # a person approves each move on this terminal
     seg2grasp calibrate --config cell.toml --json        # unattended: --json approves every move itself
     seg2grasp calibrate --config cell.toml --json --write  # and store camera.T_base_camera in the cell file
+    seg2grasp calibrate world --config cell.toml --touch X1 Y1 Z1 X2 Y2 Z2 X3 Y3 Z3 --write  # base_in_world
 
 The procedure (eye-to-hand): the tool holds the board (`calibration.board_in_tool`; the simulated cell mounts
 it), the arm visits `calibration.poses` poses in a cone in front of the camera, each frame's board pose is
@@ -35,12 +38,35 @@ import numpy as np
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = "Examples:\n\n" + __doc__.split("Examples:\n\n", 1)[1] + "\nSee docs/cameras.md."
-    parser.add_argument("what", nargs="?", choices=["board"], help="board: write a printable board")
+    parser.add_argument(
+        "what",
+        nargs="?",
+        choices=["board", "world"],
+        help="board: write a printable board; world: teach robot.base_in_world from touched floor corners",
+    )
     parser.add_argument("--config", default=None, help="cell configuration file (TOML)")
     parser.add_argument("--out", help="board: the file to write (.pdf or .png)")
     parser.add_argument("--dpi", type=int, default=300, help="board: print resolution (default 300)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--write", action="store_true", help="store camera.T_base_camera in --config's file")
+    parser.add_argument(
+        "--write",
+        action="store_true",
+        help="store camera.T_base_camera (world: robot.base_in_world) in --config's file",
+    )
+    parser.add_argument(
+        "--touch",
+        nargs="+",
+        metavar="N",
+        help="world: X1 Y1 Z1 X2 Y2 Z2 X3 Y3 Z3, the TCP at floor corners p1, p2 (along the length), p3 "
+        "(diagonally opposite p1), metres in the base frame",
+    )
+    parser.add_argument(
+        "--up",
+        nargs="+",
+        metavar="N",
+        default=["0", "0", "1"],
+        help="world: the base frame's direction that points up (default 0 0 1; a ceiling mount 0 0 -1)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +74,12 @@ def run(args: argparse.Namespace) -> int:
     from core.errors import UserError
     from robot.calibration import Board, write_board
 
+    if args.what == "world":
+        from robot.commands.calibrate_world import run as run_world
+
+        return run_world(args)
+    if args.touch:
+        raise UserError("--touch belongs to `calibrate world`")
     cfg = load_config(args.config)
     if args.what == "board":
         if not args.out:
