@@ -39,7 +39,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fake-ur": ("robot.commands.fake_ur", "serve a protocol-level UR controller emulator"),
     "cameras": ("robot.commands.cameras", "list the RGB-D cameras connected now"),
     "capture": ("sim.commands.capture", "write one frame from the cell's camera"),
-    "calibrate": ("sim.commands.calibrate", "hand-eye calibration with a ChArUco board; print the board"),
+    "calibrate": (
+        "sim.commands.calibrate",
+        "hand-eye calibration with a ChArUco board; print the board; teach the world frame",
+    ),
     "serve": ("app.commands.serve", "run the operator dashboard"),
     "replay": ("app.commands.replay", "serve a recording in the dashboard as if it were the camera"),
     "rerun": ("app.commands.rerun", "re-run the current pipeline over a recording and report differences"),
