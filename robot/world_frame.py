@@ -2,8 +2,8 @@
 (`robot.base_in_world` as a full pose, rotation included).
 
 The world's convention (docs/cameras.md): z up, origin at the centre of the bin floor, metres; x along the
-bin's length (the cell file's `workspace` box is longer in x), y = z x x. "Up" is the base frame's +z for a
-robot standing on a floor or table; a ceiling-mounted one passes `up=(0, 0, -1)`.
+bin's length (the cell file's `workspace` box is longer in x), y = z cross x. "Up" is the base frame's +z
+for a robot standing on a floor or table; a ceiling-mounted one passes `up=(0, 0, -1)`.
 
 Two procedures, each taking its measurements in the BASE frame (a camera's are brought there by the caller
 with `camera.T_base_camera`):
