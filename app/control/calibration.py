@@ -20,7 +20,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import cv2
@@ -28,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from app.control.commands import Invalid, Reply
-from core.config import CellConfig
+from core.config import CellConfig, write_matrix
 from core.errors import UserError
 from core.frame import Frame
 from robot import calibration as cal
@@ -230,10 +229,8 @@ class CalibrationSession:
         matrix = result["T_base_camera"]
         where = "this session only (serve was started without --config: nothing to write)"
         if self.config_path is not None:
-            from sim.commands.calibrate import write_camera_pose
-
             try:
-                write_camera_pose(Path(self.config_path), matrix)
+                write_matrix(self.config_path, "camera", "T_base_camera", matrix)
             except (OSError, UserError) as e:
                 raise Invalid(f"accept: cannot write {self.config_path}: {e}", 409) from None
             where = f"camera.T_base_camera in {self.config_path}"
