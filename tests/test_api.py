@@ -130,6 +130,17 @@ BAD = [
     ("POST", "/api/picks/not-a-plan/approve", None),
     ("POST", "/api/picks/not-a-plan/reject", None),
     ("POST", "/api/recordings/stop", None),
+    ("POST", "/api/calibration/start", {"approve_all": "yes"}),
+    ("POST", "/api/calibration/start", None),
+    ("POST", "/api/calibration/moves/not-a-plan/approve", {}),
+    ("POST", "/api/calibration/moves/x/approve", {"rest": 1}),
+    ("POST", "/api/calibration/accept", None),
+    ("POST", "/api/calibration/discard", None),
+    ("POST", "/api/calibration/cancel", None),
+    ("POST", "/api/calibration/hover", {"point": [0, 0]}),
+    ("POST", "/api/calibration/hover", {"point": [0, 0, 99]}),
+    ("POST", "/api/calibration/hover", '{"point": [0, NaN, 0]}'),
+    ("POST", "/api/calibration/hover", {"point": [5, 0, 0]}),
 ]
 
 

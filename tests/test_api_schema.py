@@ -1,7 +1,8 @@
 """A bounded schemathesis run over the API's OpenAPI schema on a real dashboard: every answer must have a
 status the schema documents for its route, the documented content type and body (`{"detail": string}` for
 errors), and never a 5xx. Routes that move the arm or would stream forever are left out (approve and
-reject a plan, stop and acknowledge, the picking mode, the event stream); the rest runs signed in as the
+reject a plan, stop and acknowledge, the picking mode, starting a calibration, its moves and the hover, the
+event stream); the rest runs signed in as the
 integrator with `MAX_EXAMPLES` generated requests per route (derandomised: the same requests every run)."""
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ from schemathesis.config import SchemathesisConfig
 
 pytestmark = pytest.mark.slow
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
-LEFT_OUT = r"^/api/(picks/|robot/|mode$|events$)"
-"""Motion (approve moves the arm; automatic mode approves by itself), Stop/Acknowledge, the endless SSE."""
+LEFT_OUT = r"^/api/(picks/|robot/|mode$|events$|calibration/(start|moves/|hover))"
+"""Motion (approve moves the arm; automatic mode approves by itself; a calibration started with approve_all
+moves it, and so does an approved hover), Stop/Acknowledge, the endless SSE."""
 MAX_EXAMPLES = 15
 REFUSALS = ["400", "401", "403", "404", "409", "413", "422", "429"]
 CONFIG = SchemathesisConfig.from_dict(

@@ -160,3 +160,69 @@ def test_hover_holds_the_tcp_10_mm_above_the_clicked_point(server):
     assert tcp_w[2, 2] < -0.999  # pointing straight down
     r = c.submit(cmds.Hover((0.9, 0.0, 0.03)), INGRID)
     assert r.code == 409 and "outside_workspace" in r.message
+
+
+def _press(button) -> None:
+    for cb in button._impl.update_cb:  # noqa: SLF001 - buttons have no value; run their callbacks
+        cb(None)
+
+
+def test_the_calibrate_tab_is_an_integrators_and_shows_the_run(server):
+    dash, c = server.dashboard, server.controller
+    gui = dash.server.gui
+    assert dash.add_panel(Principal("otto", "operator"), gui).calibrate is None
+    p = dash.add_panel(INGRID, gui)
+    tab = p.calibrate
+    assert tab is not None and tab.approve.disabled and tab.accept.disabled
+    _press(tab.start)
+    assert p.last_reply.code == 202, p.last_reply
+    wait_for(lambda: tab.shown_plan_id is not None, 60, "the first move in the tab")
+    assert "calibration pose 1" in tab.move_md.content and not tab.approve.disabled
+    wait_for(lambda: tab.image_seq > 0, 10, "the camera image in the tab")
+    assert tab.image.image.shape[1] == 480
+    _press(tab.approve_rest)
+    assert p.last_reply.code == 202, p.last_reply
+    wait_for(lambda: not tab.accept.disabled, 180, lambda: tab.state_md.content)
+    assert "| pose | mm | deg |" in tab.result_md.content and "simulator's camera" in tab.result_md.content
+    assert str(server.cell_file) in tab.result_md.content
+    _press(tab.accept)
+    assert p.last_reply.ok and "T_base_camera" in server.cell_file.read_text()
+    wait_for(lambda: tab.accept.disabled, 10, "accept to be spent")
+    # The hover check: armed, the next click in the cloud offers the move; approved from the tab.
+    tab.hover.value = True
+    wait_for(lambda: dash.scene.cloud is not None, 30, "a cloud")
+    target = dash.scene.cloud.points[len(dash.scene.cloud.points) // 2].astype(float)
+    p.clicked(target + [0.0, 0.0, 0.5], [0.0, 0.0, -1.0])
+    assert p.last_reply.code == 202 and not tab.hover.value, p.last_reply
+    wait_for(lambda: tab.shown_plan_id is not None, 10, "the hover move in the tab")
+    assert "hover 10 mm" in tab.move_md.content
+    _press(tab.approve)
+    assert p.last_reply.code == 202, p.last_reply
+    wait_for(lambda: c.executor.state == "done", 60, lambda: c.executor.state)
+
+
+def test_the_calibration_api_roles_and_a_run_by_script(server):
+    import httpx
+
+    from tests.dashboard_helpers import PASSWORDS
+
+    def login(user):
+        c = httpx.Client(base_url=server.url, timeout=30)
+        assert c.post("/api/login", json={"name": user, "password": PASSWORDS[user]}).status_code == 200
+        return c
+
+    vera, otto, ingrid = login("vera"), login("otto"), login("ingrid")
+    doc = vera.get("/api/calibration").json()
+    assert doc["state"] == "idle" and doc["config_file"] == str(server.cell_file)
+    assert otto.post("/api/calibration/start", json={}).status_code == 403
+    assert otto.post("/api/calibration/hover", json={"point": [0, 0, 0.05]}).status_code == 403
+    r = ingrid.post("/api/calibration/start", json={"approve_all": True})
+    assert r.status_code == 202, r.text
+    wait_for(lambda: ingrid.get("/api/calibration").json()["state"] != "running", 180, "the unattended run")
+    doc = ingrid.get("/api/calibration").json()
+    assert doc["state"] == "solved", doc["message"]
+    assert doc["result"]["error_vs_truth_mm"] < 2.0 and doc["result"]["error_vs_truth_deg"] < 0.3
+    assert vera.get("/api/status").json()["calibration"]["state"] == "solved"
+    assert ingrid.post("/api/calibration/discard").status_code == 200
+    assert ingrid.post("/api/calibration/accept").status_code == 409  # discarded: nothing to accept
+    assert "T_base_camera" not in server.cell_file.read_text()

@@ -383,7 +383,7 @@ class CalibrationSession:
             return True
         self.notify()
         decided = True
-        while not self._decided.wait(PREVIEW_S):
+        while not self._cancel and not self._decided.wait(PREVIEW_S):
             if self.executor.clock() > plan.expires_at:
                 decided = False
                 break

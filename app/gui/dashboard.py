@@ -164,9 +164,10 @@ class Dashboard:
     # controller thread
 
     def _on_snapshot(self, snap: Snapshot) -> None:
-        self.scene.draw_places(self._places())  # first: object labels keep clear of the trays'
-        self.scene.render(snap)
-        self.status.update(snap)
+        if snap.changed != "calibration":  # the calibration's progress changes only its tab
+            self.scene.draw_places(self._places())  # first: object labels keep clear of the trays'
+            self.scene.render(snap)
+            self.status.update(snap)
         for p in self.panel_list():
             p.sync(snap)
 

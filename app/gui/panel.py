@@ -2,7 +2,8 @@
 
 `Panel` holds who the browser is, submits typed commands as that user (`act`), shows refusals, and keeps
 every control in step with the controller's snapshots (`sync`) without echoing them back. The tabs are
-small classes of their own (`PickTab`, `TuneTab`, `VocabularyTab`, `RecordTab`), each of which builds its
+small classes of their own (`PickTab`, `TuneTab`, `VocabularyTab`, `RecordTab`, and for integrators
+`CalibrateTab`), each of which builds its
 controls in `__init__`, wires them through `Panel.on` and shows a snapshot in `sync`.
 
 Threads: callbacks run on viser's thread pool (or on the caller's thread when a test sets a value from
@@ -20,7 +21,9 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from app.auth import Principal, allowed
+from app.control import commands as cmds
 from app.control.commands import Command, Invalid, Reply
+from app.gui.calibrate import CalibrateTab
 from app.gui.pick import PickTab
 from app.gui.record import RecordTab, ViewFolder
 from app.gui.tune import TuneTab
@@ -42,6 +45,8 @@ CONFIRMED = {
     "live_camera": "Live camera",
     "acknowledge": "Acknowledged",
     "refill": "Bin refilled",
+    "calibrate_accept": "Camera pose accepted",
+    "calibrate_discard": "Calibration discarded",
 }
 """Commands whose success is confirmed with a notification (title), by command name."""
 ORDER_TABS, ORDER_VIEW = 1e6, 1.5e6
@@ -70,6 +75,10 @@ class Panel:
             self.vocabulary = VocabularyTab(self, gui)
         with tabs.add_tab("Record"):
             self.record = RecordTab(self, gui)
+        self.calibrate: CalibrateTab | None = None
+        if self.can(cmds.StartCalibration):  # integrators only: the tab moves the arm about the cell
+            with tabs.add_tab("Calibrate"):
+                self.calibrate = CalibrateTab(self, gui)
         with gui.add_folder("View", order=ORDER_VIEW):
             self.view = ViewFolder(self, gui)
 
@@ -144,6 +153,8 @@ class Panel:
         """A click in the scene: the Pick tab inspects (and may target) it, the Vocabulary tab remembers
         it for teaching (viser pool)."""
         hit = self.dash.scene.pick_object(ray_origin, ray_direction)
+        if self.calibrate is not None and self.calibrate.clicked(hit[1] if hit is not None else None):
+            return  # the click was the hover check's
         snap = self.dash.scene.snapshot
         self.pick.clicked(hit, snap)
         if hit is not None and snap is not None and snap.ranking is not None and hit[0] > 0:
@@ -170,7 +181,8 @@ class Panel:
         """Show the controller's state in every tab without re-submitting anything."""
         self._quiet.on = True
         try:
-            for part in (self.pick, self.tune, self.vocabulary, self.record):
-                part.sync(snap)
+            for part in (self.pick, self.tune, self.vocabulary, self.record, self.calibrate):
+                if part is not None:
+                    part.sync(snap)
         finally:
             self._quiet.on = False

@@ -22,9 +22,9 @@ import asyncio
 import json
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import Depends, FastAPI, Request
+from fastapi import Depends, FastAPI, Path, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, StreamingResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -34,8 +34,11 @@ from app.control import commands as cmds
 from app.control.commands import Command, Invalid, Reply
 from app.control.controller import Controller
 from app.web.bodies import (
+    ApproveMoveBody,
+    CalibrationStartBody,
     ErrorBody,
     GraspBody,
+    HoverBody,
     LoginBody,
     ModeBody,
     ReplayBody,
@@ -259,6 +262,63 @@ def add_api(app: FastAPI, controller: Controller, auth: Auth, live: LiveSockets,
     async def reject(plan_id: str, who: Principal = Depends(caller)) -> JSONResponse:
         """Skip the offered plan's object; the next target is offered."""
         return await submit(lambda: cmds.Reject(plan_id), who)
+
+    # calibration (integrator)
+
+    @app.get("/api/calibration", tags=["calibration"], responses=errors(*SIGNED_IN))
+    async def calibration(who: Principal = Depends(caller)) -> JSONResponse:
+        """The hand-eye calibration: state, the move waiting for approval, the residual so far, and at the
+        end the result (`seg2grasp calibrate --json`'s fields) until it is accepted or discarded."""
+        return JSONResponse(finite(controller.calibration.to_json()))
+
+    @app.post(
+        "/api/calibration/start",
+        tags=["calibration"],
+        status_code=202,
+        responses=errors(*COMMAND, body="POST /api/calibration/start"),
+    )
+    async def calibration_start(body: CalibrationStartBody, who: Principal = Depends(caller)) -> JSONResponse:
+        """Start the calibration (manual mode, the arm idle, the live camera); 409 otherwise."""
+        return await submit(lambda: cmds.StartCalibration(body.approve_all), who)
+
+    @app.post(
+        "/api/calibration/moves/{plan_id}/approve",
+        tags=["calibration"],
+        status_code=202,
+        responses=errors(*COMMAND, body="POST /api/calibration/moves/{plan_id}/approve"),
+    )
+    async def calibration_approve(
+        plan_id: Annotated[str, Path(pattern=cmds.PLAN_ID_RE.pattern)],
+        body: ApproveMoveBody,
+        who: Principal = Depends(caller),
+    ) -> JSONResponse:
+        """Approve the waiting calibration (or hover) move; `rest`: and the later moves of the run."""
+        return await submit(lambda: cmds.ApproveMove(plan_id, body.rest), who)
+
+    @app.post("/api/calibration/cancel", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_cancel(who: Principal = Depends(caller)) -> JSONResponse:
+        """End the calibration after the move under way (the way home is offered)."""
+        return await submit(cmds.CancelCalibration, who)
+
+    @app.post("/api/calibration/accept", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_accept(who: Principal = Depends(caller)) -> JSONResponse:
+        """Use the result's camera pose from the next frame on and write it to the cell file."""
+        return await submit(cmds.AcceptCalibration, who)
+
+    @app.post("/api/calibration/discard", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_discard(who: Principal = Depends(caller)) -> JSONResponse:
+        """Drop the result."""
+        return await submit(cmds.DiscardCalibration, who)
+
+    @app.post(
+        "/api/calibration/hover",
+        tags=["calibration"],
+        status_code=202,
+        responses=errors(*COMMAND, body="POST /api/calibration/hover"),
+    )
+    async def calibration_hover(body: HoverBody, who: Principal = Depends(caller)) -> JSONResponse:
+        """Offer the move that holds the TCP 10 mm above a world point (approve it as a calibration move)."""
+        return await submit(lambda: cmds.Hover(tuple(body.point)), who)  # type: ignore[arg-type]
 
     @app.post("/api/robot/stop", tags=["robot"], responses=errors(*SIGNED_IN))
     async def stop(who: Principal = Depends(caller)) -> JSONResponse:

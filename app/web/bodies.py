@@ -174,3 +174,20 @@ class ReplayBody(_Strict):
 
 class StepBody(_Strict):
     n: Whole = Field(default=1, json_schema_extra={"minimum": -cmds.MAX_STEP, "maximum": cmds.MAX_STEP})
+
+
+class CalibrationStartBody(_Strict):
+    approve_all: bool = False
+    """Approve every move of the run as it is offered (each is still checked twice by the executor)."""
+
+
+class ApproveMoveBody(_Strict):
+    rest: bool = False
+    """Approve the later moves of the run as well."""
+
+
+class HoverBody(_Strict):
+    point: list[float] = Field(
+        min_length=3, max_length=3, json_schema_extra={"items": {"minimum": -10.0, "maximum": 10.0}}
+    )
+    """A point of the cloud, [x, y, z] metres in the world: the TCP is brought 10 mm above it."""
