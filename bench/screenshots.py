@@ -7,7 +7,9 @@ with the weight-free pipeline and the classifier taught as `seg2grasp serve` tea
 
 Signs in through the login page as an operator (a user made for the run), waits for the fitted first
 view, closes the software-WebGL notice this machine's Chromium causes, and shoots. `--pick` (default on)
-also approves the plan on the desktop layout and shoots the twin on its way.
+also approves the plan on the desktop layout and shoots the twin on its way; `--calibrate` (default on)
+signs in as an integrator, runs the Calibrate tab's procedure (the first move approved by hand, then the
+rest) and shoots the result (docs/img/calibrate-1280x800.png).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ CHROMIUM_ARGS = [
 ]
 LAYOUTS = [(1280, 800), (1024, 768), (390, 844)]
 USER, PASSWORD = "olivia", "screenshots-only"
+INTEGRATOR = "ines"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--level", default="easy")
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--no-pick", dest="pick", action="store_false", help="skip the pick screenshot")
+    ap.add_argument(
+        "--no-calibrate", dest="calibrate", action="store_false", help="skip the Calibrate tab's screenshot"
+    )
     args = ap.parse_args(argv)
 
     from playwright.sync_api import sync_playwright
@@ -51,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(None)
     cfg.app.recordings_dir = str(tmp / "recordings")
     cfg.classification.exemplar_file = str(tmp / "exemplars.json")
-    cfg.app.users = [User(USER, "operator", hash_password(PASSWORD))]
+    cfg.app.users = [
+        User(USER, "operator", hash_password(PASSWORD)),
+        User(INTEGRATOR, "integrator", hash_password(PASSWORD)),
+    ]
     cell = build_cell(cfg, level=args.level, seed=args.seed, time_scale=1.0)
     pipeline = Pipeline(cfg)
     _teach_untaught_sim_classifier(cfg, pipeline.classifier, None)
@@ -79,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
                     _wait(lambda: not server.controller.snapshot().executor.busy, 120)
                     _wait(lambda: server.controller.snapshot().plan is not None, 60)
                 page.close()
+            if args.calibrate:
+                _calibrate(browser, base, cfg, server, out)
             browser.close()
     finally:
         server.close()
@@ -92,7 +103,34 @@ VIEW = """() => { const m = window.__viserMutable; const c = m.camera;
 """The browser's camera in the scene's world frame, with its canvas's aspect and field of view."""
 
 
-def _signed_in(browser, base: str, w: int, h: int, cfg):
+def _calibrate(browser, base: str, cfg, server, out: Path) -> None:
+    """The Calibrate tab at 1280x800: the procedure run, its result shown (not accepted)."""
+    page = _signed_in(browser, base, *LAYOUTS[0], cfg, user=INTEGRATOR)
+    page.get_by_role("tab", name="Calibrate").click()
+    page.get_by_role("button", name="Start calibration").click()
+    approve = page.get_by_role("button", name="Approve move", exact=True)
+    approve.wait_for(state="visible")
+    _wait(lambda: server.controller.calibration.view().waiting is not None, 120)
+    page.wait_for_timeout(2500)  # the live image with the board
+    path = out / "calibrate-waiting-1280x800.png"
+    page.screenshot(path=str(path))
+    print(f"wrote {path}")
+    _wait(lambda: approve.is_enabled(), 30)
+    approve.click()
+    _wait(lambda: server.controller.calibration.view().visited >= 1, 120)
+    rest = page.get_by_role("button", name="Approve this and the rest")
+    _wait(lambda: rest.is_enabled(), 120)
+    rest.click()
+    _wait(lambda: server.controller.calibration.view().state != "running", 600)
+    page.wait_for_timeout(1500)
+    path = out / "calibrate-1280x800.png"
+    page.screenshot(path=str(path), full_page=True)
+    v = server.controller.calibration.view()
+    print(f"wrote {path}: {v.message}")
+    page.close()
+
+
+def _signed_in(browser, base: str, w: int, h: int, cfg, user: str = USER):
     import numpy as np
 
     from app.scene import initial_view
@@ -100,7 +138,7 @@ def _signed_in(browser, base: str, w: int, h: int, cfg):
     page = browser.new_page(viewport={"width": w, "height": h})
     t0 = time.monotonic()
     page.goto(f"{base}/login")
-    page.fill("#name", USER)
+    page.fill("#name", user)
     page.fill("#password", PASSWORD)
     page.click("button[type=submit]")
     page.wait_for_function("() => window.__viserMutable?.nodeRefFromName['/cloud'] != null", timeout=120000)
