@@ -133,7 +133,14 @@ def test_calibration_is_refused_outside_manual_mode_and_twice(server):
     r = c.submit(cmds.StartCalibration(), INGRID)
     assert r.code == 409 and "already running" in r.message
     assert c.submit(cmds.CancelCalibration(), INGRID).ok
-    move = _wait_move(server)
+    wait_for(
+        lambda: (
+            _calib(server).state != "running" or (_calib(server).waiting or {}).get("label") == "back home"
+        ),
+        30,
+        lambda: _calib(server).message,
+    )
+    move = _calib(server).waiting
     if move is not None:  # the pick left the arm away from home: the way home is offered; cancel it too
         assert move["label"] == "back home"
         q = np.asarray(c.executor.arm.state().q, float)

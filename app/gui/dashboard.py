@@ -164,10 +164,11 @@ class Dashboard:
     # controller thread
 
     def _on_snapshot(self, snap: Snapshot) -> None:
-        if snap.changed != "calibration":  # the calibration's progress changes only its tab
+        if snap.changed != "calibration" or snap.calibration is None or snap.calibration.state != "running":
+            # (while a calibration runs, its progress changes only its tab and the Status line)
             self.scene.draw_places(self._places())  # first: object labels keep clear of the trays'
             self.scene.render(snap)
-            self.status.update(snap)
+        self.status.update(snap)
         for p in self.panel_list():
             p.sync(snap)
 

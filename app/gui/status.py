@@ -164,7 +164,12 @@ class StatusPanels:
         if out is None or out.plan_id == self._outcome_seen:
             return
         self._outcome_seen = out.plan_id
-        if out.success:
+        if self.dash.controller.calibration.owns(out.plan_id):  # a calibration or hover move, not a pick
+            if out.success:
+                return  # the Calibrate tab shows the progress
+            title = f"Move {out.kind}: {out.label}"
+            body, color = out.reason, "red" if out.kind in ("failed", "fault") else "yellow"
+        elif out.success:
             title, body, color = f"Picked object {out.object_id} ({out.label})", "", "green"
         else:
             title = f"Pick of object {out.object_id} ({out.label}) {out.kind}"
@@ -232,6 +237,10 @@ def status_text(st: dict[str, Any], snap: Snapshot) -> str:
         )
     if snap.dry_run:
         lines.insert(0, "**DRY RUN**: the frames are replayed from a recording; no plan is executed.")
+    if snap.calibration is not None and snap.calibration.state == "running":
+        lines.insert(
+            0, "**CALIBRATING**: picking pauses until the hand-eye calibration ends (Calibrate tab)."
+        )
     if st["camera"].get("lost"):
         lines.insert(
             0,
