@@ -149,3 +149,47 @@ def test_the_executor_refuses_while_its_camera_is_lost():
         assert isinstance(again, PickPlan) and ex.approve(again.id, "alice").accepted
         assert ex.wait_idle(10.0) and ex.state == "done"
     assert cam.health().reconnects == 1
+
+
+def test_the_realsense_backend_in_the_dashboard_loses_its_stream_and_reconnects(tmp_path):
+    """The real RealSense backend (librealsense playing back a recording through `rs.pipeline`) as the
+    dashboard's camera: when the recording ends the stream stops, CAMERA LOST shows within 2 s with the
+    backend's own reason, and the backend reopens the stream by itself."""
+    from robot.cameras.recorder import Geometry, record, scene
+
+    g = Geometry()
+    depths, colors = scene(g, 40)
+    rec = record(tmp_path / "bin.db3", depths, colors, g, serial="SW0777")
+    cfg = dashboard_config(tmp_path)
+    cfg.camera.backend = "realsense"
+    cfg.camera.playback_file = str(rec.path)
+    cfg.camera.frame_timeout_s = 0.5
+    cell = build_cell(cfg, level="easy", seed=1, n_objects=1, time_scale=0.0)
+    server = DashboardServer(cfg, cell, host="127.0.0.1", port=0, token=TOKEN, camera_period_s=0.2)
+    server.start()
+    c = server.controller
+    try:
+        wait_for(lambda: c.snapshot().frame is not None, 60, "a frame from the playback")
+        assert c.snapshot().frame.meta["source"] == "realsense-playback"
+        assert c.snapshot().frame.meta["serial"] == "SW0777"
+
+        def lost_on_screen() -> bool:
+            return c.status()["camera"]["state"] == "lost" and "**CAMERA LOST**" in (
+                server.dashboard.status.status_md.content
+            )
+
+        # 40 frames at 30 fps: the recording ends after about 1.3 s of playback.
+        wait_for(
+            lost_on_screen, 20.0, lambda: f"CAMERA LOST at the end of the recording: {c.status()['camera']}"
+        )
+        shown = time.monotonic()
+        last_frame = cell.camera.health().last_frame_monotonic
+        assert last_frame is not None and shown - last_frame < 2.0, shown - last_frame
+        reason = c.status()["camera"]["lost"]
+        assert reason == "camera lost: realsense SW0777: no frame within 0.5 s (reconnecting)", reason
+        assert c.executor.status().offered is None
+        # The backend reopens the stream by itself (here the file plays again): frames flow, the loss clears.
+        wait_for(lambda: c.status()["camera"]["state"] == "ok", 10.0, "the stream back")
+        assert cell.camera.health().reconnects >= 1
+    finally:
+        server.close()
