@@ -90,11 +90,15 @@ class Scene:
             "/floor", width=2.0, height=2.0, position=(0, -0.3, ws.min[2] - 0.001), shadow_opacity=0.0
         )
         self.twin: Twin | None = None
-        self.T_world_base = cfg.robot.T_world_base()
-        """The robot base in the world (plans and joint frames are in the base frame)."""
         self._places_key: tuple | None = None
         self._place_labels: list[tuple[tuple[float, float, float], str]] = []
         """The trays' labels (position, text): object labels keep clear of them."""
+
+    @property
+    def T_world_base(self) -> npt.NDArray[np.float64]:  # noqa: N802 - a transform's name
+        """The robot base in the world (plans and joint frames are in the base frame), as the cell file
+        (or a world frame accepted since) says."""
+        return self.cfg.robot.T_world_base()
 
     # controller thread
 

@@ -88,13 +88,12 @@ class Twin:
 
         self.server = server
         self.cfg = cfg
-        self.T_world_base = cfg.robot.T_world_base()
         full = cfg.app.twin_full_meshes
         self.urdf = load_ur5e(full)
-        root = server.scene.add_frame("/robot", show_axes=False)
-        T_base_link = self.urdf.get_transform("base_link", "base")  # base_link in the base frame
-        T = self.T_world_base @ T_base_link
-        root.wxyz, root.position = wxyz_from_matrix(T[:3, :3]), tuple(float(x) for x in T[:3, 3])
+        self.root = server.scene.add_frame("/robot", show_axes=False)
+        self.T_base_link = self.urdf.get_transform("base_link", "base")  # base_link in the base frame
+        self._root_T = np.zeros((4, 4))
+        self._place_root()
         self.arm = ViserUrdf(
             server,
             self.urdf,
@@ -108,6 +107,20 @@ class Twin:
         self.held: Any = None
         self.tcp = np.zeros(3)
 
+    @property
+    def T_world_base(self) -> npt.NDArray[np.float64]:  # noqa: N802 - a transform's name
+        """The robot base in the world, as the cell file (or a world frame accepted since) says."""
+        return self.cfg.robot.T_world_base()
+
+    def _place_root(self) -> None:
+        """Put the arm's root where the base is in the world (again after a taught world frame)."""
+        T = self.T_world_base @ self.T_base_link  # noqa: N806
+        if np.allclose(T, self._root_T):
+            return
+        self.root.wxyz = wxyz_from_matrix(T[:3, :3])
+        self.root.position = tuple(float(x) for x in T[:3, 3])
+        self._root_T = T
+
     def _add_tool(self) -> Any:
         m = tool_mesh(self.cfg.robot.tool_offset_m, self.cup_radius_m)
         return self.server.scene.add_mesh_simple(
@@ -118,6 +131,7 @@ class Twin:
         """Show the arm at joint angles q (6,), the tool at its flange (redrawn if the cup's radius
         changed) and the held-object marker while `holding`."""
         q = np.asarray(q, float)
+        self._place_root()
         self.arm.update_cfg(q)
         if cup_radius_m is not None and abs(cup_radius_m - self.cup_radius_m) > 1e-6:
             self.cup_radius_m = float(cup_radius_m)

@@ -141,6 +141,15 @@ BAD = [
     ("POST", "/api/calibration/hover", {"point": [0, 0, 99]}),
     ("POST", "/api/calibration/hover", '{"point": [0, NaN, 0]}'),
     ("POST", "/api/calibration/hover", {"point": [5, 0, 0]}),
+    ("POST", "/api/calibration/world", {"c1": [0, 0, 0], "c2": [0.3, 0.2, 0], "length_m": 0.3}),
+    ("POST", "/api/calibration/world", {"c1": [0, 0, 0], "c2": [0.3, 0.2, 0], "length_m": 9, "width_m": 0.2}),
+    (
+        "POST",
+        "/api/calibration/world",
+        {"c1": [0, 0, 0], "c2": [0.3, 0.2, 0], "length_m": 0.3, "width_m": 0.2},
+    ),
+    ("POST", "/api/calibration/world/accept", None),
+    ("POST", "/api/calibration/world/discard", None),
 ]
 
 

@@ -13,6 +13,7 @@ import pytest
 
 from app.auth import Principal
 from app.control import commands as cmds
+from app.gui.calibrate import CLICKS
 from core.config import load_config
 from robot import kinematics
 from robot.calibration import pose_error
@@ -196,11 +197,11 @@ def test_the_calibrate_tab_is_an_integrators_and_shows_the_run(server):
     assert p.last_reply.ok and "T_base_camera" in server.cell_file.read_text()
     wait_for(lambda: tab.accept.disabled, 10, "accept to be spent")
     # The hover check: armed, the next click in the cloud offers the move; approved from the tab.
-    tab.hover.value = True
+    tab.click_does.value = CLICKS[1]
     wait_for(lambda: dash.scene.cloud is not None, 30, "a cloud")
     target = dash.scene.cloud.points[len(dash.scene.cloud.points) // 2].astype(float)
     p.clicked(target + [0.0, 0.0, 0.5], [0.0, 0.0, -1.0])
-    assert p.last_reply.code == 202 and not tab.hover.value, p.last_reply
+    assert p.last_reply.code == 202 and tab.click_does.value == CLICKS[0], p.last_reply
     wait_for(lambda: tab.shown_plan_id is not None, 10, "the hover move in the tab")
     assert "hover 10 mm" in tab.move_md.content
     _press(tab.approve)
@@ -233,3 +234,43 @@ def test_the_calibration_api_roles_and_a_run_by_script(server):
     assert ingrid.post("/api/calibration/discard").status_code == 200
     assert ingrid.post("/api/calibration/accept").status_code == 409  # discarded: nothing to accept
     assert "T_base_camera" not in server.cell_file.read_text()
+
+
+def test_the_world_frame_taught_from_two_clicked_floor_corners_recovers_the_base(server):
+    """The cell file's base_in_world is off by 3 cm and 2 deg (the camera's pose in the base is right): the
+    cloud shows the bin where that wrong world puts it; the integrator clicks its floor's two opposite
+    corners there, and the taught frame is the true one."""
+    from scipy.spatial.transform import Rotation
+
+    c, cfg = server.controller, server.cfg
+    true_wb = cfg.robot.T_world_base()
+    assert c.submit(cmds.TeachWorld((-0.29, -0.19, 0.0), (0.29, 0.19, 0.0), 0.58, 0.38), INGRID).code == 409
+    cfg.camera.T_base_camera = server.cell.true_camera().tolist()  # as an accepted calibration leaves it
+    wrong = true_wb.copy()
+    wrong[:3, :3] = Rotation.from_euler("z", 2.0, degrees=True).as_matrix()
+    wrong[:3, 3] += (0.03, -0.01, 0.0)
+    cfg.robot.base_in_world = wrong.tolist()
+    assert c.submit(cmds.Capture(), OTTO).ok
+    shown = wrong @ np.linalg.inv(true_wb)  # true world -> the world the cloud is drawn in
+    c1, c2 = (shown @ [-0.29, -0.19, 0.0, 1.0])[:3], (shown @ [0.29, 0.19, 0.0, 1.0])[:3]
+    assert c.submit(cmds.TeachWorld(tuple(c1), tuple(c2), 0.58, 0.38), OTTO).code == 403
+    r = c.submit(cmds.TeachWorld(tuple(c1), tuple(c2), 0.58, 0.38), INGRID)
+    assert r.ok, r
+    taught = np.asarray(r.data["T_world_base"])
+    mm, deg = pose_error(taught, true_wb)
+    assert mm < 3.0 and deg < 0.5, (mm, deg, r.data)
+    print(f"world frame taught: {mm:.2f} mm / {deg:.3f} deg from the truth; {r.data}")
+    assert r.data["change_mm"] > 20 and "base_in_world" not in server.cell_file.read_text()
+    assert c.submit(cmds.AcceptWorld(), OTTO).code == 403
+    assert c.submit(cmds.AcceptWorld(), INGRID).ok
+    np.testing.assert_allclose(load_config(server.cell_file).robot.T_world_base(), taught, atol=1e-5)
+    np.testing.assert_allclose(cfg.robot.T_world_base(), taught, atol=1e-5)
+    # The next frame is drawn in the taught world: the floor's corner is where the true one is.
+    wait_for(
+        lambda: c.snapshot().frame_id > 0 and c.snapshot().frame.T_world_camera is not None, 30, "a frame"
+    )
+    assert c.submit(cmds.Capture(), OTTO).ok
+    np.testing.assert_allclose(
+        c.snapshot().frame.T_world_camera, taught @ np.asarray(cfg.camera.T_base_camera), atol=1e-9
+    )
+    assert c.submit(cmds.AcceptWorld(), INGRID).code == 409  # spent

@@ -68,6 +68,9 @@ class CalibrationView:
     accepted: str | None
     """After *Accept*: where the camera pose went."""
     config_path: str | None
+    world: dict[str, Any] | None = None
+    """A taught world frame waiting for acceptance: T_world_base, the change from the one in use
+    (change_mm, change_deg) and the fit's report (`robot.world_frame`)."""
 
 
 class CalibrationSession:
@@ -113,6 +116,8 @@ class CalibrationSession:
         self._image_seq = 0
         self._accepted: str | None = None
         self._plan_ids: set[str] = set()
+        self._world: dict[str, Any] | None = None
+        """A taught world frame waiting for *Accept world frame*: T_world_base and the fit's report."""
 
     # ---- any thread -----------------------------------------------------------------------------------
 
@@ -153,6 +158,7 @@ class CalibrationSession:
                 self._approve_all,
                 self._accepted,
                 self.config_path,
+                self._world,
             )
 
     def to_json(self) -> dict[str, Any]:
@@ -169,6 +175,7 @@ class CalibrationSession:
             "approve_all": v.approve_all,
             "accepted": v.accepted,
             "config_file": v.config_path,
+            "world": v.world,
         }
 
     # ---- controller thread: commands -------------------------------------------------------------------
@@ -284,6 +291,112 @@ class CalibrationSession:
         if self.active:
             return self.approve(plan_id, who, rest)
         return self.approve_hover(plan_id, who)
+
+    def teach_world(
+        self,
+        c1: tuple[float, float, float],
+        c2: tuple[float, float, float],
+        length_m: float,
+        width_m: float,
+        frame: Frame | None,
+        background: npt.NDArray[np.bool_] | None,
+    ) -> Reply:
+        """The world frame from the current frame's floor plane and two clicked, diagonally opposite floor
+        corners (world points as the cloud shows them now; `robot.world_frame.from_floor_and_corners`):
+        c1 the world's (-x, -y) corner, c2 the (+x, +y) one. The floor is RANSAC's largest plane among the
+        frame's background points (`background`: pixels of no object) between the two corners. Waits for
+        `accept_world`."""
+        from pipeline.filtering import largest_plane
+        from robot.world_frame import from_floor_and_corners
+
+        if self.active:
+            raise Invalid("teach world: calibration is running", 409)
+        if not self.cfg.camera.T_base_camera:
+            raise Invalid(
+                "teach world: the camera has no calibrated pose yet (camera.T_base_camera): calibrate and "
+                "accept it first, so that the cloud is where the robot is",
+                409,
+            )
+        if frame is None or frame.T_world_camera is None:
+            raise Invalid("teach world: no frame in world coordinates yet", 409)
+        a, b = np.asarray(c1, float), np.asarray(c2, float)
+        pts = frame.points_world()
+        keep = frame.valid.copy() if background is None else frame.valid & background
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        inset = 0.1 * (hi - lo)
+        p = pts[keep]
+        inside = np.all((p[:, :2] > lo[:2] + inset[:2]) & (p[:, :2] < hi[:2] - inset[:2]), axis=1)
+        near = np.abs(p[:, 2] - 0.5 * (a[2] + b[2])) < 0.05
+        floor = p[inside & near]
+        if len(floor) < 200:
+            raise Invalid(
+                f"teach world: only {len(floor)} floor points between the two corners: click the floor's "
+                "corners inside the bin (c1 the world's -x -y, c2 the +x +y), with the floor in view",
+                409,
+            )
+        plane = largest_plane(floor, None, self.cfg.filtering, np.random.default_rng(0))
+        if plane is None:
+            raise Invalid("teach world: no plane found on the floor between the corners", 409)
+        T_wb = self.cfg.robot.T_world_base()  # noqa: N806 - a transform's name
+        T_bw = np.linalg.inv(T_wb)  # noqa: N806
+
+        def to_base(x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+            return T_bw[:3, :3] @ x + T_bw[:3, 3]
+
+        try:
+            taught = from_floor_and_corners(
+                to_base(np.asarray(plane.centroid, float)),
+                T_bw[:3, :3] @ np.asarray(plane.normal, float),
+                to_base(a),
+                to_base(b),
+                length_m,
+                width_m,
+                up=T_bw[:3, :3] @ np.array([0.0, 0.0, 1.0]),
+            )
+        except UserError as e:
+            raise Invalid(f"teach world: {e}", 409) from None
+        mm, deg = cal.pose_error(taught.T_world_base, T_wb)
+        doc = {
+            "T_world_base": [[round(float(v), 6) for v in row] for row in taught.T_world_base],
+            "change_mm": round(mm, 2),
+            "change_deg": round(deg, 3),
+            "floor_points": int(len(floor)),
+            **{k: (round(v, 3) if isinstance(v, float) else v) for k, v in taught.report.items()},
+        }
+        with self._lock:
+            self._world = doc
+            self._message = (
+                f"world frame taught: {mm:.1f} mm / {deg:.2f} deg from the one in use; accept to use it"
+            )
+        return Reply(200, self._message, doc)
+
+    def accept_world(self, who: str) -> Reply:
+        """Use the taught world frame (robot.base_in_world) from now on, and write it to the cell file."""
+        with self._lock:
+            doc = self._world
+        if doc is None:
+            raise Invalid("accept world frame: no taught world frame waits (teach one first)", 409)
+        where = "this session only (serve was started without --config: nothing to write)"
+        if self.config_path is not None:
+            try:
+                write_matrix(self.config_path, "robot", "base_in_world", doc["T_world_base"])
+            except (OSError, UserError) as e:
+                raise Invalid(f"accept world frame: cannot write {self.config_path}: {e}", 409) from None
+            where = f"robot.base_in_world in {self.config_path}"
+        self.cfg.robot.base_in_world = [list(map(float, row)) for row in doc["T_world_base"]]
+        apply_camera_pose(self.cfg, self.camera, self.cfg.camera.T_base_camera)  # frames follow the world
+        with self._lock:
+            self._world = None
+            self._message = f"world frame accepted by {who}: {where}"
+        return Reply(200, f"world frame accepted: {where}", {"T_world_base": doc["T_world_base"]})
+
+    def discard_world(self, who: str) -> Reply:
+        with self._lock:
+            if self._world is None:
+                raise Invalid("discard world frame: none waits", 409)
+            self._world = None
+            self._message = f"taught world frame discarded by {who}"
+        return Reply(200, "taught world frame discarded")
 
     # ---- the procedure's thread ------------------------------------------------------------------------
 

@@ -446,6 +446,40 @@ class Hover(Command):
         object.__setattr__(self, "point", tuple(number(v, "point", -10.0, 10.0) for v in self.point))
 
 
+@register("world_teach", "integrator")
+@dataclass(frozen=True)
+class TeachWorld(Command):
+    """Teach the world frame from the current frame's floor and two clicked, diagonally opposite floor
+    corners (world points as the cloud shows them: c1 the world's -x -y corner, c2 the +x +y one) and the
+    floor's inner length (x) and width (y), metres. Waits for `AcceptWorld`."""
+
+    c1: tuple[float, float, float]
+    c2: tuple[float, float, float]
+    length_m: float
+    width_m: float
+
+    def __post_init__(self) -> None:
+        for name in ("c1", "c2"):
+            v = getattr(self, name)
+            if not isinstance(v, (list, tuple)) or len(v) != 3:
+                raise Invalid(f"{name} must be [x, y, z], metres in the world")
+            object.__setattr__(self, name, tuple(number(x, name, -10.0, 10.0) for x in v))
+        object.__setattr__(self, "length_m", number(self.length_m, "length_m", 0.05, 3.0))
+        object.__setattr__(self, "width_m", number(self.width_m, "width_m", 0.05, 3.0))
+
+
+@register("world_accept", "integrator")
+@dataclass(frozen=True)
+class AcceptWorld(Command):
+    """Use the taught world frame (robot.base_in_world) from now on and write it to the cell file."""
+
+
+@register("world_discard", "integrator")
+@dataclass(frozen=True)
+class DiscardWorld(Command):
+    """Drop the taught world frame."""
+
+
 def _flag(v: Any, name: str) -> bool:
     if not isinstance(v, bool):
         raise Invalid(f"{name} must be true or false, got {v!r}")

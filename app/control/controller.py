@@ -404,6 +404,24 @@ class Controller:
                 reply = self.calibration.discard(who)
                 self._publish("calibration")
                 return reply
+            case cmds.TeachWorld():
+                background = None
+                if self.result is not None and self.result.masks is not None:
+                    background = self.result.masks == 0
+                reply = self.calibration.teach_world(
+                    cmd.c1, cmd.c2, cmd.length_m, cmd.width_m, self.frame, background
+                )
+                self._publish("calibration")
+                return reply
+            case cmds.AcceptWorld():
+                reply = self.calibration.accept_world(who)
+                self.capture_requested = True  # the next frame is in the taught world
+                self._publish("calibration")
+                return reply
+            case cmds.DiscardWorld():
+                reply = self.calibration.discard_world(who)
+                self._publish("calibration")
+                return reply
             case cmds.Capture():
                 if self.calibration.active:
                     raise Invalid("capture: the calibration owns the camera until it ends", 409)

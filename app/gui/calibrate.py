@@ -5,8 +5,10 @@ What the integrator sees: the camera image with the board as detected drawn over
 waits), the move that waits for an approval (*Approve move*, or *Approve this and the rest* of the run),
 the residual so far, and at the end the residual of each pose used, the solvers compared and, in the
 simulated cell, the error against the simulator's camera; *Accept* uses the camera pose and writes it to
-the cell file, *Discard* drops it. *Click to hover* makes the next click in the cloud offer the move that
-holds the TCP 10 mm above the clicked point.
+the cell file, *Discard* drops it. *A click in the cloud*: `hover` makes the next click offer the move that
+holds the TCP 10 mm above the clicked point; `c1` / `c2` take the bin floor's corners for *Teach world
+frame* (`robot.world_frame.from_floor_and_corners`, with the floor's RANSAC plane), used and written
+only after *Accept world frame*.
 
 Threads: callbacks and `clicked` run on viser's thread pool; `sync` on the controller thread.
 """
@@ -25,6 +27,14 @@ if TYPE_CHECKING:
     from app.control.controller import Snapshot
     from app.gui.panel import Panel
 
+CLICKS = ("inspects it", "hover 10 mm above it", "is floor corner c1 (-x, -y)", "is floor corner c2 (+x, +y)")
+"""What a click in the cloud does for this tab (the first: nothing here, the Pick tab inspects it)."""
+WORLD_INTRO = (
+    "**World frame** (after the camera's calibration is accepted): set *A click in the cloud* to c1 and click"
+    " the bin floor's (-x, -y) corner, then the diagonally opposite (+x, +y) one; with the floor's inner"
+    " length and width, *Teach world frame* fits the floor's plane between them. Nothing is used or written"
+    " until you *Accept world frame*."
+)
 INTRO = (
     "Hand-eye calibration, eye-to-hand: the tool holds the ChArUco board (`seg2grasp calibrate board` prints"
     " it; the simulated cell mounts one). Set **Mode** to manual, then *Start*: the arm visits poses in"
@@ -50,11 +60,27 @@ class CalibrateTab:
         self.result_md = gui.add_markdown("")
         self.accept = gui.add_button("Accept and write", color="green", disabled=True)
         self.discard = gui.add_button("Discard", disabled=True)
-        self.hover = gui.add_checkbox(
-            "Click to hover",
-            initial_value=False,
-            hint=f"The next click in the cloud offers a move: the TCP {HOVER_M * 1000:.0f} mm above it",
+        self.click_does = gui.add_dropdown(
+            "A click in the cloud",
+            CLICKS,
+            initial_value=CLICKS[0],
+            hint=f"hover: the next click offers a move holding the TCP {HOVER_M * 1000:.0f} mm above it;"
+            " c1 / c2: the floor's corners for the world frame",
         )
+        ws = panel.dash.cfg.workspace
+        gui.add_markdown(WORLD_INTRO)
+        self.length_mm = gui.add_number(
+            "Floor length x (mm)", round((ws.max[0] - ws.min[0]) * 1000), min=50, max=3000, step=1
+        )
+        self.width_mm = gui.add_number(
+            "Floor width y (mm)", round((ws.max[1] - ws.min[1]) * 1000), min=50, max=3000, step=1
+        )
+        self.corners_md = gui.add_markdown("Corners: c1 -, c2 -")
+        self.teach_world = gui.add_button("Teach world frame", disabled=True)
+        self.world_md = gui.add_markdown("")
+        self.accept_world = gui.add_button("Accept world frame", color="green", disabled=True)
+        self.discard_world = gui.add_button("Discard world frame", disabled=True)
+        self.corners: dict[str, Any] = {}
         self.shown_plan_id: str | None = None
         self.image_seq = -1
         on, act = panel.on, panel.act
@@ -64,19 +90,48 @@ class CalibrateTab:
         on(self.cancel, lambda: act(cmds.CancelCalibration()))
         on(self.accept, lambda: act(cmds.AcceptCalibration()))
         on(self.discard, lambda: act(cmds.DiscardCalibration()))
+        on(self.teach_world, self._teach_world)
+        on(self.accept_world, lambda: act(cmds.AcceptWorld()))
+        on(self.discard_world, lambda: act(cmds.DiscardWorld()))
 
     # viser pool
 
     def clicked(self, point: Any) -> bool:
-        """A click in the cloud at world `point` (or None): offers the hover when armed; True when taken."""
-        if not self.hover.value:
+        """A click in the cloud at world `point` (or None), taken when *A click in the cloud* says so:
+        offers the hover, or remembers a floor corner; True when taken."""
+        what = self.click_does.value
+        if what == CLICKS[0]:
             return False
-        self.panel.set_quietly(self.hover, False)
         if point is None:
-            self.panel.refuse("hover", "the click hit no point of the cloud")
+            self.panel.refuse("click", "the click hit no point of the cloud")
             return True
-        self.panel.act(lambda: cmds.Hover(tuple(float(v) for v in point)))  # type: ignore[arg-type]
+        p = tuple(round(float(v), 4) for v in point)
+        if what == CLICKS[1]:
+            self.panel.set_quietly(self.click_does, CLICKS[0])
+            self.panel.act(lambda: cmds.Hover(p))  # type: ignore[arg-type]
+            return True
+        key = "c1" if what == CLICKS[2] else "c2"
+        self.corners[key] = p
+        self.panel.set_quietly(self.click_does, CLICKS[3] if key == "c1" else CLICKS[0])
+        self.corners_md.content = "Corners: " + ", ".join(
+            f"{k} ({', '.join(f'{x:.3f}' for x in self.corners[k])})" if k in self.corners else f"{k} -"
+            for k in ("c1", "c2")
+        )
+        self.teach_world.disabled = len(self.corners) < 2
         return True
+
+    def _teach_world(self) -> None:
+        if len(self.corners) < 2:
+            self.panel.refuse("teach world", "click the floor corners c1 and c2 first")
+            return
+        self.panel.act(
+            lambda: cmds.TeachWorld(
+                self.corners["c1"],
+                self.corners["c2"],
+                float(self.length_mm.value) / 1000,
+                float(self.width_mm.value) / 1000,
+            )
+        )
 
     # controller thread
 
@@ -106,6 +161,14 @@ class CalibrateTab:
         solved = v.state == "solved"
         self.accept.disabled = not solved
         self.discard.disabled = v.state not in ("solved", "failed")
+        w = v.world
+        self.accept_world.disabled = self.discard_world.disabled = w is None
+        self.world_md.content = "" if w is None else _world_text(w)
+
+
+def _world_text(w: dict[str, Any]) -> str:
+    rows = "\n".join(f"| {md(k)} | {v} |" for k, v in w.items() if k != "T_world_base")
+    return f"**Taught world frame** (accept to use it):\n\n| | |\n| --- | --- |\n{rows}"
 
 
 def _state_text(v: CalibrationView) -> str:

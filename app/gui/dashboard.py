@@ -186,6 +186,7 @@ class Dashboard:
     def _twin_loop(self) -> None:
         last = None
         last_holding = False
+        last_base = np.eye(4)
         while not self._stop.wait(0.1):
             try:
                 q = self._joints()
@@ -196,9 +197,11 @@ class Dashboard:
             q = np.asarray(q, float)
             # The gripper as the controller last published it (a dict replaced whole: safe to read here).
             holding = (self.controller.status() or {}).get("gripper", {}).get("object") == "held"
-            if last is None or np.max(np.abs(q - last)) > 1e-4 or holding != last_holding:
+            base = self.cfg.robot.T_world_base()  # changes when a taught world frame is accepted
+            moved = last is None or np.max(np.abs(q - last)) > 1e-4 or not np.allclose(base, last_base)
+            if moved or holding != last_holding:
                 self.scene.update_twin(q, holding, self.controller.tuning.grasp.cup_radius_m)
-                last, last_holding = q, holding
+                last, last_holding, last_base = q, holding, base
 
     def _joints(self) -> Any:
         if self.joint_states is not None:

@@ -46,6 +46,7 @@ from app.web.bodies import (
     TargetBody,
     VocabularyBody,
     WeightsBody,
+    WorldBody,
 )
 from app.web.gate import COOKIE, body_limit, principal_of
 from app.web.pages import end_session, set_session_cookie
@@ -319,6 +320,29 @@ def add_api(app: FastAPI, controller: Controller, auth: Auth, live: LiveSockets,
     async def calibration_hover(body: HoverBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Offer the move that holds the TCP 10 mm above a world point (approve it as a calibration move)."""
         return await submit(lambda: cmds.Hover(tuple(body.point)), who)  # type: ignore[arg-type]
+
+    @app.post(
+        "/api/calibration/world",
+        tags=["calibration"],
+        responses=errors(*COMMAND, body="POST /api/calibration/world"),
+    )
+    async def calibration_world(body: WorldBody, who: Principal = Depends(caller)) -> JSONResponse:
+        """Teach the world frame from the latest frame's floor and two clicked, diagonally opposite floor
+        corners; the answer's data holds T_world_base and the fit. Used only after `/world/accept`."""
+        return await submit(
+            lambda: cmds.TeachWorld(tuple(body.c1), tuple(body.c2), body.length_m, body.width_m),  # type: ignore[arg-type]
+            who,
+        )
+
+    @app.post("/api/calibration/world/accept", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_world_accept(who: Principal = Depends(caller)) -> JSONResponse:
+        """Use the taught world frame (robot.base_in_world) from now on and write it to the cell file."""
+        return await submit(cmds.AcceptWorld, who)
+
+    @app.post("/api/calibration/world/discard", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_world_discard(who: Principal = Depends(caller)) -> JSONResponse:
+        """Drop the taught world frame."""
+        return await submit(cmds.DiscardWorld, who)
 
     @app.post("/api/robot/stop", tags=["robot"], responses=errors(*SIGNED_IN))
     async def stop(who: Principal = Depends(caller)) -> JSONResponse:

@@ -176,6 +176,10 @@ class StepBody(_Strict):
     n: Whole = Field(default=1, json_schema_extra={"minimum": -cmds.MAX_STEP, "maximum": cmds.MAX_STEP})
 
 
+Coordinate = Annotated[float, Field(ge=-10.0, le=10.0)]
+"""A world coordinate, metres."""
+
+
 class CalibrationStartBody(_Strict):
     approve_all: bool = False
     """Approve every move of the run as it is offered (each is still checked twice by the executor)."""
@@ -187,7 +191,16 @@ class ApproveMoveBody(_Strict):
 
 
 class HoverBody(_Strict):
-    point: list[float] = Field(
-        min_length=3, max_length=3, json_schema_extra={"items": {"minimum": -10.0, "maximum": 10.0}}
-    )
+    point: list[Coordinate] = Field(min_length=3, max_length=3)
     """A point of the cloud, [x, y, z] metres in the world: the TCP is brought 10 mm above it."""
+
+
+class WorldBody(_Strict):
+    c1: list[Coordinate] = Field(min_length=3, max_length=3)
+    """The bin floor's (-x, -y) corner as the cloud shows it, [x, y, z] metres in the world."""
+    c2: list[Coordinate] = Field(min_length=3, max_length=3)
+    """The diagonally opposite (+x, +y) corner."""
+    length_m: float = Field(ge=0.05, le=3.0)
+    """The floor's inner length along the world's x, metres."""
+    width_m: float = Field(ge=0.05, le=3.0)
+    """The floor's inner width along the world's y, metres."""
