@@ -133,8 +133,11 @@ class CalibrationSession:
             return plan_id in self._plan_ids
 
     def view(self) -> CalibrationView:
+        offered = self.executor.status().offered
         with self._lock:
             w = self._waiting
+            if w is not None and not self.active and (offered is None or offered.id != w.id):
+                w = self._waiting = None  # a hover replaced by a pick's plan, or gone with a new frame
             waiting = (
                 None
                 if w is None
