@@ -85,6 +85,14 @@ def test_the_former_weight_names_are_read_with_a_warning(tmp_path, capsys):
             "robot.base_in_world must be a rigid transform",
         ),
         ("[camera]\nT_base_camera = [[1, 0, 0]]\n", "camera.T_base_camera must be a finite 4x4 matrix"),
+        (
+            "[camera]\nT_tool_camera = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0.5, 0], [0, 0, 0, 1]]\n",
+            "camera.T_tool_camera must be a rigid transform",
+        ),
+        (
+            "[camera]\nT_tool_camera = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 2], [0, 0, 0, 1]]\n",
+            r"camera.T_tool_camera must lie in \[-1, 1\], got 2 \(a wrist camera within 1 m of the TCP",
+        ),
         ('[camera]\nbackend = "kinect"\n', "camera.backend: 'kinect' is not one of"),
         ("[camera]\ndepth_width = 640\n", "camera.depth_width and camera.depth_height must both be 0"),
         ("[camera]\nframe_timeout_s = 0\n", "camera.frame_timeout_s must be positive"),

@@ -187,6 +187,8 @@ def _validate_camera(c: CameraConfig) -> None:
         raise ConfigError("camera.depth_width and camera.depth_height must both be 0 or both positive")
     if c.T_base_camera and (problem := rigid_problem(c.T_base_camera)):
         raise ConfigError(f"camera.T_base_camera {problem}")
+    if c.T_tool_camera and (problem := rigid_problem(c.T_tool_camera)):
+        raise ConfigError(f"camera.T_tool_camera {problem}")
 
 
 def _validate_calibration(c: CalibrationConfig) -> None:

@@ -93,6 +93,7 @@ RANGES: dict[str, Range] = {
     "camera.frame_timeout_s": _pos(60.0),
     "camera.max_frame_age_s": _pos(60.0),
     "camera.T_base_camera": _r(-10.0, 10.0),
+    "camera.T_tool_camera": _r(-1.0, 1.0, "a wrist camera within 1 m of the TCP, metres"),
     "calibration.board_squares": _r(2, 50),
     "calibration.square_m": _pos(1.0),
     "calibration.marker_m": _pos(1.0),

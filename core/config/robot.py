@@ -134,6 +134,10 @@ class CameraConfig:
     """Camera pose in the robot base frame, 4x4 rows (OpenCV camera axes), as `seg2grasp calibrate --write`
     stores it; frames then carry T_world_camera = T_world_base T_base_camera. Empty: the simulator's true
     pose (sim), none for a real camera (results stay in the camera frame and no pick is planned)."""
+    T_tool_camera: Matrix4 = field(default_factory=list)
+    """eye-in-hand (`calibration.mode`): the wrist camera's pose in the tool (TCP) frame, 4x4 rows (OpenCV
+    camera axes), as `seg2grasp calibrate --write` stores it; a rough value (a tape measure's) aims the
+    calibration poses. Empty: the simulator's true mount (sim), none for a real camera."""
 
 
 @dataclass
@@ -161,7 +165,7 @@ class CalibrationConfig:
 
     mode: Literal["eye-to-hand", "eye-in-hand"] = "eye-to-hand"
     """eye-to-hand: a fixed camera, the board held by the tool; eye-in-hand: the camera on the wrist, the
-    board on the bin floor."""
+    board on the bin floor (the simulated cell then carries its camera on the tool)."""
     board_squares: tuple[int, int] = (7, 5)
     """ChArUco squares along x and y (7 x 5: 24 inner corners)."""
     square_m: float = 0.04
