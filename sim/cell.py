@@ -222,6 +222,12 @@ class SimCell:
         self.textures = tuple(textures)
         self.camera_pose: npt.NDArray[np.float64] | None = None
         """T_world_camera set by `set_camera_pose` (None: looking straight down from `camera_height`)."""
+        self.T_tool_camera: npt.NDArray[np.float64] | None = (
+            scene.T_tool_wrist_camera(cfg) if cfg.calibration.mode == "eye-in-hand" else None
+        )
+        """The camera's true pose in the tool frame when it rides on the wrist (the cell file's
+        `calibration.mode = "eye-in-hand"`: every placement of the twin moves it to T_world_tool
+        T_tool_camera); None: the fixed camera above the bin (the default)."""
         self.camera_height = float(camera_height if camera_height is not None else cfg.camera.height_m)
         if not 0.3 <= self.camera_height <= 2.5:
             raise ValueError(f"camera height {self.camera_height} m is outside 0.3..2.5 m")
@@ -591,7 +597,8 @@ class SimCell:
 
     # ---- the arm twin ---------------------------------------------------------------------------------
     def _set_twin(self, q: npt.NDArray[np.float64]) -> None:
-        """Place the twin's links from the DH frames and the cup at the TCP. Caller holds the lock."""
+        """Place the twin's links from the DH frames, the cup at the TCP, and what rides on the tool (the
+        board on it, the wrist camera). Caller holds the lock."""
         base = self.T_world_base
         frames = [base @ f for f in kinematics.link_frames(q)]
         for mocap, f in zip(self.twin_mocap[1:], frames, strict=True):
@@ -603,6 +610,8 @@ class SimCell:
         self._set_cup(tcp[:3, 3], tcp[:3, :3])
         if self.board_mount == "tool":
             self._set_board(tcp @ scene.T_tool_plate(self.cfg))
+        if self.T_tool_camera is not None:
+            self.set_camera_pose(tcp @ self.T_tool_camera)
         self.q = np.array(q, dtype=float)
 
     def _set_board(self, plate: npt.NDArray[np.float64]) -> None:
@@ -610,9 +619,9 @@ class SimCell:
         self.d.mocap_quat[self.board_mocap] = Rotation.from_matrix(plate[:3, :3]).as_quat(scalar_first=True)
 
     def show_arm_at(self, q: npt.ArrayLike) -> None:
-        """Place the twin (and a board on its tool) at joints `q` (6,) without simulating a motion: the
-        simulated camera then sees where another arm (the fake-ur emulator's) holds the board. Any thread;
-        no arm motion may run."""
+        """Place the twin (and a board or a camera on its tool) at joints `q` (6,) without simulating a
+        motion: the simulated camera then sees where another arm (the fake-ur emulator's) holds the board,
+        or sees from where that arm holds the camera. Any thread; no arm motion may run."""
         with self.lock:
             self._set_twin(np.asarray(q, float))
             mujoco.mj_forward(self.m, self.d)
@@ -727,7 +736,7 @@ class SimCell:
     def set_camera_pose(self, T_world_camera: npt.ArrayLike) -> None:  # noqa: N803 - the frame format's name
         """Move the RGB-D camera to `T_world_camera` (4x4, OpenCV axes), e.g. a higher or tilted view (the
         dataset generator's); kept across `reset`. Any thread. The bench's camera looks straight down from
-        `camera_height`."""
+        `camera_height`; a wrist camera (`T_tool_camera`) is moved here with the twin, over any pose set."""
         t = np.asarray(T_world_camera, dtype=np.float64)
         rot = t[:3, :3]
         # MuJoCo's camera looks along its -z with y up: OpenCV's x, -y, -z.
@@ -753,6 +762,7 @@ class SimCell:
             masks = np.where(ids >= 0, self.geom_to_obj[np.clip(ids, 0, None)], 0).astype(np.uint16)
             rng = np.random.default_rng(self.rng.integers(1 << 31))
             sim_time = float(self.d.time)
+            tcp = self.T_world_base @ kinematics.forward(self.q, self.tool)
             present = np.unique(masks)
             objects = {}
             for oid in present[present > 0]:
@@ -765,8 +775,12 @@ class SimCell:
             rgb, depth = self._sensor_noise(rgb, depth, rng, sensor or SensorModel())
         meta = {"source": "sim", "level": self.level, "seed": self.seed, "bin": scene.bin_spec(self.bin).name}
         meta.update(timestamp_s=sim_time, received_monotonic=time.monotonic())
-        # The pose the cell file believes (camera.T_base_camera) when set, else the simulator's true one.
+        # The pose the cell file believes when set, else the simulator's true one: camera.T_base_camera for
+        # the fixed camera; for the wrist camera camera.T_tool_camera at the arm's pose of this capture.
         pose = self.cfg.T_world_camera()
+        if self.T_tool_camera is not None:
+            believed = self.cfg.camera.T_tool_camera
+            pose = tcp @ np.asarray(believed, dtype=np.float64) if believed else None
         return Frame(
             rgb,
             depth,

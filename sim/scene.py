@@ -240,6 +240,22 @@ def T_tool_plate(cfg: CellConfig) -> np.ndarray:  # noqa: N802
     return t
 
 
+FLANGE_TO_WRIST_CAMERA_M = (0.08, 0.0, 0.04)
+"""Where the simulated wrist camera sits on its bracket, in the flange frame: 8 cm beside the tool's axis,
+4 cm in front of the flange (out of the flange's and the cup's way in its view)."""
+
+
+def T_tool_wrist_camera(cfg: CellConfig) -> np.ndarray:  # noqa: N802
+    """The simulated wrist camera's true pose in the tool (TCP) frame (eye-in-hand), OpenCV axes, 4x4: at
+    `FLANGE_TO_WRIST_CAMERA_M` on the flange, looking along the tool's z (parallel to the cup), its image's
+    x along the tool's y, so that the cup lies below the image's bottom edge (with the default 0.12 m tool
+    offset the camera is 8 cm behind the TCP)."""
+    t = np.eye(4)
+    t[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    t[:3, 3] = np.asarray(FLANGE_TO_WRIST_CAMERA_M) - (0.0, 0.0, cfg.robot.tool_offset_m)
+    return t
+
+
 def _board_xml(cfg: CellConfig) -> str:
     squares, square, _, _ = board_spec(cfg)
     size = (squares[0] * square / 2, squares[1] * square / 2, BOARD_HALF_THICKNESS_M)

@@ -237,3 +237,39 @@ def test_the_sim_holds_the_board_where_the_config_says():
     np.testing.assert_allclose(
         scene.T_tool_plate(cfg) @ scene.T_plate_board(cfg), cal.T_tool_board_nominal(cfg.calibration, board)
     )
+
+
+# ---- eye-in-hand: the camera on the wrist, the board on the bin floor ----------------------------
+def test_the_sim_wrist_camera_rides_on_the_tool():
+    from robot import kinematics
+    from sim import scene
+    from sim.cell import SimCell
+
+    fixed = SimCell(CellConfig(), heap=[], time_scale=0.0)
+    cfg = CellConfig()
+    cfg.calibration.mode = "eye-in-hand"
+    wrist = SimCell(cfg, heap=[], time_scale=0.0)
+    try:
+        above = fixed.T_world_camera()
+        q = np.array(cfg.robot.home_q) + [2.7, -0.2, 0.3, -0.1, 0.1, 0.5]
+        for cell in (fixed, wrist):
+            cell.show_arm_at(q)
+        np.testing.assert_allclose(fixed.T_world_camera(), above)  # eye-to-hand: the camera stays put
+        mount = scene.T_tool_wrist_camera(cfg)
+        assert wrist.T_tool_camera is not None and fixed.T_tool_camera is None
+        np.testing.assert_allclose(wrist.T_tool_camera, mount)
+        tcp = cfg.robot.T_world_base() @ kinematics.forward(
+            q, kinematics.tool_matrix(cfg.robot.tool_offset_m)
+        )
+        np.testing.assert_allclose(wrist.T_world_camera(), tcp @ mount, atol=1e-12)
+        # 8 cm beside the tool's axis, 8 cm behind the TCP (4 cm in front of the flange), looking along z.
+        np.testing.assert_allclose(mount[:3, 3], [0.08, 0.0, -0.08], atol=1e-12)
+        np.testing.assert_allclose(mount[:3, 2], [0.0, 0.0, 1.0])
+        assert wrist.render(noise=False).T_world_camera == pytest.approx(tcp @ mount)  # no pose in the file
+        cfg.camera.T_tool_camera = cal._mat(np.eye(3), [0.0, 0.0, 0.05]).tolist()  # a believed mount
+        assert wrist.render(noise=False).T_world_camera == pytest.approx(
+            tcp @ cal._mat(np.eye(3), [0, 0, 0.05])
+        )
+    finally:
+        fixed.close()
+        wrist.close()
