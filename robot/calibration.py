@@ -496,6 +496,34 @@ def generate_poses(
     return poses
 
 
+def generate_poses_eye_in_hand(
+    cfg: CalibrationConfig,
+    T_base_floor: Mat4,  # noqa: N803
+    T_tool_camera: Mat4,  # noqa: N803
+    reachable: Callable[[Mat4], bool],
+) -> list[Mat4]:
+    """Eye-in-hand: `cfg.poses` tool poses T_base_tool that put the wrist camera `distance_m` from the
+    board's centre, taken to lie at the origin of `T_base_floor` (the bin floor's centre, z up: T_base_world),
+    its line of sight on that centre and within `cone_deg` of straight down, turned by up to +-`roll_deg`
+    about it (spread as `spread_directions`; the image's x along the floor's x before the turn); candidates
+    `reachable` refuses are skipped. `T_tool_camera` may be rough (a tape measure's), and so may the
+    board's place on the floor."""
+    floor = np.asarray(T_base_floor, float)
+    centre, down = floor[:3, 3], -floor[:3, 2]
+    poses: list[Mat4] = []
+    for tilt, azimuth, roll in spread_directions(4 * cfg.poses, cfg.cone_deg, cfg.roll_deg):
+        # The line of sight leaves straight down by `tilt`, toward `azimuth` about the floor's z.
+        axis = floor[:3, :3] @ np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
+        sight = Rotation.from_rotvec(axis * tilt).apply(down)
+        r = _look(sight, floor[:3, 0], roll)
+        tool = _mat(r, centre - cfg.distance_m * sight) @ _inv(np.asarray(T_tool_camera, float))
+        if reachable(tool):
+            poses.append(tool)
+        if len(poses) == cfg.poses:
+            break
+    return poses
+
+
 def median_rotation_between_deg(poses: Sequence[Mat4]) -> float:
     """The median rotation angle between every pair of poses, degrees (cameras.md: aim for 30 or more)."""
     rots = [Rotation.from_matrix(np.asarray(p)[:3, :3]) for p in poses]
@@ -636,13 +664,12 @@ def home_pose(cfg: CellConfig) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.
     return kinematics.matrix_to_pose(tcp), q
 
 
-def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat4]:  # noqa: N803
-    """Eye-to-hand: `generate_poses` aimed with a rough camera pose, keeping those that the planner
-    accepts from the home joints (`robot.planning.plan_move`) and the arm's safety limits allow. Raises
-    UserError with fewer than 3."""
+def _reachable_from_home(cfg: CellConfig, arm: Arm) -> Callable[[Mat4], bool]:
+    """Whether the planner accepts a move of the TCP to a base-frame pose from the home joints
+    (`robot.planning.plan_move`: reach, joint limits, the TCP above `calibration.min_tcp_z_m` at the target
+    and along the path) and the arm's safety limits allow it."""
     from robot.planning import plan_move
 
-    board = Board.from_config(cfg.calibration)
     home = np.asarray(cfg.robot.home_q, float)
 
     def reachable(tool: Mat4) -> bool:
@@ -650,26 +677,63 @@ def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat
         plan = plan_move(pose, "candidate", 0, cfg, home, lambda: 0.0)
         return not isinstance(plan, Refusal) and arm.is_pose_within_safety_limits(pose)
 
+    return reachable
+
+
+def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat4]:  # noqa: N803
+    """Eye-to-hand: `generate_poses` aimed with a rough camera pose, keeping those that the planner
+    accepts from the home joints (`robot.planning.plan_move`) and the arm's safety limits allow. Raises
+    UserError with fewer than 3."""
+    board = Board.from_config(cfg.calibration)
     poses = generate_poses(
         cfg.calibration,
         board,
         np.asarray(rough_T_base_camera, float),
         T_tool_board_nominal(cfg.calibration, board),
-        reachable,
+        _reachable_from_home(cfg, arm),
     )
     if len(poses) < 3:
         raise UserError(f"calibrate: only {len(poses)} reachable poses in the cone; check calibration.*")
     return poses
 
 
+def plan_poses_eye_in_hand(cfg: CellConfig, arm: Arm, rough_T_tool_camera: Mat4) -> list[Mat4]:  # noqa: N803
+    """Eye-in-hand: `generate_poses_eye_in_hand` aimed at the board lying at the centre of the bin floor
+    (the world's origin, `robot.base_in_world`) with a rough wrist camera mount, keeping the poses that
+    the planner accepts from the home joints and the arm's safety limits allow (as `plan_poses`). Raises
+    UserError with fewer than 3."""
+    poses = generate_poses_eye_in_hand(
+        cfg.calibration,
+        _inv(cfg.robot.T_world_base()),
+        np.asarray(rough_T_tool_camera, float),
+        _reachable_from_home(cfg, arm),
+    )
+    if len(poses) < 3:
+        raise UserError(
+            f"calibrate: only {len(poses)} reachable poses look at the bin floor's centre; check "
+            "calibration.* (distance_m, cone_deg, min_tcp_z_m) and camera.T_tool_camera"
+        )
+    return poses
+
+
 def result_doc(run: Run, poses: Sequence[Mat4], truth: Mat4 | None = None) -> dict[str, Any]:
     """The procedure's result as plain data (`seg2grasp calibrate --json`'s object, the Calibrate tab's
-    table): the camera pose in the base frame, residuals overall and per pose used, the solvers compared,
-    and with `truth` (the simulator's camera pose in the base frame) the error against it."""
+    table): the camera pose in the base frame ("T_base_camera"; eye-in-hand: its pose in the tool frame,
+    "T_tool_camera", with "T_base_camera" null, as a wrist camera has none, and the board's pose found on
+    the way, "T_base_board"), residuals overall and per pose used, the solvers compared, and with `truth`
+    (the simulator's true X: T_base_camera, eye-in-hand T_tool_camera) the error against it."""
     best = run.calibration.best
     used = run.calibration.used
-    doc: dict[str, Any] = {
-        "T_base_camera": [[round(float(v), 6) for v in row] for row in best.X],
+
+    def rows(m: Mat4) -> list[list[float]]:
+        return [[round(float(v), 6) for v in row] for row in m]
+
+    doc: dict[str, Any] = (
+        {"T_base_camera": rows(best.X)}
+        if run.calibration.mode == "eye-to-hand"
+        else {"T_tool_camera": rows(best.X), "T_base_camera": None, "T_base_board": rows(best.Y)}
+    )
+    doc |= {
         "residual_mm": round(best.rms_mm, 3),
         "residual_deg": round(best.rms_deg, 4),
         "poses_used": len(used),

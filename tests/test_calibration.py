@@ -1,5 +1,6 @@
 """Hand-eye calibration: the solvers on synthetic poses with noise (a known X recovered), outliers, the
-pose generator, the printable board, and the whole procedure in the simulated cell with its sensor noise."""
+pose generators, the printable board, and the whole procedure in the simulated cell with its sensor noise
+(eye-to-hand, eye-in-hand with the sim's wrist camera)."""
 
 from __future__ import annotations
 
@@ -240,6 +241,27 @@ def test_the_sim_holds_the_board_where_the_config_says():
 
 
 # ---- eye-in-hand: the camera on the wrist, the board on the bin floor ----------------------------
+def test_eye_in_hand_poses_look_down_at_the_floor_centre_from_the_cone():
+    cfg = CalibrationConfig(mode="eye-in-hand", poses=15, cone_deg=30, roll_deg=45, distance_m=0.33)
+    floor = cal._mat(Rotation.from_euler("z", 20, degrees=True).as_matrix(), [0.1, 0.5, -0.02])
+    mount = cal._mat(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [0.08, 0.0, -0.08])
+    poses = cal.generate_poses_eye_in_hand(cfg, floor, mount, lambda t: True)
+    assert len(poses) == 15
+    assert cal.median_rotation_between_deg(poses) >= 25
+    rolls = []
+    for tool in poses:
+        cam = tool @ mount
+        sight = cam[:3, 2]
+        assert cam[:3, 3] + 0.33 * sight == pytest.approx(floor[:3, 3], abs=1e-9)  # the centre, 0.33 m away
+        assert math.degrees(math.acos(-sight @ floor[:3, 2])) <= 30 + 1e-6  # within the cone of vertical
+        # The image's x seen from above: turned from the floor's x by about the roll.
+        x = cam[:3, 0] - (cam[:3, 0] @ floor[:3, 2]) * floor[:3, 2]
+        rolls.append(math.degrees(math.atan2(np.cross(floor[:3, 0], x) @ floor[:3, 2], floor[:3, 0] @ x)))
+    assert max(abs(r) for r in rolls) <= 45 + 3 and max(rolls) - min(rolls) > 60  # +-roll_deg, spread
+    some = cal.generate_poses_eye_in_hand(cfg, floor, mount, lambda t: t[0, 3] > 0.1)  # part unreachable
+    assert len(some) == 15 and all(t[0, 3] > 0.1 for t in some)
+
+
 def test_the_sim_wrist_camera_rides_on_the_tool():
     from robot import kinematics
     from sim import scene
@@ -273,3 +295,26 @@ def test_the_sim_wrist_camera_rides_on_the_tool():
     finally:
         fixed.close()
         wrist.close()
+
+
+@pytest.mark.slow
+def test_eye_in_hand_in_the_simulated_cell_recovers_the_wrist_camera(tmp_path, capsys):
+    from sim import scene
+
+    cell_file = tmp_path / "cell.toml"
+    cell_file.write_text('# my wrist camera\n[calibration]\nmode = "eye-in-hand"\n')
+    assert main(["calibrate", "--config", str(cell_file), "--json", "--write"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    assert result["poses_used"] >= 12 and result["residual_mm"] < 1.0 and result["poses_refused"] == []
+    assert result["T_base_camera"] is None and "T_base_board" in result
+    cfg = load_config(cell_file)
+    assert "# my wrist camera" in cell_file.read_text() and cfg.camera.T_base_camera == []
+    np.testing.assert_allclose(cfg.camera.T_tool_camera, result["T_tool_camera"], atol=1e-6)
+    mm, deg = cal.pose_error(np.array(cfg.camera.T_tool_camera), scene.T_tool_wrist_camera(cfg))
+    assert mm < 2.0 and deg < 0.3
+    # The board found on the way lies on the bin floor's centre (the world's origin), face up.
+    t_wb = cfg.robot.T_world_base() @ np.array(result["T_base_board"])
+    board = cal.Board.from_config(cfg.calibration)
+    assert (t_wb @ np.append(board.centre, 1.0))[:3] == pytest.approx([0.0, 0.0, 0.004], abs=0.002)
+    assert t_wb[2, 2] == pytest.approx(-1.0, abs=1e-3)  # the board's z (into it) points down

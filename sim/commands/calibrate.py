@@ -11,17 +11,22 @@ Examples:
     seg2grasp calibrate --config cell.toml --json --write  # and store camera.T_base_camera in the cell file
     seg2grasp calibrate world --config cell.toml --touch X1 Y1 Z1 X2 Y2 Z2 X3 Y3 Z3 --write  # base_in_world
 
-The procedure (eye-to-hand): the tool holds the board (`calibration.board_in_tool`; the simulated cell mounts
-it), the arm visits `calibration.poses` poses in a cone in front of the camera, each frame's board pose is
-found, and the hand-eye solvers are compared (docs/cameras.md). Every move is a plan of the executor, the
-only code that moves the arm: checked as a pick's is (reachable, joint limits, the TCP above the bin's walls,
-the controller's safety limits and IK) when planned and again just before motion, and executed only once
-approved. Without --json each move is shown and waits for `y` on the terminal; with --json nobody is asked:
-running it unattended is the approval (for the simulated cell and scripts), so watch a real arm as it moves.
-It prints the camera pose in the robot base frame and the residuals; with the simulated camera also the
-error against the simulator's true camera pose. The arm is the cell file's: the simulated cell's, or a UR5e
-(or the `seg2grasp fake-ur` emulator, through ur_rtde); with `camera.backend = "sim"` and a UR5e the
-simulated camera renders the board where the arm holds it (a dry run of the procedure on the emulator).
+The procedure, eye-to-hand (`calibration.mode`, the default): the tool holds the board
+(`calibration.board_in_tool`; the simulated cell mounts it), the arm visits `calibration.poses` poses in a
+cone in front of the camera, each frame's board pose is found, and the hand-eye solvers are compared
+(docs/cameras.md); the result is camera.T_base_camera. Eye-in-hand: the camera rides on the wrist (the
+simulated cell mounts one at its true `sim.scene.T_tool_wrist_camera`), the board lies at the centre of the
+bin floor, the poses look down at it from a cone, and the result is camera.T_tool_camera. Every move is
+a plan of the executor, the only code that moves the arm: checked as a pick's is (reachable, joint limits,
+the TCP above the bin's walls, the controller's safety limits and IK) when planned and again just before
+motion, and executed only once approved. Without --json each move is shown and waits for `y` on the
+terminal; with --json nobody is asked: running it unattended is the approval (for the simulated cell and
+scripts), so watch a real arm as it moves. It prints the camera pose in the robot base frame (eye-in-hand:
+in the tool frame) and the residuals; with the simulated camera also the error against the simulator's
+true camera pose (mount). The arm is the cell file's: the simulated cell's, or a UR5e (or the `seg2grasp
+fake-ur` emulator, through ur_rtde); with `camera.backend = "sim"` and a UR5e the simulated camera renders
+the board where the arm holds it, or sees from where the arm holds it (a dry run of the procedure on the
+emulator).
 """
 
 from __future__ import annotations
@@ -51,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--write",
         action="store_true",
-        help="store camera.T_base_camera (world: robot.base_in_world) in --config's file",
+        help="store camera.T_base_camera (eye-in-hand: camera.T_tool_camera; world: robot.base_in_world) in "
+        "--config's file",
     )
     parser.add_argument(
         "--touch",
@@ -101,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
                 "--json (unattended: it approves every move itself)"
             )
         result = calibrate(cfg, approve=_ask, who="calibrate (terminal)")
+    key = "T_base_camera" if cfg.calibration.mode == "eye-to-hand" else "T_tool_camera"
     if args.write:
-        write_matrix(args.config, "camera", "T_base_camera", result["T_base_camera"])
+        write_matrix(args.config, "camera", key, result[key])
     if args.json:
         print(json.dumps(result))
     else:
@@ -113,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             else ""
         )
         print(
-            f"T_base_camera from {result['poses_used']} poses ({result['solver']}): residual "
+            f"{key} from {result['poses_used']} poses ({result['solver']}): residual "
             f"{result['residual_mm']:.2f} mm / {result['residual_deg']:.3f} deg{truth} "
             f"({result['seconds']:.0f} s)" + (f"; written to {args.config}" if args.write else "")
         )
@@ -131,8 +138,8 @@ def _ask(plan: object) -> bool:
 
 
 def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
-    """The eye-to-hand procedure in the cell the configuration names, every move through the executor; the
-    --json object. `approve(plan)` decides on each move's plan (True: move)."""
+    """The procedure of `calibration.mode` in the cell the configuration names, every move through the
+    executor; the --json object. `approve(plan)` decides on each move's plan (True: move)."""
     from core.config import CellConfig
     from core.errors import UserError
     from robot import calibration as cal
@@ -141,8 +148,7 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
     from robot.interfaces import DeviceError
 
     assert isinstance(cfg, CellConfig)
-    if cfg.calibration.mode != "eye-to-hand":
-        raise UserError("calibrate: only eye-to-hand (a fixed camera, the board on the tool) runs so far")
+    fixed = cfg.calibration.mode == "eye-to-hand"
     if cfg.camera.backend == "replay":
         raise UserError('calibrate: camera.backend = "replay" shows no board that the arm moves')
     sim_cell = None
@@ -154,13 +160,16 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
         arm = devices.make_arm(cfg, sim_cell)
         gripper = devices.make_gripper(cfg, sim_cell)  # never used: calibration moves carry no part
         camera = devices.make_camera(cfg, sim_cell)
-        t_bw = np.linalg.inv(cfg.robot.T_world_base())
-        truth = t_bw @ sim_cell.T_world_camera() if cfg.camera.backend == "sim" and sim_cell else None
-        believed = cfg.camera.T_base_camera
+        # X's truth in the simulated cell: the fixed camera's pose in the base, or the wrist camera's mount.
+        truth = None
+        if cfg.camera.backend == "sim" and sim_cell is not None:
+            t_bw = np.linalg.inv(cfg.robot.T_world_base())
+            truth = t_bw @ sim_cell.T_world_camera() if fixed else sim_cell.T_tool_camera
+        key = "T_base_camera" if fixed else "T_tool_camera"
+        believed = getattr(cfg.camera, key)
         if not believed and truth is None:
             raise UserError(
-                "calibrate: set a rough camera.T_base_camera (a tape measure's) first: the poses are aimed "
-                "with it"
+                f"calibrate: set a rough camera.{key} (a tape measure's) first: the poses are aimed with it"
             )
         rough = np.asarray(believed, float) if believed else truth
         try:
@@ -170,8 +179,9 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
             raise UserError(f"calibrate: {e}") from None
         mirror = sim_cell is not None and cfg.robot.backend != "sim"
         if sim_cell is not None:
-            sim_cell.mount_board("tool")
-        poses = cal.plan_poses(cfg, arm, rough)
+            sim_cell.mount_board("tool" if fixed else "floor")
+        plan_poses = cal.plan_poses if fixed else cal.plan_poses_eye_in_hand
+        poses = plan_poses(cfg, arm, rough)
         sim_arm = cfg.robot.backend == "sim"
         clock = (lambda: arm.state().timestamp) if sim_arm else time.monotonic
         with Executor(arm, gripper, cfg, motion_clock=clock) as ex:
@@ -179,7 +189,7 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
 
             def move(target: np.ndarray, label: str) -> str:
                 why = through(target, label)
-                if not why and mirror:  # the simulated camera sees the board where the real arm holds it
+                if not why and mirror:  # the simulated camera sees the board (or sees from) where the arm is
                     sim_cell.show_arm_at(np.asarray(arm.state().q, float))
                 return why
 
