@@ -19,6 +19,7 @@ checked as a pick's, approved, and checked again just before motion.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import time
 import zlib
@@ -35,6 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from core.config import CalibrationConfig, CellConfig
 from core.errors import UserError
+from core.files import read_text
 from core.frame import Frame
 from robot import kinematics
 from robot.interfaces import Arm, Camera, DeviceError
@@ -522,6 +524,81 @@ def generate_poses_eye_in_hand(
         if len(poses) == cfg.poses:
             break
     return poses
+
+
+MAX_TAUGHT_POSES = 100
+MAX_POSES_FILE_BYTES = 1024 * 1024
+MAX_TAUGHT_REACH_M = 3.0
+"""A taught coordinate beyond this is not a UR5e's (0.85 m reach): millimetres, not metres."""
+
+
+def load_taught_poses(path: str | Path, tool_offset_m: float) -> list[Mat4]:
+    """The poses an integrator taught, from a JSON file holding a list of 3 to `MAX_TAUGHT_POSES` TCP poses
+    in the robot base frame, each `[x, y, z, rx, ry, rz]` (metres and a rotation vector in radians, as the
+    pendant and ur_rtde's `getActualTCPPose()` give it) or `{"q": [six joint angles]}` (radians, the TCP
+    from `robot.kinematics.forward` with the tool `tool_offset_m` along the flange's z, as
+    `robot.tool_offset_m` describes it); 4x4 T_base_tool each, in the file's order. Raises UserError (one
+    line naming the entry and what is wrong). Any thread."""
+    p = Path(path)
+    text = read_text(p, MAX_POSES_FILE_BYTES, UserError, "poses file")
+    try:
+        data = json.loads(text)
+    except ValueError as e:  # JSONDecodeError, or an integer of more digits than Python converts
+        raise UserError(f"{p}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise UserError(f"{p}: not valid JSON: nested too deeply") from None
+    if not isinstance(data, list):
+        raise UserError(
+            f'{p}: expected a JSON list of poses, each [x, y, z, rx, ry, rz] or {{"q": [6 joints]}}, '
+            f"got {type(data).__name__}"
+        )
+    if not 3 <= len(data) <= MAX_TAUGHT_POSES:
+        raise UserError(
+            f"{p}: {len(data)} poses; calibration takes 3 (the solvers' minimum) to {MAX_TAUGHT_POSES}"
+        )
+    tool = kinematics.tool_matrix(tool_offset_m)
+    out = []
+    for i, entry in enumerate(data, start=1):
+        where = f"{p}: pose {i}"
+        if isinstance(entry, dict):
+            if set(entry) != {"q"}:
+                raise UserError(f'{where}: expected {{"q": [6 joints]}}, got the keys {sorted(entry)}')
+            q = _numbers(entry["q"], 6, f'{where}: "q"', "6 joint angles (radians)")
+            j = int(np.argmax(np.abs(q)))
+            if abs(q[j]) > kinematics.JOINT_LIMIT:
+                raise UserError(f"{where}: joint {j + 1} = {q[j]:g} is beyond +-2 pi (radians, not degrees)")
+            out.append(kinematics.forward(q, tool))
+            continue
+        v = _numbers(entry, 6, where, "[x, y, z, rx, ry, rz] (metres, rotation vector in radians)")
+        j = int(np.argmax(np.abs(v[:3])))
+        if abs(v[j]) > MAX_TAUGHT_REACH_M:
+            raise UserError(
+                f"{where}: {'xyz'[j]} = {v[j]:g} is beyond {MAX_TAUGHT_REACH_M:g} m (metres, not millimetres)"
+            )
+        if (angle := float(np.linalg.norm(v[3:]))) > 2 * math.pi:
+            raise UserError(
+                f"{where}: the rotation vector's angle {angle:g} is beyond 2 pi (radians, not degrees)"
+            )
+        out.append(kinematics.pose_to_matrix(v))
+    return out
+
+
+def _numbers(value: Any, n: int, where: str, what: str) -> npt.NDArray[np.float64]:
+    """`value` as n finite numbers, else UserError: "<where>: expected <what>, ..."."""
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} values" if isinstance(value, list) else type(value).__name__
+        raise UserError(f"{where}: expected {what}, got {got}")
+    out = []
+    for k, x in enumerate(value, start=1):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise UserError(f"{where}: value {k} is not a number ({json.dumps(x)[:40]})")
+        try:
+            out.append(float(x))
+        except OverflowError:  # a JSON integer too large for a float
+            out.append(math.inf)
+        if not math.isfinite(out[-1]):
+            raise UserError(f"{where}: value {k} is not finite ({str(x)[:40]})")
+    return np.array(out)
 
 
 def median_rotation_between_deg(poses: Sequence[Mat4]) -> float:

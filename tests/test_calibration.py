@@ -1,6 +1,6 @@
 """Hand-eye calibration: the solvers on synthetic poses with noise (a known X recovered), outliers, the
-pose generators, the printable board, and the whole procedure in the simulated cell with its sensor noise
-(eye-to-hand, eye-in-hand with the sim's wrist camera)."""
+pose generators, the printable board, taught pose files, and the whole procedure in the simulated cell with
+its sensor noise (eye-to-hand, eye-in-hand with the sim's wrist camera, taught poses)."""
 
 from __future__ import annotations
 
@@ -318,3 +318,110 @@ def test_eye_in_hand_in_the_simulated_cell_recovers_the_wrist_camera(tmp_path, c
     board = cal.Board.from_config(cfg.calibration)
     assert (t_wb @ np.append(board.centre, 1.0))[:3] == pytest.approx([0.0, 0.0, 0.004], abs=0.002)
     assert t_wb[2, 2] == pytest.approx(-1.0, abs=1e-3)  # the board's z (into it) points down
+
+
+# ---- taught poses ----------------------------------------------------------------------------------
+def _write_json(path, data) -> str:
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def test_taught_poses_load_in_both_forms(tmp_path):
+    from robot import kinematics
+
+    tool = kinematics.tool_matrix(0.12)
+    qs = [
+        [1.5, -1.6, 1.5, -1.4, -1.6, 0.2],
+        [4.3, -1.4, 1.7, -1.8, -1.5, 2.0],
+        [0.0, -1.0, 1.0, 0.0, 1.0, 0.0],
+    ]
+    tcp = [kinematics.matrix_to_pose(kinematics.forward(q, tool)).tolist() for q in qs]
+    poses = cal.load_taught_poses(_write_json(tmp_path / "p.json", [tcp[0], {"q": qs[1]}, tcp[2]]), 0.12)
+    assert len(poses) == 3
+    for got, q in zip(poses, qs, strict=True):
+        np.testing.assert_allclose(got, kinematics.forward(q, tool), atol=1e-12)
+    shorter = cal.load_taught_poses(_write_json(tmp_path / "q.json", [{"q": q} for q in qs]), 0.05)
+    np.testing.assert_allclose(shorter[0], kinematics.forward(qs[0], kinematics.tool_matrix(0.05)))
+
+
+GOOD = [0.1, 0.5, 0.3, 3.1, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"poses": [GOOD] * 3}, r"expected a JSON list of poses, each \[x, y, z, rx, ry, rz\] or .*got dict"),
+        ([GOOD] * 2, "2 poses; calibration takes 3 .* to 100"),
+        ([GOOD] * 101, "101 poses; calibration takes 3 .* to 100"),
+        ([GOOD, GOOD, GOOD[:5]], r"pose 3: expected \[x, y, z, rx, ry, rz\] .*got 5 values"),
+        ([GOOD, "0 0 0 0 0 0", GOOD], r"pose 2: expected \[x, y, z, rx, ry, rz\] .*got str"),
+        ([GOOD, [0.1, 0.5, "a", 0, 0, 0], GOOD], r"pose 2: value 3 is not a number \(\"a\"\)"),
+        ([GOOD, [0.1, 0.5, True, 0, 0, 0], GOOD], r"pose 2: value 3 is not a number \(true\)"),
+        ([GOOD, GOOD, [0.1, float("nan"), 0.3, 0, 0, 0]], r"pose 3: value 2 is not finite \(nan\)"),
+        ([GOOD, GOOD, [0.1, 0.5, 0.3, 0, 10**400, 0]], "pose 3: value 5 is not finite"),
+        ([[100.0, 500.0, 300.0, 3.1, 0, 0], GOOD, GOOD], "pose 1: y = 500 is beyond 3 m .metres, not millim"),
+        (
+            [GOOD, [0.1, 0.5, 0.3, 180.0, 0, 0], GOOD],
+            "pose 2: the rotation vector's angle 180 is beyond 2 pi",
+        ),
+        ([GOOD, {"q": [0, 0, 0, 0, 0]}, GOOD], r'pose 2: "q": expected 6 joint angles \(radians\), got 5'),
+        (
+            [GOOD, {"q": [0, -90, 90, 0, 0, 0]}, GOOD],
+            r"pose 2: joint 2 = -90 is beyond \+-2 pi .radians, not",
+        ),
+        ([GOOD, {"joints": [0] * 6}, GOOD], r"pose 2: expected \{\"q\": \[6 joints\]\}, got the keys"),
+        ([GOOD, {"q": [0] * 6, "speed": 1}, GOOD], r"pose 2: expected \{\"q\": \[6 joints\]\}, got the keys"),
+    ],
+)
+def test_bad_taught_poses_are_refused_in_one_line(tmp_path, data, message):
+    path = _write_json(tmp_path / "taught.json", data)
+    with pytest.raises(cal.UserError, match=message) as e:
+        cal.load_taught_poses(path, 0.12)
+    assert "\n" not in str(e.value) and str(e.value).startswith(str(path))
+
+
+def test_a_bad_poses_file_is_one_error_line_before_anything_moves(tmp_path, capsys):
+    (tmp_path / "broken.json").write_text("[[0.1, 0.5, 0.3, 3.1, 0, 0],")
+    (tmp_path / "huge.json").write_text("[[" + "9" * 5000 + "]]")
+    for args, start in (
+        (["--poses", str(tmp_path / "broken.json")], f"error: {tmp_path / 'broken.json'}: not valid JSON"),
+        (["--poses", str(tmp_path / "huge.json")], f"error: {tmp_path / 'huge.json'}: not valid JSON"),
+        (["--poses", str(tmp_path / "none.json")], f"error: poses file not found: {tmp_path / 'none.json'}"),
+        (["board", "--out", "b.png", "--poses", "x.json"], "error: --poses belongs to `calibrate` itself"),
+        (["world", "--touch", "0", "--poses", "x.json"], "error: --poses belongs to `calibrate` itself"),
+    ):
+        assert main(["calibrate", "--json", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(start) and err.count("\n") == 1, err
+
+
+@pytest.mark.slow
+def test_calibration_visits_taught_poses(tmp_path, capsys):
+    """The generated poses written as a person would teach them, half as TCP poses and half as joints,
+    visited through the executor: the same camera pose comes out."""
+    from robot import kinematics
+    from robot.kinematic_arm import KinematicArm
+    from sim.cell import SimCell
+
+    cfg = CellConfig()
+    cell = SimCell(cfg, heap=[], time_scale=0.0)
+    truth = np.linalg.inv(cfg.robot.T_world_base()) @ cell.T_world_camera()
+    cell.close()
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m)
+    poses = cal.plan_poses(cfg, arm, truth)
+    flange = np.linalg.inv(kinematics.tool_matrix(cfg.robot.tool_offset_m))
+    taught = [
+        kinematics.matrix_to_pose(t).tolist()
+        if i % 2 == 0
+        else {"q": kinematics.inverse(t @ flange, cfg.robot.home_q).tolist()}
+        for i, t in enumerate(poses)
+    ]
+    taught.insert(3, [0.0, 0.5, 0.02, math.pi, 0.0, 0.0])  # below the bin's walls: refused, skipped
+    path = _write_json(tmp_path / "taught.json", taught)
+    assert main(["calibrate", "--json", "--poses", path]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert [p["pose"] for p in result["poses_refused"]] == [4]
+    assert result["poses_refused"][0]["reason"].startswith("walls: the target puts the TCP at z = 0.020")
+    assert result["poses_used"] + result["poses_dropped"] + result["poses_without_board"] == len(poses)
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    assert result["median_rotation_between_poses_deg"] >= 25

@@ -9,6 +9,7 @@ Examples:
     seg2grasp calibrate --config cell.toml               # a person approves each move on this terminal
     seg2grasp calibrate --config cell.toml --json        # unattended: --json approves every move itself
     seg2grasp calibrate --config cell.toml --json --write  # and store camera.T_base_camera in the cell file
+    seg2grasp calibrate --config cell.toml --json --poses taught.json  # visit the poses a person taught
     seg2grasp calibrate world --config cell.toml --touch X1 Y1 Z1 X2 Y2 Z2 X3 Y3 Z3 --write  # base_in_world
 
 The procedure, eye-to-hand (`calibration.mode`, the default): the tool holds the board
@@ -27,6 +28,10 @@ true camera pose (mount). The arm is the cell file's: the simulated cell's, or a
 fake-ur` emulator, through ur_rtde); with `camera.backend = "sim"` and a UR5e the simulated camera renders
 the board where the arm holds it, or sees from where the arm holds it (a dry run of the procedure on the
 emulator).
+
+`--poses FILE` visits the poses of a JSON file instead of generated ones, in either mode
+(`robot.calibration.load_taught_poses`: a list of [x, y, z, rx, ry, rz] TCP poses in the base frame, or
+{"q": [6 joints]}; docs/cameras.md), each through the executor as above; a refused one is skipped.
 """
 
 from __future__ import annotations
@@ -60,6 +65,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--config's file",
     )
     parser.add_argument(
+        "--poses",
+        metavar="FILE",
+        help="visit the taught TCP poses of this JSON file instead of generated ones: a list of "
+        '[x, y, z, rx, ry, rz] (base frame, metres, rotation vector) or {"q": [6 joints]} (radians)',
+    )
+    parser.add_argument(
         "--touch",
         nargs="+",
         metavar="N",
@@ -78,8 +89,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from core.config import load_config, write_matrix
     from core.errors import UserError
-    from robot.calibration import Board, write_board
+    from robot.calibration import Board, load_taught_poses, write_board
 
+    if args.poses and args.what:
+        raise UserError(f"--poses belongs to `calibrate` itself, not `calibrate {args.what}`")
     if args.what == "world":
         from robot.commands.calibrate_world import run as run_world
 
@@ -96,8 +109,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.write and not args.config:
         raise UserError("--write needs --config FILE (the cell file to update)")
+    # Read before anything moves: a bad file is one line.
+    taught = load_taught_poses(args.poses, cfg.robot.tool_offset_m) if args.poses else None
     if args.json:
-        result = calibrate(cfg, approve=lambda plan: True, who="calibrate --json (unattended)")
+        result = calibrate(cfg, approve=lambda plan: True, who="calibrate --json (unattended)", poses=taught)
     else:
         import sys
 
@@ -106,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
                 "calibrate: without --json every move waits for a person's `y` on a terminal; scripts run "
                 "--json (unattended: it approves every move itself)"
             )
-        result = calibrate(cfg, approve=_ask, who="calibrate (terminal)")
+        result = calibrate(cfg, approve=_ask, who="calibrate (terminal)", poses=taught)
     key = "T_base_camera" if cfg.calibration.mode == "eye-to-hand" else "T_tool_camera"
     if args.write:
         write_matrix(args.config, "camera", key, result[key])
@@ -137,9 +152,12 @@ def _ask(plan: object) -> bool:
     return answer.strip().lower() in ("y", "yes")
 
 
-def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
+def calibrate(
+    cfg: object, approve: Callable[[Any], bool], who: str, poses: list[np.ndarray] | None = None
+) -> dict:
     """The procedure of `calibration.mode` in the cell the configuration names, every move through the
-    executor; the --json object. `approve(plan)` decides on each move's plan (True: move)."""
+    executor; the --json object. `approve(plan)` decides on each move's plan (True: move). `poses`: taught
+    TCP poses (4x4, base frame) to visit instead of generated ones."""
     from core.config import CellConfig
     from core.errors import UserError
     from robot import calibration as cal
@@ -167,9 +185,10 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
             truth = t_bw @ sim_cell.T_world_camera() if fixed else sim_cell.T_tool_camera
         key = "T_base_camera" if fixed else "T_tool_camera"
         believed = getattr(cfg.camera, key)
-        if not believed and truth is None:
+        if poses is None and not believed and truth is None:
             raise UserError(
-                f"calibrate: set a rough camera.{key} (a tape measure's) first: the poses are aimed with it"
+                f"calibrate: set a rough camera.{key} (a tape measure's) first: the poses are aimed with it "
+                "(or visit taught poses: --poses FILE)"
             )
         rough = np.asarray(believed, float) if believed else truth
         try:
@@ -180,8 +199,9 @@ def calibrate(cfg: object, approve: Callable[[Any], bool], who: str) -> dict:
         mirror = sim_cell is not None and cfg.robot.backend != "sim"
         if sim_cell is not None:
             sim_cell.mount_board("tool" if fixed else "floor")
-        plan_poses = cal.plan_poses if fixed else cal.plan_poses_eye_in_hand
-        poses = plan_poses(cfg, arm, rough)
+        if poses is None:
+            plan_poses = cal.plan_poses if fixed else cal.plan_poses_eye_in_hand
+            poses = plan_poses(cfg, arm, rough)
         sim_arm = cfg.robot.backend == "sim"
         clock = (lambda: arm.state().timestamp) if sim_arm else time.monotonic
         with Executor(arm, gripper, cfg, motion_clock=clock) as ex:
