@@ -19,6 +19,7 @@ checked as a pick's, approved, and checked again just before motion.
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import time
 import zlib
@@ -35,6 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from core.config import CalibrationConfig, CellConfig
 from core.errors import UserError
+from core.files import read_text
 from core.frame import Frame
 from robot import kinematics
 from robot.interfaces import Arm, Camera, DeviceError
@@ -496,6 +498,109 @@ def generate_poses(
     return poses
 
 
+def generate_poses_eye_in_hand(
+    cfg: CalibrationConfig,
+    T_base_floor: Mat4,  # noqa: N803
+    T_tool_camera: Mat4,  # noqa: N803
+    reachable: Callable[[Mat4], bool],
+) -> list[Mat4]:
+    """Eye-in-hand: `cfg.poses` tool poses T_base_tool that put the wrist camera `distance_m` from the
+    board's centre, taken to lie at the origin of `T_base_floor` (the bin floor's centre, z up: T_base_world),
+    its line of sight on that centre and within `cone_deg` of straight down, turned by up to +-`roll_deg`
+    about it (spread as `spread_directions`; the image's x along the floor's x before the turn); candidates
+    `reachable` refuses are skipped. `T_tool_camera` may be rough (a tape measure's), and so may the
+    board's place on the floor."""
+    floor = np.asarray(T_base_floor, float)
+    centre, down = floor[:3, 3], -floor[:3, 2]
+    poses: list[Mat4] = []
+    for tilt, azimuth, roll in spread_directions(4 * cfg.poses, cfg.cone_deg, cfg.roll_deg):
+        # The line of sight leaves straight down by `tilt`, toward `azimuth` about the floor's z.
+        axis = floor[:3, :3] @ np.array([math.cos(azimuth), math.sin(azimuth), 0.0])
+        sight = Rotation.from_rotvec(axis * tilt).apply(down)
+        r = _look(sight, floor[:3, 0], roll)
+        tool = _mat(r, centre - cfg.distance_m * sight) @ _inv(np.asarray(T_tool_camera, float))
+        if reachable(tool):
+            poses.append(tool)
+        if len(poses) == cfg.poses:
+            break
+    return poses
+
+
+MAX_TAUGHT_POSES = 100
+MAX_POSES_FILE_BYTES = 1024 * 1024
+MAX_TAUGHT_REACH_M = 3.0
+"""A taught coordinate beyond this is not a UR5e's (0.85 m reach): millimetres, not metres."""
+
+
+def load_taught_poses(path: str | Path, tool_offset_m: float) -> list[Mat4]:
+    """The poses an integrator taught, from a JSON file holding a list of 3 to `MAX_TAUGHT_POSES` TCP poses
+    in the robot base frame, each `[x, y, z, rx, ry, rz]` (metres and a rotation vector in radians, as the
+    pendant and ur_rtde's `getActualTCPPose()` give it) or `{"q": [six joint angles]}` (radians, the TCP
+    from `robot.kinematics.forward` with the tool `tool_offset_m` along the flange's z, as
+    `robot.tool_offset_m` describes it); 4x4 T_base_tool each, in the file's order. Raises UserError (one
+    line naming the entry and what is wrong). Any thread."""
+    p = Path(path)
+    text = read_text(p, MAX_POSES_FILE_BYTES, UserError, "poses file")
+    try:
+        data = json.loads(text)
+    except ValueError as e:  # JSONDecodeError, or an integer of more digits than Python converts
+        raise UserError(f"{p}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise UserError(f"{p}: not valid JSON: nested too deeply") from None
+    if not isinstance(data, list):
+        raise UserError(
+            f'{p}: expected a JSON list of poses, each [x, y, z, rx, ry, rz] or {{"q": [6 joints]}}, '
+            f"got {type(data).__name__}"
+        )
+    if not 3 <= len(data) <= MAX_TAUGHT_POSES:
+        raise UserError(
+            f"{p}: {len(data)} poses; calibration takes 3 (the solvers' minimum) to {MAX_TAUGHT_POSES}"
+        )
+    tool = kinematics.tool_matrix(tool_offset_m)
+    out = []
+    for i, entry in enumerate(data, start=1):
+        where = f"{p}: pose {i}"
+        if isinstance(entry, dict):
+            if set(entry) != {"q"}:
+                raise UserError(f'{where}: expected {{"q": [6 joints]}}, got the keys {sorted(entry)}')
+            q = _numbers(entry["q"], 6, f'{where}: "q"', "6 joint angles (radians)")
+            j = int(np.argmax(np.abs(q)))
+            if abs(q[j]) > kinematics.JOINT_LIMIT:
+                raise UserError(f"{where}: joint {j + 1} = {q[j]:g} is beyond +-2 pi (radians, not degrees)")
+            out.append(kinematics.forward(q, tool))
+            continue
+        v = _numbers(entry, 6, where, "[x, y, z, rx, ry, rz] (metres, rotation vector in radians)")
+        j = int(np.argmax(np.abs(v[:3])))
+        if abs(v[j]) > MAX_TAUGHT_REACH_M:
+            raise UserError(
+                f"{where}: {'xyz'[j]} = {v[j]:g} is beyond {MAX_TAUGHT_REACH_M:g} m (metres, not millimetres)"
+            )
+        if (angle := float(np.linalg.norm(v[3:]))) > 2 * math.pi:
+            raise UserError(
+                f"{where}: the rotation vector's angle {angle:g} is beyond 2 pi (radians, not degrees)"
+            )
+        out.append(kinematics.pose_to_matrix(v))
+    return out
+
+
+def _numbers(value: Any, n: int, where: str, what: str) -> npt.NDArray[np.float64]:
+    """`value` as n finite numbers, else UserError: "<where>: expected <what>, ..."."""
+    if not isinstance(value, list) or len(value) != n:
+        got = f"{len(value)} values" if isinstance(value, list) else type(value).__name__
+        raise UserError(f"{where}: expected {what}, got {got}")
+    out = []
+    for k, x in enumerate(value, start=1):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise UserError(f"{where}: value {k} is not a number ({json.dumps(x)[:40]})")
+        try:
+            out.append(float(x))
+        except OverflowError:  # a JSON integer too large for a float
+            out.append(math.inf)
+        if not math.isfinite(out[-1]):
+            raise UserError(f"{where}: value {k} is not finite ({str(x)[:40]})")
+    return np.array(out)
+
+
 def median_rotation_between_deg(poses: Sequence[Mat4]) -> float:
     """The median rotation angle between every pair of poses, degrees (cameras.md: aim for 30 or more)."""
     rots = [Rotation.from_matrix(np.asarray(p)[:3, :3]) for p in poses]
@@ -636,13 +741,12 @@ def home_pose(cfg: CellConfig) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.
     return kinematics.matrix_to_pose(tcp), q
 
 
-def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat4]:  # noqa: N803
-    """Eye-to-hand: `generate_poses` aimed with a rough camera pose, keeping those that the planner
-    accepts from the home joints (`robot.planning.plan_move`) and the arm's safety limits allow. Raises
-    UserError with fewer than 3."""
+def _reachable_from_home(cfg: CellConfig, arm: Arm) -> Callable[[Mat4], bool]:
+    """Whether the planner accepts a move of the TCP to a base-frame pose from the home joints
+    (`robot.planning.plan_move`: reach, joint limits, the TCP above `calibration.min_tcp_z_m` at the target
+    and along the path) and the arm's safety limits allow it."""
     from robot.planning import plan_move
 
-    board = Board.from_config(cfg.calibration)
     home = np.asarray(cfg.robot.home_q, float)
 
     def reachable(tool: Mat4) -> bool:
@@ -650,26 +754,63 @@ def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat
         plan = plan_move(pose, "candidate", 0, cfg, home, lambda: 0.0)
         return not isinstance(plan, Refusal) and arm.is_pose_within_safety_limits(pose)
 
+    return reachable
+
+
+def plan_poses(cfg: CellConfig, arm: Arm, rough_T_base_camera: Mat4) -> list[Mat4]:  # noqa: N803
+    """Eye-to-hand: `generate_poses` aimed with a rough camera pose, keeping those that the planner
+    accepts from the home joints (`robot.planning.plan_move`) and the arm's safety limits allow. Raises
+    UserError with fewer than 3."""
+    board = Board.from_config(cfg.calibration)
     poses = generate_poses(
         cfg.calibration,
         board,
         np.asarray(rough_T_base_camera, float),
         T_tool_board_nominal(cfg.calibration, board),
-        reachable,
+        _reachable_from_home(cfg, arm),
     )
     if len(poses) < 3:
         raise UserError(f"calibrate: only {len(poses)} reachable poses in the cone; check calibration.*")
     return poses
 
 
+def plan_poses_eye_in_hand(cfg: CellConfig, arm: Arm, rough_T_tool_camera: Mat4) -> list[Mat4]:  # noqa: N803
+    """Eye-in-hand: `generate_poses_eye_in_hand` aimed at the board lying at the centre of the bin floor
+    (the world's origin, `robot.base_in_world`) with a rough wrist camera mount, keeping the poses that
+    the planner accepts from the home joints and the arm's safety limits allow (as `plan_poses`). Raises
+    UserError with fewer than 3."""
+    poses = generate_poses_eye_in_hand(
+        cfg.calibration,
+        _inv(cfg.robot.T_world_base()),
+        np.asarray(rough_T_tool_camera, float),
+        _reachable_from_home(cfg, arm),
+    )
+    if len(poses) < 3:
+        raise UserError(
+            f"calibrate: only {len(poses)} reachable poses look at the bin floor's centre; check "
+            "calibration.* (distance_m, cone_deg, min_tcp_z_m) and camera.T_tool_camera"
+        )
+    return poses
+
+
 def result_doc(run: Run, poses: Sequence[Mat4], truth: Mat4 | None = None) -> dict[str, Any]:
     """The procedure's result as plain data (`seg2grasp calibrate --json`'s object, the Calibrate tab's
-    table): the camera pose in the base frame, residuals overall and per pose used, the solvers compared,
-    and with `truth` (the simulator's camera pose in the base frame) the error against it."""
+    table): the camera pose in the base frame ("T_base_camera"; eye-in-hand: its pose in the tool frame,
+    "T_tool_camera", with "T_base_camera" null, as a wrist camera has none, and the board's pose found on
+    the way, "T_base_board"), residuals overall and per pose used, the solvers compared, and with `truth`
+    (the simulator's true X: T_base_camera, eye-in-hand T_tool_camera) the error against it."""
     best = run.calibration.best
     used = run.calibration.used
-    doc: dict[str, Any] = {
-        "T_base_camera": [[round(float(v), 6) for v in row] for row in best.X],
+
+    def rows(m: Mat4) -> list[list[float]]:
+        return [[round(float(v), 6) for v in row] for row in m]
+
+    doc: dict[str, Any] = (
+        {"T_base_camera": rows(best.X)}
+        if run.calibration.mode == "eye-to-hand"
+        else {"T_tool_camera": rows(best.X), "T_base_camera": None, "T_base_board": rows(best.Y)}
+    )
+    doc |= {
         "residual_mm": round(best.rms_mm, 3),
         "residual_deg": round(best.rms_deg, 4),
         "poses_used": len(used),

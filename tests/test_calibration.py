@@ -1,5 +1,6 @@
 """Hand-eye calibration: the solvers on synthetic poses with noise (a known X recovered), outliers, the
-pose generator, the printable board, and the whole procedure in the simulated cell with its sensor noise."""
+pose generators, the printable board, taught pose files, and the whole procedure in the simulated cell with
+its sensor noise (eye-to-hand, eye-in-hand with the sim's wrist camera, taught poses)."""
 
 from __future__ import annotations
 
@@ -237,3 +238,190 @@ def test_the_sim_holds_the_board_where_the_config_says():
     np.testing.assert_allclose(
         scene.T_tool_plate(cfg) @ scene.T_plate_board(cfg), cal.T_tool_board_nominal(cfg.calibration, board)
     )
+
+
+# ---- eye-in-hand: the camera on the wrist, the board on the bin floor ----------------------------
+def test_eye_in_hand_poses_look_down_at_the_floor_centre_from_the_cone():
+    cfg = CalibrationConfig(mode="eye-in-hand", poses=15, cone_deg=30, roll_deg=45, distance_m=0.33)
+    floor = cal._mat(Rotation.from_euler("z", 20, degrees=True).as_matrix(), [0.1, 0.5, -0.02])
+    mount = cal._mat(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [0.08, 0.0, -0.08])
+    poses = cal.generate_poses_eye_in_hand(cfg, floor, mount, lambda t: True)
+    assert len(poses) == 15
+    assert cal.median_rotation_between_deg(poses) >= 25
+    rolls = []
+    for tool in poses:
+        cam = tool @ mount
+        sight = cam[:3, 2]
+        assert cam[:3, 3] + 0.33 * sight == pytest.approx(floor[:3, 3], abs=1e-9)  # the centre, 0.33 m away
+        assert math.degrees(math.acos(-sight @ floor[:3, 2])) <= 30 + 1e-6  # within the cone of vertical
+        # The image's x seen from above: turned from the floor's x by about the roll.
+        x = cam[:3, 0] - (cam[:3, 0] @ floor[:3, 2]) * floor[:3, 2]
+        rolls.append(math.degrees(math.atan2(np.cross(floor[:3, 0], x) @ floor[:3, 2], floor[:3, 0] @ x)))
+    assert max(abs(r) for r in rolls) <= 45 + 3 and max(rolls) - min(rolls) > 60  # +-roll_deg, spread
+    some = cal.generate_poses_eye_in_hand(cfg, floor, mount, lambda t: t[0, 3] > 0.1)  # part unreachable
+    assert len(some) == 15 and all(t[0, 3] > 0.1 for t in some)
+
+
+def test_the_sim_wrist_camera_rides_on_the_tool():
+    from robot import kinematics
+    from sim import scene
+    from sim.cell import SimCell
+
+    fixed = SimCell(CellConfig(), heap=[], time_scale=0.0)
+    cfg = CellConfig()
+    cfg.calibration.mode = "eye-in-hand"
+    wrist = SimCell(cfg, heap=[], time_scale=0.0)
+    try:
+        above = fixed.T_world_camera()
+        q = np.array(cfg.robot.home_q) + [2.7, -0.2, 0.3, -0.1, 0.1, 0.5]
+        for cell in (fixed, wrist):
+            cell.show_arm_at(q)
+        np.testing.assert_allclose(fixed.T_world_camera(), above)  # eye-to-hand: the camera stays put
+        mount = scene.T_tool_wrist_camera(cfg)
+        assert wrist.T_tool_camera is not None and fixed.T_tool_camera is None
+        np.testing.assert_allclose(wrist.T_tool_camera, mount)
+        tcp = cfg.robot.T_world_base() @ kinematics.forward(
+            q, kinematics.tool_matrix(cfg.robot.tool_offset_m)
+        )
+        np.testing.assert_allclose(wrist.T_world_camera(), tcp @ mount, atol=1e-12)
+        # 8 cm beside the tool's axis, 8 cm behind the TCP (4 cm in front of the flange), looking along z.
+        np.testing.assert_allclose(mount[:3, 3], [0.08, 0.0, -0.08], atol=1e-12)
+        np.testing.assert_allclose(mount[:3, 2], [0.0, 0.0, 1.0])
+        assert wrist.render(noise=False).T_world_camera == pytest.approx(tcp @ mount)  # no pose in the file
+        cfg.camera.T_tool_camera = cal._mat(np.eye(3), [0.0, 0.0, 0.05]).tolist()  # a believed mount
+        assert wrist.render(noise=False).T_world_camera == pytest.approx(
+            tcp @ cal._mat(np.eye(3), [0, 0, 0.05])
+        )
+    finally:
+        fixed.close()
+        wrist.close()
+
+
+@pytest.mark.slow
+def test_eye_in_hand_in_the_simulated_cell_recovers_the_wrist_camera(tmp_path, capsys):
+    from sim import scene
+
+    cell_file = tmp_path / "cell.toml"
+    cell_file.write_text('# my wrist camera\n[calibration]\nmode = "eye-in-hand"\n')
+    assert main(["calibrate", "--config", str(cell_file), "--json", "--write"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    assert result["poses_used"] >= 12 and result["residual_mm"] < 1.0 and result["poses_refused"] == []
+    assert result["T_base_camera"] is None and "T_base_board" in result
+    cfg = load_config(cell_file)
+    assert "# my wrist camera" in cell_file.read_text() and cfg.camera.T_base_camera == []
+    np.testing.assert_allclose(cfg.camera.T_tool_camera, result["T_tool_camera"], atol=1e-6)
+    mm, deg = cal.pose_error(np.array(cfg.camera.T_tool_camera), scene.T_tool_wrist_camera(cfg))
+    assert mm < 2.0 and deg < 0.3
+    # The board found on the way lies on the bin floor's centre (the world's origin), face up.
+    t_wb = cfg.robot.T_world_base() @ np.array(result["T_base_board"])
+    board = cal.Board.from_config(cfg.calibration)
+    assert (t_wb @ np.append(board.centre, 1.0))[:3] == pytest.approx([0.0, 0.0, 0.004], abs=0.002)
+    assert t_wb[2, 2] == pytest.approx(-1.0, abs=1e-3)  # the board's z (into it) points down
+
+
+# ---- taught poses ----------------------------------------------------------------------------------
+def _write_json(path, data) -> str:
+    path.write_text(json.dumps(data))
+    return str(path)
+
+
+def test_taught_poses_load_in_both_forms(tmp_path):
+    from robot import kinematics
+
+    tool = kinematics.tool_matrix(0.12)
+    qs = [
+        [1.5, -1.6, 1.5, -1.4, -1.6, 0.2],
+        [4.3, -1.4, 1.7, -1.8, -1.5, 2.0],
+        [0.0, -1.0, 1.0, 0.0, 1.0, 0.0],
+    ]
+    tcp = [kinematics.matrix_to_pose(kinematics.forward(q, tool)).tolist() for q in qs]
+    poses = cal.load_taught_poses(_write_json(tmp_path / "p.json", [tcp[0], {"q": qs[1]}, tcp[2]]), 0.12)
+    assert len(poses) == 3
+    for got, q in zip(poses, qs, strict=True):
+        np.testing.assert_allclose(got, kinematics.forward(q, tool), atol=1e-12)
+    shorter = cal.load_taught_poses(_write_json(tmp_path / "q.json", [{"q": q} for q in qs]), 0.05)
+    np.testing.assert_allclose(shorter[0], kinematics.forward(qs[0], kinematics.tool_matrix(0.05)))
+
+
+GOOD = [0.1, 0.5, 0.3, 3.1, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"poses": [GOOD] * 3}, r"expected a JSON list of poses, each \[x, y, z, rx, ry, rz\] or .*got dict"),
+        ([GOOD] * 2, "2 poses; calibration takes 3 .* to 100"),
+        ([GOOD] * 101, "101 poses; calibration takes 3 .* to 100"),
+        ([GOOD, GOOD, GOOD[:5]], r"pose 3: expected \[x, y, z, rx, ry, rz\] .*got 5 values"),
+        ([GOOD, "0 0 0 0 0 0", GOOD], r"pose 2: expected \[x, y, z, rx, ry, rz\] .*got str"),
+        ([GOOD, [0.1, 0.5, "a", 0, 0, 0], GOOD], r"pose 2: value 3 is not a number \(\"a\"\)"),
+        ([GOOD, [0.1, 0.5, True, 0, 0, 0], GOOD], r"pose 2: value 3 is not a number \(true\)"),
+        ([GOOD, GOOD, [0.1, float("nan"), 0.3, 0, 0, 0]], r"pose 3: value 2 is not finite \(nan\)"),
+        ([GOOD, GOOD, [0.1, 0.5, 0.3, 0, 10**400, 0]], "pose 3: value 5 is not finite"),
+        ([[100.0, 500.0, 300.0, 3.1, 0, 0], GOOD, GOOD], "pose 1: y = 500 is beyond 3 m .metres, not millim"),
+        (
+            [GOOD, [0.1, 0.5, 0.3, 180.0, 0, 0], GOOD],
+            "pose 2: the rotation vector's angle 180 is beyond 2 pi",
+        ),
+        ([GOOD, {"q": [0, 0, 0, 0, 0]}, GOOD], r'pose 2: "q": expected 6 joint angles \(radians\), got 5'),
+        (
+            [GOOD, {"q": [0, -90, 90, 0, 0, 0]}, GOOD],
+            r"pose 2: joint 2 = -90 is beyond \+-2 pi .radians, not",
+        ),
+        ([GOOD, {"joints": [0] * 6}, GOOD], r"pose 2: expected \{\"q\": \[6 joints\]\}, got the keys"),
+        ([GOOD, {"q": [0] * 6, "speed": 1}, GOOD], r"pose 2: expected \{\"q\": \[6 joints\]\}, got the keys"),
+    ],
+)
+def test_bad_taught_poses_are_refused_in_one_line(tmp_path, data, message):
+    path = _write_json(tmp_path / "taught.json", data)
+    with pytest.raises(cal.UserError, match=message) as e:
+        cal.load_taught_poses(path, 0.12)
+    assert "\n" not in str(e.value) and str(e.value).startswith(str(path))
+
+
+def test_a_bad_poses_file_is_one_error_line_before_anything_moves(tmp_path, capsys):
+    (tmp_path / "broken.json").write_text("[[0.1, 0.5, 0.3, 3.1, 0, 0],")
+    (tmp_path / "huge.json").write_text("[[" + "9" * 5000 + "]]")
+    for args, start in (
+        (["--poses", str(tmp_path / "broken.json")], f"error: {tmp_path / 'broken.json'}: not valid JSON"),
+        (["--poses", str(tmp_path / "huge.json")], f"error: {tmp_path / 'huge.json'}: not valid JSON"),
+        (["--poses", str(tmp_path / "none.json")], f"error: poses file not found: {tmp_path / 'none.json'}"),
+        (["board", "--out", "b.png", "--poses", "x.json"], "error: --poses belongs to `calibrate` itself"),
+        (["world", "--touch", "0", "--poses", "x.json"], "error: --poses belongs to `calibrate` itself"),
+    ):
+        assert main(["calibrate", "--json", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(start) and err.count("\n") == 1, err
+
+
+@pytest.mark.slow
+def test_calibration_visits_taught_poses(tmp_path, capsys):
+    """The generated poses written as a person would teach them, half as TCP poses and half as joints,
+    visited through the executor: the same camera pose comes out."""
+    from robot import kinematics
+    from robot.kinematic_arm import KinematicArm
+    from sim.cell import SimCell
+
+    cfg = CellConfig()
+    cell = SimCell(cfg, heap=[], time_scale=0.0)
+    truth = np.linalg.inv(cfg.robot.T_world_base()) @ cell.T_world_camera()
+    cell.close()
+    arm = KinematicArm(cfg.robot.home_q, cfg.robot.tool_offset_m)
+    poses = cal.plan_poses(cfg, arm, truth)
+    flange = np.linalg.inv(kinematics.tool_matrix(cfg.robot.tool_offset_m))
+    taught = [
+        kinematics.matrix_to_pose(t).tolist()
+        if i % 2 == 0
+        else {"q": kinematics.inverse(t @ flange, cfg.robot.home_q).tolist()}
+        for i, t in enumerate(poses)
+    ]
+    taught.insert(3, [0.0, 0.5, 0.02, math.pi, 0.0, 0.0])  # below the bin's walls: refused, skipped
+    path = _write_json(tmp_path / "taught.json", taught)
+    assert main(["calibrate", "--json", "--poses", path]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert [p["pose"] for p in result["poses_refused"]] == [4]
+    assert result["poses_refused"][0]["reason"].startswith("walls: the target puts the TCP at z = 0.020")
+    assert result["poses_used"] + result["poses_dropped"] + result["poses_without_board"] == len(poses)
+    assert result["error_vs_truth_mm"] < 2.0 and result["error_vs_truth_deg"] < 0.3, result
+    assert result["median_rotation_between_poses_deg"] >= 25
