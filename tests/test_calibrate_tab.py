@@ -274,3 +274,29 @@ def test_the_world_frame_taught_from_two_clicked_floor_corners_recovers_the_base
         c.snapshot().frame.T_world_camera, taught @ np.asarray(cfg.camera.T_base_camera), atol=1e-9
     )
     assert c.submit(cmds.AcceptWorld(), INGRID).code == 409  # spent
+
+
+def test_a_run_over_poses_the_integrator_recorded(server):
+    """The arm brought to four poses (as freedrive on the pendant would; here through the executor), each
+    recorded in the tab; the run visits exactly those."""
+    from robot import calibration as cal
+
+    c, ex = server.controller, server.controller.executor
+    r = c.submit(cmds.StartCalibration(taught=True), INGRID)
+    assert r.code == 409 and "at least 3" in r.message
+    wanted = cal.plan_poses(server.cfg, ex.arm, server.cell.true_camera())[:4]
+    for i, t in enumerate(wanted):
+        plan = ex.offer_move(kinematics.matrix_to_pose(t), f"teach {i}")
+        assert ex.approve(plan.id, "ingrid").accepted and ex.wait_idle(60)
+        assert c.submit(cmds.RecordPose(), OTTO).code == 403
+        assert c.submit(cmds.RecordPose(), INGRID).ok
+    taught = _calib(server).taught
+    assert len(taught) == 4
+    np.testing.assert_allclose(taught[2][:3], kinematics.matrix_to_pose(wanted[2])[:3], atol=1e-3)
+    assert c.submit(cmds.StartCalibration(approve_all=True, taught=True), INGRID).code == 202
+    wait_for(lambda: _calib(server).state != "running", 180, lambda: _calib(server).message)
+    v = _calib(server)
+    assert v.state == "solved", v.message
+    assert v.poses == 4 and v.result["poses_used"] + v.result["poses_without_board"] <= 4
+    assert v.result["error_vs_truth_mm"] < 2.0 and v.result["error_vs_truth_deg"] < 0.3, v.result
+    assert c.submit(cmds.ClearPoses(), INGRID).ok and not _calib(server).taught

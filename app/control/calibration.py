@@ -31,6 +31,7 @@ from core.config import CellConfig, write_matrix
 from core.errors import UserError
 from core.frame import Frame
 from robot import calibration as cal
+from robot import kinematics
 from robot.executor import Executor
 from robot.interfaces import Arm, Camera, DeviceError
 from robot.planning import PickPlan, Refusal
@@ -68,6 +69,8 @@ class CalibrationView:
     accepted: str | None
     """After *Accept*: where the camera pose went."""
     config_path: str | None
+    taught: list[list[float]] | None = None
+    """The recorded calibration poses, [x, y, z, rx, ry, rz] each (base frame, ur_rtde's TCP pose)."""
     world: dict[str, Any] | None = None
     """A taught world frame waiting for acceptance: T_world_base, the change from the one in use
     (change_mm, change_deg) and the fit's report (`robot.world_frame`)."""
@@ -117,6 +120,8 @@ class CalibrationSession:
         self._accepted: str | None = None
         self._plan_ids: set[str] = set()
         self._world: dict[str, Any] | None = None
+        self._taught: list[npt.NDArray[np.float64]] = []
+        """Calibration poses recorded with `record_pose` (T_base_tool), in order."""
         """A taught world frame waiting for *Accept world frame*: T_world_base and the fit's report."""
 
     # ---- any thread -----------------------------------------------------------------------------------
@@ -161,6 +166,7 @@ class CalibrationSession:
                 self._approve_all,
                 self._accepted,
                 self.config_path,
+                [[round(float(v), 5) for v in kinematics.matrix_to_pose(t)] for t in self._taught],
                 self._world,
             )
 
@@ -178,13 +184,15 @@ class CalibrationSession:
             "approve_all": v.approve_all,
             "accepted": v.accepted,
             "config_file": v.config_path,
+            "taught_poses": v.taught,
             "world": v.world,
         }
 
     # ---- controller thread: commands -------------------------------------------------------------------
 
-    def start(self, who: str, approve_all: bool) -> Reply:
-        """Start the procedure (the caller checked that no pick runs and the camera is the cell's)."""
+    def start(self, who: str, approve_all: bool, taught: bool = False) -> Reply:
+        """Start the procedure (the caller checked that no pick runs and the camera is the cell's);
+        `taught`: visit the poses recorded with `record_pose` instead of generated ones."""
         if self.active:
             raise Invalid("calibration is already running", 409)
         if self.cfg.calibration.mode != "eye-to-hand":
@@ -194,7 +202,11 @@ class CalibrationSession:
         st = self.executor.status()
         if st.busy or st.state in ("fault", "stopped"):
             raise Invalid(f"calibrate: the arm is {st.state}; start when it is idle", 409)
-        rough = self._rough_pose()
+        with self._lock:
+            poses = [p.copy() for p in self._taught] if taught else None
+        if poses is not None and len(poses) < 3:
+            raise Invalid(f"calibrate: {len(poses)} taught poses; record at least 3 first", 409)
+        rough = self._rough_pose() if poses is None else None
         with self._lock:
             self._state, self._message = "running", "planning the poses"
             self._visited = self._poses = 0
@@ -203,7 +215,9 @@ class CalibrationSession:
             self._so_far = self._result = None
             self._accepted = None
         self.executor.withdraw("calibration started")
-        self._thread = threading.Thread(target=self._run, args=(who, rough), name="calibration", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, args=(who, rough, poses), name="calibration", daemon=True
+        )
         self._thread.start()
         return Reply(202, "calibration started")
 
@@ -294,6 +308,27 @@ class CalibrationSession:
         if self.active:
             return self.approve(plan_id, who, rest)
         return self.approve_hover(plan_id, who)
+
+    def record_pose(self, who: str) -> Reply:
+        """Remember the arm's TCP pose now (moved there with the pendant's freedrive, or by a hover) as a
+        taught calibration pose."""
+        if self.active:
+            raise Invalid("record pose: calibration is running", 409)
+        try:
+            pose = np.asarray(self.arm.state().tcp_pose, float)
+        except DeviceError as e:
+            raise Invalid(f"record pose: arm: {e}", 409) from None
+        with self._lock:
+            if len(self._taught) >= cal.MAX_TAUGHT_POSES:
+                raise Invalid(f"record pose: at most {cal.MAX_TAUGHT_POSES} taught poses", 409)
+            self._taught.append(kinematics.pose_to_matrix(pose))
+            n = len(self._taught)
+        return Reply(200, f"taught pose {n} recorded by {who}", {"pose": [round(float(v), 5) for v in pose]})
+
+    def clear_poses(self, who: str) -> Reply:
+        with self._lock:
+            n, self._taught = len(self._taught), []
+        return Reply(200, f"{n} taught poses cleared by {who}")
 
     def teach_world(
         self,
@@ -421,14 +456,21 @@ class CalibrationSession:
                 setattr(self, f"_{k}", v)
         self.notify()
 
-    def _run(self, who: str, rough: npt.NDArray[np.float64]) -> None:
+    def _run(
+        self, who: str, rough: npt.NDArray[np.float64] | None, taught: list[npt.NDArray[np.float64]] | None
+    ) -> None:
         with self._lock:
             self._approver = who
         try:
             if self.mount_board is not None:
                 self.mount_board("tool")
-            poses = cal.plan_poses(self.cfg, self.arm, rough)
-            self._set(poses=len(poses), message=f"{len(poses)} poses planned")
+            if taught is not None:
+                poses = taught
+                self._set(poses=len(poses), message=f"{len(poses)} taught poses")
+            else:
+                assert rough is not None
+                poses = cal.plan_poses(self.cfg, self.arm, rough)
+                self._set(poses=len(poses), message=f"{len(poses)} poses planned")
             through = cal.move_through_executor(
                 self.executor, self._wait_for_approval, lambda: self._approver
             )

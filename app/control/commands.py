@@ -396,9 +396,24 @@ class StartCalibration(Command):
     is approved as it is offered (still checked twice by the executor). Manual picking mode only."""
 
     approve_all: bool = False
+    taught: bool = False
+    """Visit the poses recorded with `RecordPose` instead of generated ones."""
 
     def __post_init__(self) -> None:
         _flag(self.approve_all, "approve_all")
+        _flag(self.taught, "taught")
+
+
+@register("calibrate_record_pose", "integrator")
+@dataclass(frozen=True)
+class RecordPose(Command):
+    """Remember the arm's TCP pose now as a taught calibration pose (moved there on the pendant)."""
+
+
+@register("calibrate_clear_poses", "integrator")
+@dataclass(frozen=True)
+class ClearPoses(Command):
+    """Forget the taught calibration poses."""
 
 
 @register("calibrate_approve", "integrator")

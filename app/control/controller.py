@@ -386,9 +386,17 @@ class Controller:
                 if isinstance(cmd, cmds.Hover):
                     reply = self.calibration.hover(cmd.point, who)
                 else:
-                    reply = self.calibration.start(who, cmd.approve_all)
+                    reply = self.calibration.start(who, cmd.approve_all, cmd.taught)
                     self._calibrating = True
                     self.picking.offer(None, self.frame_id, replaying)  # the refusal says why
+                self._publish("calibration")
+                return reply
+            case cmds.RecordPose():
+                reply = self.calibration.record_pose(who)
+                self._publish("calibration")
+                return reply
+            case cmds.ClearPoses():
+                reply = self.calibration.clear_poses(who)
                 self._publish("calibration")
                 return reply
             case cmds.ApproveMove():

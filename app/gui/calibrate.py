@@ -51,6 +51,16 @@ class CalibrateTab:
         gui.add_markdown(INTRO)
         self.state_md = gui.add_markdown("Not started.")
         self.approve_all = gui.add_checkbox("Approve every move of the run", initial_value=False)
+        self.use_taught = gui.add_checkbox(
+            "Visit the taught poses",
+            initial_value=False,
+            hint="Instead of poses generated in a cone in front of the camera: the poses recorded below",
+        )
+        self.taught_md = gui.add_markdown("Taught poses: none")
+        self.record_pose = gui.add_button(
+            "Record the arm's pose", hint="Move the arm on the pendant (freedrive), then record its pose"
+        )
+        self.clear_poses = gui.add_button("Clear taught poses")
         self.start = gui.add_button("Start calibration", color="blue")
         self.image = gui.add_image(np.zeros((36, 48, 3), np.uint8), label="Camera", format="jpeg")
         self.move_md = gui.add_markdown("")
@@ -84,7 +94,14 @@ class CalibrateTab:
         self.shown_plan_id: str | None = None
         self.image_seq = -1
         on, act = panel.on, panel.act
-        on(self.start, lambda: act(lambda: cmds.StartCalibration(bool(self.approve_all.value))))
+        on(
+            self.start,
+            lambda: act(
+                lambda: cmds.StartCalibration(bool(self.approve_all.value), bool(self.use_taught.value))
+            ),
+        )
+        on(self.record_pose, lambda: act(cmds.RecordPose()))
+        on(self.clear_poses, lambda: act(cmds.ClearPoses()))
         on(self.approve, lambda: act(lambda: cmds.ApproveMove(self.shown_plan_id or "-")))
         on(self.approve_rest, lambda: act(lambda: cmds.ApproveMove(self.shown_plan_id or "-", rest=True)))
         on(self.cancel, lambda: act(cmds.CancelCalibration()))
@@ -142,7 +159,10 @@ class CalibrateTab:
         running = v.state == "running"
         self.state_md.content = _state_text(v)
         self.start.disabled = running
-        self.approve_all.disabled = running
+        self.approve_all.disabled = self.use_taught.disabled = running
+        self.record_pose.disabled = self.clear_poses.disabled = running
+        n = len(v.taught or [])
+        self.taught_md.content = f"Taught poses: {n}" if n else "Taught poses: none"
         self.cancel.disabled = not running
         w = v.waiting
         self.shown_plan_id = w["plan_id"] if w is not None else None

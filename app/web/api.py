@@ -280,7 +280,18 @@ def add_api(app: FastAPI, controller: Controller, auth: Auth, live: LiveSockets,
     )
     async def calibration_start(body: CalibrationStartBody, who: Principal = Depends(caller)) -> JSONResponse:
         """Start the calibration (manual mode, the arm idle, the live camera); 409 otherwise."""
-        return await submit(lambda: cmds.StartCalibration(body.approve_all), who)
+        return await submit(lambda: cmds.StartCalibration(body.approve_all, body.taught), who)
+
+    @app.post("/api/calibration/poses/record", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_record_pose(who: Principal = Depends(caller)) -> JSONResponse:
+        """Record the arm's TCP pose now as a taught calibration pose (`GET /api/calibration` lists them,
+        `[x, y, z, rx, ry, rz]` each: the format of `seg2grasp calibrate --poses FILE.json`)."""
+        return await submit(cmds.RecordPose, who)
+
+    @app.post("/api/calibration/poses/clear", tags=["calibration"], responses=errors(*COMMAND))
+    async def calibration_clear_poses(who: Principal = Depends(caller)) -> JSONResponse:
+        """Forget the taught calibration poses."""
+        return await submit(cmds.ClearPoses, who)
 
     @app.post(
         "/api/calibration/moves/{plan_id}/approve",

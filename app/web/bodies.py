@@ -183,6 +183,8 @@ Coordinate = Annotated[float, Field(ge=-10.0, le=10.0)]
 class CalibrationStartBody(_Strict):
     approve_all: bool = False
     """Approve every move of the run as it is offered (each is still checked twice by the executor)."""
+    taught: bool = False
+    """Visit the poses recorded with `/api/calibration/poses/record` instead of generated ones."""
 
 
 class ApproveMoveBody(_Strict):
