@@ -33,7 +33,7 @@ from core.errors import FrameError
 from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
 from pipeline.filtering import filter_masks, occluded_fractions
-from pipeline.fusion import prepare
+from pipeline.fusion import PreparedInput, prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
 from pipeline.result import Candidates, ObjectResult, PipelineResult
@@ -90,14 +90,7 @@ class Pipeline:
         spacing, smooth = scale_for(prep.depth, prep.valid)
         normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
         if masks is None:
-            seg = self.segmenter
-            if isinstance(seg, ReusesNormals):
-                ids_image = seg.segment_reusing_normals(
-                    frame, prep.fused, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
-                )
-            else:
-                ids_image = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
-            labels = np.asarray(ids_image, np.uint16)
+            labels = self._segment(frame, prep, normals_cam, normal_ok)
         else:
             if masks.shape != frame.shape:
                 raise FrameError(
@@ -176,6 +169,30 @@ class Pipeline:
             workspace_mask=prep.workspace,
             grasp_scene=scene,
         )
+
+    def segment(self, frame: Frame) -> npt.NDArray[np.uint16]:
+        """The segmentation stage alone, as `run` does it: instance ids (H, W), 0 = background. Used to
+        teach the classifier the masks it will be shown (`sim.teaching`). Same thread rule as `run`."""
+        prep = prepare(frame, self.cfg.workspace)
+        spacing, smooth = scale_for(prep.depth, prep.valid)
+        normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
+        return self._segment(frame, prep, normals_cam, normal_ok)
+
+    def _segment(
+        self,
+        frame: Frame,
+        prep: PreparedInput,
+        normals_cam: npt.NDArray[np.float32],
+        normal_ok: npt.NDArray[np.bool_],
+    ) -> npt.NDArray[np.uint16]:
+        seg = self.segmenter
+        if isinstance(seg, ReusesNormals):
+            ids_image = seg.segment_reusing_normals(
+                frame, prep.fused, prep.valid, prep.workspace, prep.points_camera, normals_cam, normal_ok
+            )
+        else:
+            ids_image = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
+        return np.asarray(ids_image, np.uint16)
 
     def regrasp(self, frame: Frame, result: PipelineResult, grasp_cfg: GraspConfig) -> PipelineResult:
         """Alg. 2 again on the frozen frame with new grasp parameters (cup radius, phi, psi, delta, stride),
