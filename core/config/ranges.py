@@ -79,6 +79,7 @@ RANGES: dict[str, Range] = {
     "classification.min_confidence": _r(0.0, 1.0),
     "classification.top_k": _r(1, 100),
     "classification.threads": _r(1, 64),
+    "classification.sim_teach_heaps": _r(1, 100),
     "vocabulary.categories.place": _r(-3.0, 3.0),
     "vocabulary.unknown_place": _r(-3.0, 3.0),
     # robot
