@@ -4,6 +4,7 @@
     .venv/bin/python -m bench.bench_exemplar --teach-scenes 1 --test-scenes 10
     .venv/bin/python -m bench.bench_exemplar --sim                         # the MuJoCo cell's heaps
     .venv/bin/python -m bench.bench_exemplar --sim --seeds 0-2,200-202     # other heaps (held out)
+    .venv/bin/python -m bench.bench_exemplar --sim --masks segmenter --teach-masks both --teach-heaps 3
     .venv/bin/python -m bench.bench_exemplar --mask-category DIR            # top-1/top-3 on its split
 
 Teaches every ground-truth object of `--teach-scenes` synthetic scenes (seeds 1000...), then classifies
@@ -15,7 +16,11 @@ the calibration learned, and the median time of one `classify` call for 20 objec
 the ground-truth masks (at least 400 depth pixels) of every heap of `--seeds` (default 100-109, the seeds
 the descriptor was tuned on) at each level, without picking, and print per level the share right, wrong
 and "unknown" and the share whose best category is right. Picking favours the top of the heap, so
-`seg2grasp bench`'s label_accuracy (over picked objects) differs from these shares.
+`seg2grasp bench`'s label_accuracy (over picked objects) differs from these shares. `--masks segmenter`
+classifies the masks the cell's segmenter cuts instead (what the cell is shown), each against the category
+of the object covering most of it (`sim.teaching.majority_objects`: at least 400 depth pixels, one object
+covering 65 % of it; the others are not counted). `--teach-masks` and `--teach-heaps` set the teaching's
+`classification.sim_teach_masks` and `sim_teach_heaps` (default: the cell file's defaults).
 
 `--mask-category DIR` (a folder of `seg2grasp dataset --mask-category`, with depth): the held-out split of
 `seg2grasp train-classifier` (--heldout, --seed; by object), every `--teach-every`-th training view taught,
@@ -25,6 +30,7 @@ top-1 and top-3 of the held-out views printed (the table `train-classifier` prin
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import tempfile
 import time
@@ -42,13 +48,21 @@ def main() -> None:
     ap.add_argument("--test-scenes", type=int, default=6)
     ap.add_argument("--sim", action="store_true", help="use the MuJoCo cell's heaps")
     ap.add_argument("--seeds", default="100-109", help="--sim: heap seeds, e.g. 0-2,200-202")
+    ap.add_argument(
+        "--masks", choices=("objects", "segmenter"), default="objects", help="--sim: masks classified"
+    )
+    ap.add_argument("--teach-masks", choices=("objects", "segmenter", "both"), help="--sim: masks taught")
+    ap.add_argument("--teach-heaps", type=int, help="--sim: teaching heaps per level")
     ap.add_argument("--mask-category", metavar="DIR", help="evaluate on a mask-category folder's split")
     ap.add_argument("--heldout", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--teach-every", type=int, default=6, help="--mask-category: teach every k-th view")
     args = ap.parse_args()
     if args.sim:
-        sim_heaps(parse_seeds(args.seeds))
+        cfg = CellConfig()
+        cfg.classification.sim_teach_masks = args.teach_masks or cfg.classification.sim_teach_masks
+        cfg.classification.sim_teach_heaps = args.teach_heaps or cfg.classification.sim_teach_heaps
+        sim_heaps(cfg, parse_seeds(args.seeds), args.masks)
         return
     if args.mask_category:
         mask_category(Path(args.mask_category), args.heldout, args.seed, args.teach_every)
@@ -157,7 +171,7 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def sim_heaps(seeds: list[int]) -> None:
+def sim_heaps(cfg: CellConfig, seeds: list[int], masks: str) -> None:
     import os
     from collections import Counter
 
@@ -165,48 +179,71 @@ def sim_heaps(seeds: list[int]) -> None:
     import numpy as np
 
     from pipeline.fusion import prepare
+    from pipeline.run import Pipeline
     from sim.bench import Bench
     from sim.cell import SimCell
+    from sim.teaching import MIN_TEACH_PX, majority_objects
 
-    bench = Bench(CellConfig())
+    t0 = time.perf_counter()
+    bench = Bench(cfg)
+    teach_s = time.perf_counter() - t0
     clf = bench.classifier
     assert isinstance(clf, ExemplarClassifier)
     cal = clf.calibration
     print(
-        f"taught {bench.taught} objects {clf.counts()}; weights "
+        f"taught {bench.taught} masks ({cfg.classification.sim_teach_masks}, "
+        f"{cfg.classification.sim_teach_heaps} heap(s) per level, {teach_s:.0f} s) {clf.counts()}; weights "
         + ", ".join(f"{k} {v:.2f}" for k, v in clf.weights.items())
         + f"; tau {cal.tau:.3f}, novelty {cal.novelty:.3f}"
     )
     times = []
     for level in ("easy", "medium", "hard"):
         outcome: Counter[str] = Counter()
+        by_category: Counter[tuple[str, str]] = Counter()
         for seed in seeds:
             cell = SimCell(bench.cfg, level, seed, time_scale=0.0)
             try:
                 frame = cell.render()
-                prep = prepare(frame, cell.workspace())
-                assert frame.gt_masks is not None and frame.gt_objects is not None
+                workspace = cell.workspace()
+            finally:
+                cell.close()
+            prep = prepare(frame, workspace)
+            assert frame.gt_masks is not None and frame.gt_objects is not None
+            if masks == "segmenter":
+                seg_cfg = copy.deepcopy(bench.cfg)
+                seg_cfg.workspace = workspace
+                with Pipeline(seg_cfg, classifier=clf) as pipe:
+                    ids = pipe.segment(frame)
+                majority = majority_objects(frame.gt_masks, ids, frame.valid)
+                keys = [str(g) for g in majority.values()]
+                shown = [ids == s for s in majority]
+                outcome["segments"] += len([i for i in np.unique(ids) if i != 0])
+            else:
                 keys = [
                     k
                     for k in frame.gt_objects
-                    if np.count_nonzero((frame.gt_masks == int(k)) & frame.valid) >= 400
+                    if np.count_nonzero((frame.gt_masks == int(k)) & frame.valid) >= MIN_TEACH_PX
                 ]
-                t0 = time.perf_counter()
-                labels = clf.classify(frame, [frame.gt_masks == int(k) for k in keys], prep.points)
-                times.append(1000 * (time.perf_counter() - t0) / max(1, len(keys)))
-                for k, lb in zip(keys, labels, strict=True):
-                    truth = frame.gt_objects[k]["category"]
-                    outcome[
-                        "unknown" if lb.label == UNKNOWN else "right" if lb.label == truth else "wrong"
-                    ] += 1
-                    outcome["top-1 right"] += bool(lb.top_k) and lb.top_k[0][0] == truth
-            finally:
-                cell.close()
+                shown = [frame.gt_masks == int(k) for k in keys]
+            t0 = time.perf_counter()
+            labels = clf.classify(frame, shown, prep.points)
+            times.append(1000 * (time.perf_counter() - t0) / max(1, len(keys)))
+            for k, lb in zip(keys, labels, strict=True):
+                truth = frame.gt_objects[k]["category"]
+                outcome["unknown" if lb.label == UNKNOWN else "right" if lb.label == truth else "wrong"] += 1
+                outcome["top-1 right"] += bool(lb.top_k) and lb.top_k[0][0] == truth
+                by_category[truth, "n"] += 1
+                by_category[truth, "right"] += lb.label == truth
         n = outcome["right"] + outcome["wrong"] + outcome["unknown"]
+        what = f"segmented masks (of {outcome['segments']})" if masks == "segmenter" else "objects"
         print(
-            f"{level}: {n} objects in {len(seeds)} heaps: {outcome['right'] / n:.0%} right, "
+            f"{level}: {n} {what} in {len(seeds)} heaps: {outcome['right'] / n:.0%} right, "
             f"{outcome['wrong'] / n:.0%} wrong, {outcome['unknown'] / n:.0%} unknown; best category right "
-            f"(ignoring the threshold) {outcome['top-1 right'] / n:.0%}"
+            f"(ignoring the threshold) {outcome['top-1 right'] / n:.0%}; right per category: "
+            + ", ".join(
+                f"{c} {by_category[c, 'right']}/{by_category[c, 'n']}"
+                for c in sorted({c for c, _ in by_category})
+            )
         )
     print(f"classify: median {statistics.median(times):.1f} ms per object")
 
