@@ -42,7 +42,7 @@ def test_teaching_from_the_segmenter_teaches_its_masks_under_the_majority_catego
     under the category of the object covering most of it; toys are taught by their parts."""
     cfg = CellConfig()
     rec = Recorder()
-    n = teach_from_heaps(cfg, rec, masks="segmenter")  # type: ignore[arg-type]
+    n = teach_from_heaps(cfg, rec, masks="segmenter", heaps=1)  # type: ignore[arg-type]
     assert n == len(rec.taught) >= 30
     parts = 0
     for frame, mask, category in rec.taught:
@@ -56,7 +56,10 @@ def test_teaching_from_the_segmenter_teaches_its_masks_under_the_majority_catego
     assert parts >= 1  # a toy cut at a crease is taught as a toy
 
     both = Recorder()
-    n_objects = teach_from_heaps(cfg, Recorder(), masks="objects")  # type: ignore[arg-type]
-    assert teach_from_heaps(cfg, both, masks="both") == n_objects + n  # type: ignore[arg-type]
+    n_objects = teach_from_heaps(cfg, Recorder(), masks="objects", heaps=1)  # type: ignore[arg-type]
+    assert teach_from_heaps(cfg, both, masks="both", heaps=1) == n_objects + n  # type: ignore[arg-type]
+    two = Recorder()
+    assert teach_from_heaps(cfg, two, masks="objects", heaps=2) > n_objects  # type: ignore[arg-type]
+    assert len({id(f) for f, _, _ in two.taught}) == 6  # two heaps per level, each its own frame
     with pytest.raises(ValueError, match="masks"):
         teach_from_heaps(cfg, both, masks="parts")  # type: ignore[arg-type]

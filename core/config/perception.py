@@ -151,11 +151,11 @@ class ClassificationConfig:
     """How many labels with probabilities are reported per object."""
     threads: int = 2
     """Classification runs in a thread pool of this size, in parallel with grasping."""
-    sim_teach_masks: Literal["objects", "segmenter", "both"] = "objects"
+    sim_teach_masks: Literal["objects", "segmenter", "both"] = "segmenter"
     """Simulated cell only (the bench, and `serve` with an empty exemplar store): which masks of the teaching
     heaps are taught. objects: each visible object's true mask; segmenter: the cell's own segmentation,
     each mask under the category of the object covering most of it; both: the two together."""
-    sim_teach_heaps: int = 1
+    sim_teach_heaps: int = 6
     """Simulated cell only: teaching heaps per level (seeds TEACH_SEED, TEACH_SEED + 1, ...)."""
 
 
