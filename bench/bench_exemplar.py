@@ -12,7 +12,7 @@ all objects of `--test-scenes` other scenes (seeds 1...) and prints the share ri
 the calibration learned, and the median time of one `classify` call for 20 objects. Colours in
 `pipeline.synthetic` do not follow the category, so shape and size must decide.
 
-`--sim`: teach exactly as `seg2grasp bench` does (`sim.bench.Bench`: one heap per level), then classify
+`--sim`: teach exactly as `seg2grasp bench` does (`sim.bench.Bench`, `sim.teaching`), then classify
 the ground-truth masks (at least 400 depth pixels) of every heap of `--seeds` (default 100-109, the seeds
 the descriptor was tuned on) at each level, without picking, and print per level the share right, wrong
 and "unknown" and the share whose best category is right. Picking favours the top of the heap, so
