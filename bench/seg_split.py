@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.normals import estimate_normals, scale_for
     from pipeline.segment.frames import frame_dirs, frame_group, frame_workspace, spread
     from pipeline.segment.geometric import GeometricSegmenter
-    from pipeline.segment.learned import GROUPINGS, LearnedSegmenter, group, mask_region, prepared_input
+    from pipeline.segment.learned import GROUPINGS, LearnedSegmenter, group, prepared_input
+    from pipeline.segment.region import mask_region
 
     parser = argparse.ArgumentParser(prog="python -m bench.seg_split", description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", required=True, help="a split written by seg2grasp dataset")

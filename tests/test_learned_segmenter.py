@@ -29,9 +29,9 @@ from pipeline.segment.learned import (
     default_checkpoint,
     frame_input,
     group,
-    mask_region,
     save_model,
 )
+from pipeline.segment.region import mask_region
 from pipeline.segment.training import (
     HEAT_THRESHOLDS,
     TrainSettings,

@@ -20,6 +20,7 @@ from core.errors import UserError
 from core.frame import Frame, Intrinsics
 from pipeline.segment import make_segmenter
 from pipeline.segment.mask2former import Mask2FormerSegmenter
+from pipeline.segment.region import mask_region
 
 H, W = 96, 128
 
@@ -117,6 +118,25 @@ def test_loads_through_make_segmenter_and_resolves_overlaps_by_score(checkpoint,
     assert scores.shape == (100,) and logits.shape == (kept.size, H, W)
     assert np.all((scores >= 0) & (scores <= 1))
     np.testing.assert_array_equal(ids, painted(scores, kept, logits, workspace, 20))
+
+
+def test_masks_cover_the_depth_holes_inside_the_workspace_not_outside_it(checkpoint, tmp_path):
+    """A pixel without a depth reading inside the workspace's outline belongs to the object there (the
+    true masks include it); outside the outline nothing is claimed."""
+    frame, fused, valid, workspace = inputs()
+    valid[40:56, 60:90] = False  # a dark or shiny patch: no depth reading
+    workspace &= valid
+    ids = make_segmenter(load_config(write_config(tmp_path, str(checkpoint)))).segment(
+        frame, fused, valid, workspace
+    )
+    assert ids[40:56, 60:90].any(), "the depth hole inside the workspace is cut out of the masks"
+    assert not ids[:, : W // 3].any()
+    scores, kept, logits = seg_scores(checkpoint, tmp_path, fused)
+    np.testing.assert_array_equal(ids, painted(scores, kept, logits, mask_region(workspace, valid), 20))
+
+
+def seg_scores(checkpoint, tmp_path, fused):
+    return make_segmenter(load_config(write_config(tmp_path, str(checkpoint)))).query_scores_and_masks(fused)
 
 
 def test_score_threshold_and_min_area_drop_masks(checkpoint, tmp_path):

@@ -15,6 +15,7 @@ from pipeline.fusion import prepare
 from pipeline.segment import make_segmenter
 from pipeline.segment.m2f_training import M2FSettings, m2f_config, set_loss, train_mask2former, tversky
 from pipeline.segment.mask2former import Mask2FormerSegmenter
+from pipeline.segment.region import mask_region
 from pipeline.synthetic import synthetic_scene
 
 
@@ -77,7 +78,8 @@ def test_a_few_steps_of_the_papers_recipe_resume_and_load_as_the_backend(tmp_pat
     frame = synthetic_scene(4, 7, width=128, height=96)
     prep = prepare(frame, cfg.workspace)
     ids = seg.segment(frame, prep.fused, prep.valid, prep.workspace)
-    assert ids.shape == frame.shape and not ids[~prep.workspace].any()
+    region = mask_region(prep.workspace, prep.valid)  # the workspace and its depth holes
+    assert ids.shape == frame.shape and not ids[~region].any()
 
 
 def test_post_processing_matches_transformers_post_process_instance_segmentation(tmp_path):

@@ -47,6 +47,7 @@ from core.errors import UserError, one_line
 from core.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.normals import estimate_normals, scale_for
+from pipeline.segment.region import mask_region
 
 IN_CHANNELS = 10
 """fused I (3), colour (3), normals (3), height (1)."""
@@ -297,20 +298,6 @@ def _group_watershed(full: torch.Tensor, fg: torch.Tensor) -> npt.NDArray[np.uin
     orphan = fgn & ~has_core[comp]
     labels[orphan] = (n + comp[orphan]).astype(np.uint16)
     return labels
-
-
-def mask_region(workspace: npt.NDArray[np.bool_], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
-    """Where masks may lie, (H, W): the workspace pixels and the pixels without a depth reading inside the
-    workspace's convex hull in the image. The network sees colour where depth has holes (dark, shiny or
-    edge pixels), so its masks cover them as the true masks do; the workspace alone holds valid pixels only
-    and would cut holes into every mask (with the dataset's sensor models, a true mask cut to its valid
-    pixels keeps its area within 20 % for only about 60 % of the objects)."""
-    if not workspace.any():
-        return workspace
-    pts = cv2.findNonZero(workspace.astype(np.uint8))
-    hull = np.zeros(workspace.shape, np.uint8)
-    cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
-    return workspace | ((hull > 0) & ~valid)
 
 
 def _group_boundary(full: torch.Tensor, fg: torch.Tensor, min_area: int) -> npt.NDArray[np.uint16]:

@@ -35,6 +35,7 @@ import numpy.typing as npt
 from core.config import SegmentationConfig
 from core.errors import UserError, one_line
 from core.frame import Frame
+from pipeline.segment.region import mask_region
 
 
 class Mask2FormerSegmenter:
@@ -158,7 +159,9 @@ class Mask2FormerSegmenter:
         valid: npt.NDArray[np.bool_],
         workspace: npt.NDArray[np.bool_],
     ) -> npt.NDArray[np.uint16]:
-        """Instance ids, (H, W) uint16, 0 = background, 1..N by descending score, inside `workspace`.
+        """Instance ids, (H, W) uint16, 0 = background, 1..N by descending score, inside the workspace and
+        the depth holes within its outline (`mask_region`, as the learned backend and the true masks: a
+        mask cut to its valid pixels would lose every pixel without a depth reading).
 
         `fused` is Eq. 1's I, (H, W, 3) float32 in [0, 1]; `valid` and `workspace` are (H, W) bool.
         """
@@ -171,7 +174,7 @@ class Mask2FormerSegmenter:
             return ids
         order = np.argsort(-scores[kept], kind="stable")
         masks = logits[order] > 0.0  # (M, H, W), sigmoid > 0.5, best score first
-        claimed = masks.any(axis=0) & workspace
+        claimed = masks.any(axis=0) & mask_region(workspace, valid)
         # a pixel goes to the best-scoring mask claiming it: masks are in descending score order
         owner = np.argmax(masks, axis=0)
         areas = np.bincount(owner[claimed], minlength=order.size)

@@ -278,7 +278,8 @@ def calibrate_heat_threshold(
     from pipeline.fusion import prepare
     from pipeline.metrics import segmentation_counts
     from pipeline.segment.frames import frame_group
-    from pipeline.segment.learned import group, mask_region, prepared_input
+    from pipeline.segment.learned import group, prepared_input
+    from pipeline.segment.region import mask_region
 
     min_area = seg.cfg.min_area_px
     acc: dict[float, dict[str, list[int]]] = {t: {} for t in thresholds}
