@@ -55,7 +55,7 @@ def test_an_integrator_calibrates_from_the_browser(browser, server):
     sync_api.expect(accept).to_be_enabled(timeout=180000)
     sync_api.expect(page.get_by_text("simulator's camera", exact=False)).to_be_visible()
     accept.click()
-    wait_for(lambda: "T_base_camera" in server.cell_file.read_text(), 20, "the cell file written")
+    wait_for(lambda: server.controller.calibration.view().accepted is not None, 20, "the acceptance")
     stored = load_config(server.cell_file).camera.T_base_camera
     view = server.controller.calibration.view()
     np.testing.assert_allclose(stored, view.result["T_base_camera"], atol=1e-6)

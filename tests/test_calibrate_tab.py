@@ -14,6 +14,7 @@ import pytest
 from app.auth import Principal
 from app.control import commands as cmds
 from app.gui.calibrate import CLICKS
+from app.gui.status import status_text
 from core.config import load_config
 from robot import kinematics
 from robot.calibration import pose_error
@@ -66,6 +67,7 @@ def test_calibration_waits_for_each_approval_pauses_picking_and_writes_only_when
     r = c.submit(cmds.Approve(move["plan_id"]), OTTO)
     assert r.code == 409 and "Calibrate tab" in r.message, r
     assert c.submit(cmds.Capture(), OTTO).code == 409  # the calibration owns the camera
+    assert "**CALIBRATING**" in status_text(c.status(), c.snapshot())
     assert c.snapshot().plan is None and "calibration" in (c.snapshot().refusal or "")
     # The first approval by hand, then the rest of the run at once.
     assert c.submit(cmds.ApproveMove(move["plan_id"]), INGRID).code == 202
