@@ -30,7 +30,6 @@ top-1 and top-3 of the held-out views printed (the table `train-classifier` prin
 from __future__ import annotations
 
 import argparse
-import copy
 import statistics
 import tempfile
 import time
@@ -179,10 +178,9 @@ def sim_heaps(cfg: CellConfig, seeds: list[int], masks: str) -> None:
     import numpy as np
 
     from pipeline.fusion import prepare
-    from pipeline.run import Pipeline
     from sim.bench import Bench
-    from sim.cell import SimCell
-    from sim.teaching import MIN_TEACH_PX, majority_objects
+    from sim.cell import render_heap
+    from sim.teaching import majority_objects, object_masks, segment_heap
 
     t0 = time.perf_counter()
     bench = Bench(cfg)
@@ -201,30 +199,18 @@ def sim_heaps(cfg: CellConfig, seeds: list[int], masks: str) -> None:
         outcome: Counter[str] = Counter()
         by_category: Counter[tuple[str, str]] = Counter()
         for seed in seeds:
-            cell = SimCell(bench.cfg, level, seed, time_scale=0.0)
-            try:
-                frame = cell.render()
-                workspace = cell.workspace()
-            finally:
-                cell.close()
+            frame, workspace = render_heap(bench.cfg, level, seed)
             prep = prepare(frame, workspace)
             assert frame.gt_masks is not None and frame.gt_objects is not None
             if masks == "segmenter":
-                seg_cfg = copy.deepcopy(bench.cfg)
-                seg_cfg.workspace = workspace
-                with Pipeline(seg_cfg, classifier=clf) as pipe:
-                    ids = pipe.segment(frame)
+                ids = segment_heap(bench.cfg, frame, workspace, clf)
                 majority = majority_objects(frame.gt_masks, ids, frame.valid)
                 keys = [str(g) for g in majority.values()]
                 shown = [ids == s for s in majority]
                 outcome["segments"] += len([i for i in np.unique(ids) if i != 0])
             else:
-                keys = [
-                    k
-                    for k in frame.gt_objects
-                    if np.count_nonzero((frame.gt_masks == int(k)) & frame.valid) >= MIN_TEACH_PX
-                ]
-                shown = [frame.gt_masks == int(k) for k in keys]
+                whole = object_masks(frame)
+                keys, shown = [k for k, _ in whole], [m for _, m in whole]
             t0 = time.perf_counter()
             labels = clf.classify(frame, shown, prep.points)
             times.append(1000 * (time.perf_counter() - t0) / max(1, len(keys)))

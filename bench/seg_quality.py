@@ -42,7 +42,7 @@ CONDITIONS = {
 def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
-    from sim.cell import SimCell
+    from sim.cell import render_heap
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=10)
@@ -63,14 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         key = f"{level} {height:.1f} m {bin_name}"
         worst: tuple[float, Any, Any] | None = None
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            cell = SimCell(
-                base, level.replace("25", ""), seed, bin_name, height, n_objects=n_obj, time_scale=0.0
-            )
-            try:
-                frame = cell.render()
-                ws = cell.workspace()
-            finally:
-                cell.close()
+            frame, ws = render_heap(base, level.replace("25", ""), seed, bin_name, height, n_objects=n_obj)
             prep = prepare(frame, ws)
             for n in names:
                 if (n, bin_name) not in segmenters:  # as the bench does: the bin's workspace box

@@ -913,6 +913,16 @@ class SimCell:
             self.renderer = None
 
 
+def render_heap(cfg: CellConfig, *args: Any, **kwargs: Any) -> tuple[Frame, WorkspaceConfig]:
+    """One rendered frame (with ground truth) of a fresh `SimCell(cfg, *args, **kwargs)` (level, seed, bin,
+    camera height, ...) and the workspace box of its bin; the cell is closed again. Any thread."""
+    cell = SimCell(cfg, *args, **{"time_scale": 0.0, **kwargs})
+    try:
+        return cell.render(), cell.workspace()
+    finally:
+        cell.close()
+
+
 def _quat(rot: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """The unit quaternion (w, x, y, z) of a 3x3 rotation matrix (MuJoCo's conversion: cheap per tick)."""
     q = np.empty(4)

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from core.config import CellConfig
+from core.config import CellConfig, WorkspaceConfig
 from pipeline.classify import Classifier
 from pipeline.fusion import prepare
 
@@ -75,6 +75,30 @@ def segmented_examples(
     return [(labels == s, frame.gt_objects[str(g)]["category"]) for s, g in sorted(majority.items())]
 
 
+def object_masks(frame: Frame) -> list[tuple[str, npt.NDArray[np.bool_]]]:
+    """(object id, true mask) of every object of `frame` with at least MIN_TEACH_PX pixels with depth."""
+    assert frame.gt_masks is not None and frame.gt_objects is not None
+    out = []
+    for oid in frame.gt_objects:
+        mask = frame.gt_masks == int(oid)
+        if np.count_nonzero(mask & frame.valid) >= MIN_TEACH_PX:
+            out.append((oid, mask))
+    return out
+
+
+def segment_heap(
+    cfg: CellConfig, frame: Frame, workspace: WorkspaceConfig, classifier: Classifier
+) -> npt.NDArray[np.integer]:
+    """The cell's own segmenter's instance ids for a simulated frame, with its bin's `workspace` box (as
+    the bench segments it)."""
+    from pipeline.run import Pipeline
+
+    seg_cfg = copy.deepcopy(cfg)
+    seg_cfg.workspace = workspace
+    with Pipeline(seg_cfg, classifier=classifier) as pipe:
+        return pipe.segment(frame)
+
+
 def teach_from_heaps(
     cfg: CellConfig,
     classifier: Classifier,
@@ -87,8 +111,7 @@ def teach_from_heaps(
     "segmenter", "both"; see the module docstring). Both default to `cfg.classification`'s. Returns the
     number of examples taught. Used by the bench and by the dashboard on a simulated cell whose
     classifier has not been taught yet."""
-    from pipeline.run import Pipeline
-    from sim.cell import SimCell
+    from sim.cell import render_heap
 
     masks = masks or cfg.classification.sim_teach_masks
     heaps = heaps or cfg.classification.sim_teach_heaps
@@ -97,25 +120,14 @@ def teach_from_heaps(
     taught = 0
     for level in ("easy", "medium", "hard"):
         for heap in range(heaps):
-            cell = SimCell(cfg, level, seed + heap, time_scale=0.0)
-            try:
-                frame = cell.render()
-                workspace = cell.workspace()
-            finally:
-                cell.close()
+            frame, workspace = render_heap(cfg, level, seed + heap)
             prep = prepare(frame, workspace)
             assert frame.gt_masks is not None and frame.gt_objects is not None
             examples: list[tuple[npt.NDArray[np.bool_], str]] = []
             if masks in ("objects", "both"):
-                for oid, info in frame.gt_objects.items():
-                    mask = frame.gt_masks == int(oid)
-                    if np.count_nonzero(mask & frame.valid) >= MIN_TEACH_PX:
-                        examples.append((mask, info["category"]))
+                examples += [(m, frame.gt_objects[oid]["category"]) for oid, m in object_masks(frame)]
             if masks in ("segmenter", "both"):
-                seg_cfg = copy.deepcopy(cfg)
-                seg_cfg.workspace = workspace
-                with Pipeline(seg_cfg, classifier=classifier) as pipe:
-                    examples += segmented_examples(frame, pipe.segment(frame))
+                examples += segmented_examples(frame, segment_heap(cfg, frame, workspace, classifier))
             for mask, category in examples:
                 try:
                     classifier.teach(frame, mask, prep.points, category)
