@@ -24,10 +24,9 @@ from playwright.sync_api import sync_playwright  # noqa: E402
 
 from app.control import commands as cmds  # noqa: E402
 from app.server import DashboardServer, build_cell  # noqa: E402
+from bench.browser import launch  # noqa: E402
 from core.config import load_config  # noqa: E402
 from sim.teaching import teach_from_heaps  # noqa: E402
-
-ARGS = ["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader-webgl", "--enable-unsafe-swiftshader"]
 
 
 def wait(pred, timeout: float) -> None:
@@ -55,7 +54,7 @@ def main() -> None:
     ms: list[float] = []
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=ARGS)
+            browser = launch(p)
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(server.login_link)
             page.wait_for_function("() => document.getElementById('s2g-stop')?.dataset.ready === '1'")

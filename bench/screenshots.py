@@ -20,13 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-gl=angle",
-    "--use-angle=swiftshader-webgl",
-    "--enable-unsafe-swiftshader",
-]
+from bench.browser import VIEW, launch
+
 LAYOUTS = [(1280, 800), (1024, 768), (390, 844)]
 USER, PASSWORD = "olivia", "screenshots-only"
 INTEGRATOR = "ines"
@@ -72,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         while server.controller.snapshot().plan is None and time.monotonic() < deadline:
             time.sleep(0.2)
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+            browser = launch(p)
             for w, h in LAYOUTS:
                 page = _signed_in(browser, base, w, h, cfg)
                 path = out / f"dashboard-{w}x{h}.png"
@@ -94,13 +89,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         server.close()
     return 0
-
-
-VIEW = """() => { const m = window.__viserMutable; const c = m.camera;
-  const b = m.canvas.getBoundingClientRect();
-  const p = c.position.clone(); m.nodeRefFromName["/cloud"].parent.worldToLocal(p);
-  return {aspect: b.width / b.height, width: b.width, fov: c.fov, at: [p.x, p.y, p.z]}; }"""
-"""The browser's camera in the scene's world frame, with its canvas's aspect and field of view."""
 
 
 def _calibrate(browser, base: str, cfg, server, out: Path) -> None:

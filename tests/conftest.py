@@ -8,17 +8,8 @@ from collections.abc import Callable, Iterator
 import pytest
 from hypothesis import settings
 
+from bench.browser import launch
 from robot.fake_ur.process import FakeURProcess, start_fake_ur
-
-CHROMIUM = "/usr/bin/chromium"
-"""Debian's Chromium: the browser tests never run `playwright install`."""
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--use-gl=angle",
-    "--use-angle=swiftshader-webgl",
-    "--enable-unsafe-swiftshader",
-]
-"""Software WebGL (SwiftShader through ANGLE): these machines have no GPU."""
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +17,7 @@ def browser() -> Iterator[object]:
     """One headless Chromium per test module, driven by Playwright (skipped where Playwright is missing)."""
     sync_api = pytest.importorskip("playwright.sync_api")
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        b = launch(p)
         yield b
         b.close()
 

@@ -13,6 +13,7 @@ from dashboard_helpers import make_server
 from test_browser import HAS_NODE, PROJECT, login
 
 from app.scene import initial_view
+from bench.browser import VIEW
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -24,10 +25,6 @@ ON_TOP = """([x, y]) => { const e = document.elementFromPoint(x, y); if (!e) ret
   const b = e.closest('button'); return b ? 'button:' + b.innerText.trim() : e.tagName; }"""
 STOP_BOX = """() => { const r = document.getElementById('s2g-stop').getBoundingClientRect();
   return [r.left, r.top, r.right, r.bottom]; }"""
-VIEW = """() => { const m = window.__viserMutable; const c = m.camera;
-  const b = m.canvas.getBoundingClientRect();
-  const p = c.position.clone(); m.nodeRefFromName["/cloud"].parent.worldToLocal(p);
-  return {aspect: b.width / b.height, width: b.width, fov: c.fov, at: [p.x, p.y, p.z]}; }"""
 
 
 @pytest.fixture(scope="module")
