@@ -32,6 +32,7 @@ from core.errors import UserError
 from core.frame import Frame
 from robot import calibration as cal
 from robot import kinematics
+from robot.cameras.base import StreamingCamera
 from robot.executor import Executor
 from robot.interfaces import Arm, Camera, DeviceError
 from robot.planning import PickPlan, Refusal
@@ -603,7 +604,5 @@ def apply_camera_pose(cfg: CellConfig, camera: Camera, matrix: list[list[float]]
     """Use `matrix` as camera.T_base_camera from the next frame on: in the configuration (the simulated
     camera reads it at each frame) and in a real camera's frames (`StreamingCamera.T_world_camera`)."""
     cfg.camera.T_base_camera = [list(map(float, row)) for row in matrix]
-    if isinstance(getattr(camera, "T_world_camera", None), (np.ndarray, type(None))) and not callable(
-        getattr(camera, "T_world_camera", None)
-    ):
-        camera.T_world_camera = cfg.T_world_camera()  # type: ignore[attr-defined]
+    if isinstance(camera, StreamingCamera):
+        camera.T_world_camera = cfg.T_world_camera()

@@ -456,9 +456,7 @@ class Hover(Command):
     point: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        if not isinstance(self.point, (list, tuple)) or len(self.point) != 3:
-            raise Invalid("point must be [x, y, z], metres in the world")
-        object.__setattr__(self, "point", tuple(number(v, "point", -10.0, 10.0) for v in self.point))
+        object.__setattr__(self, "point", _world_point(self.point, "point"))
 
 
 @register("world_teach", "integrator")
@@ -475,10 +473,7 @@ class TeachWorld(Command):
 
     def __post_init__(self) -> None:
         for name in ("c1", "c2"):
-            v = getattr(self, name)
-            if not isinstance(v, (list, tuple)) or len(v) != 3:
-                raise Invalid(f"{name} must be [x, y, z], metres in the world")
-            object.__setattr__(self, name, tuple(number(x, name, -10.0, 10.0) for x in v))
+            object.__setattr__(self, name, _world_point(getattr(self, name), name))
         object.__setattr__(self, "length_m", number(self.length_m, "length_m", 0.05, 3.0))
         object.__setattr__(self, "width_m", number(self.width_m, "width_m", 0.05, 3.0))
 
@@ -493,6 +488,14 @@ class AcceptWorld(Command):
 @dataclass(frozen=True)
 class DiscardWorld(Command):
     """Drop the taught world frame."""
+
+
+def _world_point(v: Any, name: str) -> tuple[float, float, float]:
+    """A point of the world, [x, y, z] metres within 10 m of its origin. Raises Invalid naming `name`."""
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise Invalid(f"{name} must be [x, y, z], metres in the world")
+    x, y, z = (number(c, name, -10.0, 10.0) for c in v)
+    return x, y, z
 
 
 def _flag(v: Any, name: str) -> bool:

@@ -67,6 +67,10 @@ def status_doc(c: Controller, snap: Snapshot) -> dict[str, Any]:
         "recording": c.recordings.recorder.name if c.recordings.recorder is not None else None,
         "latency_ms": {k: round(v, 2) for k, v in c.latency_ms.items()},
         "stats": c.stats.to_json(),
-        "calibration": {"state": c.calibration.view().state, "message": c.calibration.view().message},
+        "calibration": (
+            {"state": snap.calibration.state, "message": snap.calibration.message}
+            if snap.calibration is not None
+            else None
+        ),
         "error": c.last_error,
     }
