@@ -164,12 +164,24 @@ def test_hover_holds_the_tcp_10_mm_above_the_clicked_point(server):
     plan_id = r.data["plan_id"]
     assert c.submit(cmds.Approve(plan_id), OTTO).code == 409  # not a pick
     assert c.submit(cmds.ApproveMove(plan_id), INGRID).code == 202
-    wait_for(lambda: c.executor.state == "done", 60, lambda: c.executor.state)
+    _wait_outcome(c, plan_id)
     tcp_w = server.cfg.robot.T_world_base() @ kinematics.pose_to_matrix(c.executor.arm.state().tcp_pose)
     np.testing.assert_allclose(tcp_w[:3, 3], np.add(point, (0.0, 0.0, 0.010)), atol=1e-3)
     assert tcp_w[2, 2] < -0.999  # pointing straight down
     r = c.submit(cmds.Hover((0.9, 0.0, 0.03)), INGRID)
     assert r.code == 409 and "outside_workspace" in r.message
+
+
+def _wait_outcome(c, plan_id: str) -> None:
+    """Wait for the move `plan_id` to end, and check that it succeeded (a pick's plan may be offered at once
+    after it, so the executor's state alone does not say)."""
+
+    def ended():
+        out = c.executor.status().last_outcome
+        return out is not None and out.plan_id == plan_id
+
+    wait_for(ended, 60, lambda: c.executor.state)
+    assert c.executor.status().last_outcome.success, c.executor.status().last_outcome
 
 
 def _press(button) -> None:
@@ -206,9 +218,10 @@ def test_the_calibrate_tab_is_an_integrators_and_shows_the_run(server):
     assert p.last_reply.code == 202 and tab.click_does.value == CLICKS[0], p.last_reply
     wait_for(lambda: tab.shown_plan_id is not None, 10, "the hover move in the tab")
     assert "hover 10 mm" in tab.move_md.content
+    hover_id = tab.shown_plan_id
     _press(tab.approve)
     assert p.last_reply.code == 202, p.last_reply
-    wait_for(lambda: c.executor.state == "done", 60, lambda: c.executor.state)
+    _wait_outcome(c, hover_id)
 
 
 def test_the_calibration_api_roles_and_a_run_by_script(server):
