@@ -304,6 +304,7 @@ class Bench:
                 empty_frames = 0
                 attempts += 1
                 gripper.last_seal = None
+                coms = cell.object_coms() if log is not None else None
                 sim0 = cell.sim_time()
                 if not ex.approve(plan.id, "bench").accepted or not ex.wait_idle(EXECUTION_TIMEOUT_S):
                     raise RuntimeError(f"the executor did not run plan {plan.id}: {ex.events()[-3:]}")
@@ -332,7 +333,28 @@ class Bench:
                             ),
                             "tool_tilt_deg": round(plan.tilt_deg, 1),
                             "point": [round(float(x), 4) for x in plan.point_world],
+                            # Where the held part's centre of mass was when the plan was run: the lever arm
+                            # of its weight about the suction point (horizontal), and how far below it lay.
+                            "com_offset_m": _com_offset(coms, object_id, plan.point_world),
+                            "centroid_offset_m": (
+                                _centroid_offset(ranking, plan) if planner == "seg2grasp" else None
+                            ),
+                            "com_below_m": (
+                                round(float(plan.point_world[2] - coms[object_id - 1][2]), 4)
+                                if coms is not None and object_id
+                                else None
+                            ),
                             "seal": round(gripper.last_seal.score, 3) if gripper.last_seal else None,
+                            # Where a held part was lost (the plan's waypoint) and the wrench that broke it.
+                            "phase": out.reason.split("during ")[1].split()[0]
+                            if "during " in out.reason
+                            else None,
+                            "break_wrench": (
+                                [round(float(x), 3) for x in cell.last_break_wrench]
+                                if reason == cell.last_break and cell.last_break_wrench is not None
+                                else None
+                            ),
+                            "break_contacts": cell.last_break_contacts if reason == cell.last_break else None,
                             "knocked_out": len(knocked),
                         }
                     )
@@ -376,6 +398,23 @@ class Bench:
 
     def close(self) -> None:
         self._tmp.cleanup()
+
+
+def _com_offset(coms: Any, object_id: int, point: Any) -> float | None:
+    """Horizontal distance (m) from a suction point to object `object_id`'s centre of mass in `coms`
+    (`SimCell.object_coms`), None without one."""
+    if coms is None or not object_id:
+        return None
+    return round(float(np.linalg.norm(np.asarray(point)[:2] - coms[object_id - 1][:2])), 4)
+
+
+def _centroid_offset(ranking: Ranking, plan: PickPlan) -> float | None:
+    """Horizontal distance (m) from the plan's point to its object's centroid as the frame showed it
+    (Alg. 1's C_T), None when the ranking does not hold the plan's object."""
+    obj = next((o for o in ranking.objects if o.id == plan.object_id), None)
+    if obj is None:
+        return None
+    return round(float(np.linalg.norm(plan.point_world[:2] - obj.centroid[:2])), 4)
 
 
 def _rate(n: float, d: float) -> float:

@@ -244,6 +244,10 @@ class SimCell:
         self.arm = SimArm(self)
         self.gripper = SimGripper(self)
         self.last_break: BreakReason | None = None
+        self.last_break_wrench: npt.NDArray[np.float64] | None = None
+        """The averaged cup-frame wrench (f, tau) that broke the last hold (`_weld_wrench`)."""
+        self.last_break_contacts: dict[str, float] = {}
+        """What touched the part when its hold broke (`_touching`)."""
         self.board_mount: str | None = None
         """Where the calibration board is: "tool" (held by the tool), "floor" (on the bin floor) or None."""
         self.build_s = 0.0
@@ -285,6 +289,8 @@ class SimCell:
             """Ids of the objects that reached a place location (in order): carried there by `pick`, or
             found resting on a tray by `sweep_released` after the executor's release."""
             self.last_break = None
+            self.last_break_wrench = None
+            self.last_break_contacts = {}
             self.q = np.asarray(self.cfg.robot.home_q, dtype=float)
             self._set_twin(self.q)
             mujoco.mj_forward(self.m, self.d)
@@ -551,11 +557,37 @@ class SimCell:
         s.wrenches.append(self._weld_wrench())
         if len(s.wrenches) < WRENCH_WINDOW:
             return
-        reason = self.break_rule.violated(np.mean(np.array(s.wrenches), axis=0))
+        mean = np.mean(np.array(s.wrenches), axis=0)
+        reason = self.break_rule.violated(mean)
         if reason is not None:
             self.d.eq_active[self.weld] = 0
             self.last_break = reason
+            self.last_break_wrench = mean
+            self.last_break_contacts = self._touching(s.body)
             self.gripper._lost = True
+
+    def _touching(self, body: int) -> dict[str, float]:
+        """What touches `body` now: "object", "cup" or the world's geom ("bin_wall", "bin_floor", ...) -> the
+        sum of the contacts' normal forces, newtons (the break record's: what held a lost part back)."""
+        m, d = self.m, self.d
+        out: dict[str, float] = {}
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+            if body not in (b1, b2):
+                continue
+            other = b2 if b1 == body else b1
+            theirs = c.geom2 if b1 == body else c.geom1
+            if self.body_to_obj[other]:
+                kind = "object"
+            elif other == self.cup_body:
+                kind = "cup"
+            else:  # the world's geoms by name: bin_floor, bin_wall (bin_wall_px, ...), table, tray (tray0)
+                kind = "_".join((m.geom(theirs).name or "world").split("_")[:2]).rstrip("0123456789")
+            mujoco.mj_contactForce(m, d, i, f6)
+            out[kind] = round(out.get(kind, 0.0) + float(abs(f6[0])), 2)
+        return out
 
     def seal_test(self, point: npt.ArrayLike, normal: npt.ArrayLike) -> SealResult:
         """The analytic seal test at a world point and outward normal (any thread)."""
@@ -707,6 +739,11 @@ class SimCell:
         ws.min = (-lx / 2, -ly / 2, -0.01)
         ws.max = (lx / 2, ly / 2, max(0.3, h + 0.1))
         return ws
+
+    def object_coms(self) -> npt.NDArray[np.float64]:
+        """World position of every object's centre of mass, (n, 3), row i = object i + 1 (any thread)."""
+        with self.lock:
+            return self.d.xipos[self.obj_body].copy()
 
     def object_info(self, object_id: int) -> dict[str, Any]:
         """Ground truth of one object (1-based id)."""

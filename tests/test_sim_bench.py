@@ -73,6 +73,28 @@ def test_a_short_easy_bench_run_gives_consistent_json(capsys) -> None:
     assert doc["perception_ms_median"] > 0 and (doc["picks_per_hour"] > 0) == (doc["successes"] > 0)
 
 
+def test_the_attempt_log_records_the_lever_arm_and_where_a_part_was_lost() -> None:
+    from sim.bench import Bench
+
+    bench = Bench(CellConfig())
+    log: list[dict] = []
+    try:
+        rec = bench.run_set("easy", 0, max_attempts=3, log=log)
+    finally:
+        bench.close()
+    assert len(log) == rec["attempts"] == 3
+    for r in log:
+        if r["object"] is None:  # nothing sealed: no part, no lever arm
+            assert r["com_offset_m"] is None
+            continue
+        # EASY's parts lie alone on a grid: the suction point is near the perceived centroid, and the true
+        # centre of mass is a few centimetres from it at most, below the surface.
+        assert 0.0 <= r["centroid_offset_m"] < 0.03 and 0.0 <= r["com_offset_m"] < 0.05
+        assert r["com_below_m"] > 0.0
+        if r["reason"] == "ok":
+            assert r["phase"] is None and r["break_wrench"] is None and r["break_contacts"] is None
+
+
 def test_bench_rejects_bad_flags(capsys) -> None:
     assert main(["bench", "--sets", "0"]) == 2
     assert "--sets" in capsys.readouterr().err

@@ -111,6 +111,10 @@ def test_object_pinned_under_a_heavy_one_slips(cfg: CellConfig) -> None:
         )  # ... then slipped
         assert out.lift_m < 0.05
         assert cell.remaining_objects() == [1, 2]
+        # The break record: the averaged wrench that broke the hold, and the slab lying on the bar.
+        assert cell.last_break == out.reason and cell.last_break_wrench is not None
+        assert cell.last_break_wrench.shape == (6,)
+        assert cell.last_break_contacts.get("object", 0.0) > 9.81  # more than the bar's own weight
     finally:
         cell.close()
 
