@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 
-from core.config import FilteringConfig
+from core.config import FilteringConfig, WorkspaceConfig
 from core.frame import Intrinsics
 
 _SCORE_POINTS = 512
@@ -209,3 +210,23 @@ def occluded_fractions(
     n_border = np.bincount(ids)
     n_under = np.bincount(lab[border & under], minlength=len(n_border))
     return {int(i): float(n_under[i] / n_border[i]) for i in np.nonzero(n_border)[0] if i > 0}
+
+
+def wall_gaps(
+    labels: npt.NDArray[np.integer],
+    points: npt.NDArray[np.floating],
+    valid: npt.NDArray[np.bool_],
+    workspace: WorkspaceConfig,
+) -> dict[int, float]:
+    """Per object id, the smallest horizontal distance (m) from its valid world points to the side faces of
+    the workspace box (x and y; negative outside it): about 0 for a part lying against the bin's wall
+    (`filtering.wall_clearance_m`). labels (H, W) ids (0 none), points (H, W, 3) world, valid (H, W)."""
+    own = np.where(valid, labels, 0)
+    ids = [int(i) for i in np.flatnonzero(np.bincount(own.ravel())) if i > 0]
+    if not ids:
+        return {}
+    (x0, y0), (x1, y1) = workspace.min[:2], workspace.max[:2]
+    x, y = points[..., 0], points[..., 1]
+    gap = np.minimum(np.minimum(x - x0, x1 - x), np.minimum(y - y0, y1 - y))
+    found = ndimage.minimum(gap, own, ids)
+    return {i: float(g) for i, g in zip(ids, np.atleast_1d(found), strict=True)}

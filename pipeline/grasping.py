@@ -22,6 +22,8 @@ image-space normal NV_T(p) (`pipeline.normals`). For each candidate p with norma
    cup_off_surface (|G| < psi), near_wall (the disc, of half extent r sqrt(1 - n_x^2) along world x and
    likewise along y, crosses a side face of the workspace box moved in by `workspace.wall_margin_m`).
    Without a world pose the workspace tests are skipped (there is no world frame to hold the box in).
+   With `grasp.max_com_offset_m` > 0 (not in the paper), off_centre: p lies farther than that,
+   horizontally (across "up"), from the object's centroid C_T.
 
 No per-point Python loop: one gather of (candidates x 37) samples, batched algebra, a loop over objects
 only to slice results.
@@ -201,6 +203,11 @@ def evaluate(
     # 5. Rejections, the first that applies.
     steep = steep_p | (cos_theta <= sin_delta)
     off_surface = count < int(cfg.psi)
+    off_centre = np.zeros(n, bool)
+    if cfg.max_com_offset_m > 0:
+        rel = p - table[cand_ids]
+        lever = np.linalg.norm(rel - np.outer(rel @ up, up), axis=1)  # horizontal: across "up"
+        off_centre = lever > float(cfg.max_com_offset_m)
     reason = np.zeros(n, np.int8)
     if scene.workspace_applies:
         lo = np.asarray(workspace.min, float)
@@ -213,6 +220,7 @@ def evaluate(
         outside = np.zeros(n, bool)
         wall = np.zeros(n, bool)
     for name, hit in (
+        ("off_centre", off_centre),
         ("near_wall", wall),
         ("cup_off_surface", off_surface),
         ("too_steep", steep),

@@ -204,15 +204,14 @@ def rank(
             rejected = rejection_summary(reason)
         ranked.append(RankedObject(o, np.array(reason, np.int8), best, rejected, o.id in skipped))
     objects = tuple(ranked)
-    alg1 = choose_target(objects, result.target_rule, result.camera_position, result.up, result.hold_tilt_deg)
+    prefer = {"hold_tilt_deg": result.hold_tilt_deg, "wall_clearance_m": result.wall_clearance_m}
+    alg1 = choose_target(objects, result.target_rule, result.camera_position, result.up, **prefer)
     chosen = next((o for o in objects if o.id == override and o.pickable), None)
     if chosen is not None:
         target: int | None = chosen.id
     elif skipped:
         pool = tuple(o for o in objects if not o.skipped)
-        target = choose_target(
-            pool, result.target_rule, result.camera_position, result.up, result.hold_tilt_deg
-        )
+        target = choose_target(pool, result.target_rule, result.camera_position, result.up, **prefer)
     else:
         target = alg1
     return Ranking(result, weights, objects, alg1, target, override, skipped)
@@ -224,18 +223,23 @@ def choose_target(
     camera_position: npt.NDArray[np.float64],
     up: npt.NDArray[np.float64],
     hold_tilt_deg: float = 90.0,
+    wall_clearance_m: float = 0.0,
 ) -> int | None:
     """Alg. 1's target T among the objects that offer a suction point: the highest centroid along `up`
     ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code), or the
     highest among those with at most `FREE_OCCLUSION` of their border under a higher neighbour
     ("highest-free": not a part pinned under others; the highest of all when none is free). Below 90,
     `hold_tilt_deg` first narrows the objects to those whose SP_opt's normal tilts at most that from `up`
-    (all of them when none does)."""
+    (all of them when none does); above 0, `wall_clearance_m` then narrows them to those at least that far
+    from the bin's walls (`ObjectResult.wall_gap_m`; all of them when none is)."""
     ranked = [o for o in objects if o.pickable]
     if hold_tilt_deg < 90.0:
         cos_limit = float(np.cos(np.radians(hold_tilt_deg)))
         level = [o for o in ranked if float(o.point()[1] @ up) >= cos_limit]
         ranked = level or ranked
+    if wall_clearance_m > 0.0:
+        clear = [o for o in ranked if o.object.wall_gap_m >= wall_clearance_m]
+        ranked = clear or ranked
     pickable = [o.object for o in ranked]
     if not pickable:
         return None

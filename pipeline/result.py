@@ -25,7 +25,9 @@ from core.config import GraspConfig
 
 TargetRule = Literal["highest", "nearest", "highest-free"]
 
-Reason = Literal["", "too_steep", "cup_off_surface", "near_wall", "outside_workspace", "failed_before"]
+Reason = Literal[
+    "", "too_steep", "cup_off_surface", "near_wall", "outside_workspace", "failed_before", "off_centre"
+]
 REASONS: tuple[Reason, ...] = (
     "",
     "too_steep",
@@ -33,6 +35,7 @@ REASONS: tuple[Reason, ...] = (
     "near_wall",
     "outside_workspace",
     "failed_before",
+    "off_centre",
 )
 """Rejection reasons of a candidate, by code (index); code 0 is a valid candidate.
 
@@ -42,6 +45,8 @@ REASONS: tuple[Reason, ...] = (
 - outside_workspace: the point itself lies outside the workspace box.
 - failed_before: a recent pick failed near this point or too often on this object (`pipeline.memory`; set
   only by the ranking, `pipeline.ranking.rank`, never by Alg. 2).
+- off_centre: the point lies farther than `grasp.max_com_offset_m`, horizontally, from the object's
+  centroid (not in the paper; off by default).
 """
 
 
@@ -176,6 +181,9 @@ class ObjectResult:
     occluded: float = 0.0
     """Fraction of the mask's border next to a higher object (`pipeline.filtering.occluded_fractions`):
     0 for a free part, large for one lying under others (the "highest-free" target rule avoids those)."""
+    wall_gap_m: float = math.inf
+    """Smallest horizontal distance from the mask's 3-D points to the workspace box's side faces, metres
+    (`filtering.wall_clearance_m`); inf without a world pose."""
 
     def __post_init__(self) -> None:
         for a in (self.mask, self.centroid, self.plane_normal):
@@ -203,6 +211,8 @@ class PipelineResult:
     """Alg. 1's rule for choosing T (`filtering.target_rule`); the ranking applies it."""
     hold_tilt_deg: float = 90.0
     """`filtering.hold_tilt_deg`: the ranking prefers targets whose SP_opt's surface tilts at most this."""
+    wall_clearance_m: float = 0.0
+    """`filtering.wall_clearance_m`: the ranking prefers targets at least this far from the bin's walls."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))

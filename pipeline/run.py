@@ -21,6 +21,7 @@ pool's threads only ever run `Classifier.classify`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -32,7 +33,7 @@ from core.config import CellConfig, GraspConfig
 from core.errors import FrameError
 from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
-from pipeline.filtering import filter_masks, occluded_fractions
+from pipeline.filtering import filter_masks, occluded_fractions, wall_gaps
 from pipeline.fusion import PreparedInput, prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
@@ -120,6 +121,7 @@ class Pipeline:
             workspace_applies=prep.workspace_applies,
         )
         occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
+        gaps = wall_gaps(labels, prep.points, prep.valid, cfg.workspace) if prep.workspace_applies else {}
         geometry = {i: planes[i] for i in ids if planes.get(i) is not None}
         centroids = {i: rot @ p.centroid + trans for i, p in geometry.items()}
         candidates = _candidates(scene, centroids, cfg.grasp, cfg)
@@ -142,6 +144,7 @@ class Pipeline:
                     label_confidence=float(lab.confidence),
                     top_k=tuple(lab.top_k),
                     occluded=occluded.get(i, 0.0),
+                    wall_gap_m=gaps.get(i, math.inf),
                 )
             )
         t_end = time.perf_counter()
@@ -153,6 +156,7 @@ class Pipeline:
             frame_age_s=frame_age_s,
             target_rule=cfg.filtering.target_rule,
             hold_tilt_deg=cfg.filtering.hold_tilt_deg,
+            wall_clearance_m=cfg.filtering.wall_clearance_m,
             timings_ms={
                 "segmentation": (t_seg - t0) * 1e3,
                 "filtering": (t_filter - t_seg) * 1e3,

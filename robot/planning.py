@@ -374,8 +374,10 @@ def plan_pick(
     # The cup presses `contact_press_m` into the part along the tool axis (its z, into the surface).
     contact = _to_base(T_bw, point + rc.contact_press_m * rot.apply([0.0, 0.0, 1.0]), rot)
     approach = _to_base(T_bw, approach_w, rot)
-    # With withdraw_m the part is first drawn back along the approach line, then lifted straight up.
-    withdrawn_w = point + rc.withdraw_m * normal
+    # With withdraw_m the part is first drawn back slowly along the approach line (or straight up), then
+    # lifted straight up.
+    withdraw_dir = normal if rc.withdraw_direction == "normal" else np.array([0.0, 0.0, 1.0])
+    withdrawn_w = point + rc.withdraw_m * withdraw_dir
     withdraw = _to_base(T_bw, withdrawn_w, rot)
     lift = _to_base(T_bw, [withdrawn_w[0], withdrawn_w[1], max(carry_z, float(withdrawn_w[2]))], rot)
     transfer = _to_base(T_bw, [place_w[0], place_w[1], max(carry_z, place_w[2])], _R_DOWN)

@@ -11,6 +11,7 @@ Two cups (`gripper.cup`, `CUPS`):
   (`poke`), every ring and interior sample lies on the body under the centre (else `leak` or `two_bodies`).
   Its holding limits come from the datasheet: vacuum force V = dP A_eff (A_eff = the datasheet's suction
   force / 60 kPa), friction mu = lateral / suction force, bending limit = V times the lip radius.
+- `spb1-40`: the SPB1 40, the same model with that size's datasheet figures (a larger face, a stronger hold).
 - `rigid-ring`: the earlier rigid ring (SuctionNet-1Billion's analytic seal score, `seal_test`): a ring of
   `grasp.cup_radius_m` in `RING_BINS` angular bins (each bin tries radii r, r - 1 mm, r + 1 mm) and a grid
   of points inside the ring. No seal when a bin finds no point of the body under the cup's centre (an
@@ -135,6 +136,25 @@ SPB1_30 = CupSpec(
 Dex-Net's r mu N, bending the vacuum force's moment about the lip's edge (V r)."""
 
 
+SPB1_40 = CupSpec(
+    name="spb1-40",
+    radius_m=0.0207,  # Ds 41.4 mm
+    model="spring",
+    effective_area_m2=35.9 / 60e3,  # suction force 35.9 N at -60 kPa: 5.98 cm2 (d_eff 27.6 mm; d2 26.1 mm)
+    mu=24.8 / 35.9,  # lateral 24.8 N against 35.9 N suction force: 0.69
+    bending_limit_nm=35.9 * 0.0207,  # V r: 0.74 N m at 60 kPa
+    rated_kpa=60.0,
+    vertices=8,
+    cone_height_m=0.016,  # the stroke
+    stroke_m=0.016,
+    outer_radius_m=0.0207,
+)
+"""Schmalz SPB1 40 ED-65 (1.5 folds), the same family one size up: Ds 41.4 mm, d2 26.1 mm, stroke 16 mm,
+18.4 cm3, min convex radius 40 mm; at -60 kPa: suction force 35.9 N, pull-off 46.8 N, lateral 24.8 N
+(../shared/docs/learning-and-suction.md section 2). It holds 1.7 times the SPB1 30's force but needs a
+larger face: `grasp.cup_radius_m` must be its lip radius, 0.0207 (`examples/deep-heap.toml`)."""
+
+
 def rigid_ring(radius_m: float) -> CupSpec:
     """The earlier rigid ring of `grasp.cup_radius_m`: V = dP pi r^2, mu 0.5, kappa 10; its collision
     cylinder starts 3 mm above the lip (the grip's contact tolerance)."""
@@ -149,13 +169,15 @@ def rigid_ring(radius_m: float) -> CupSpec:
     )
 
 
-CUPS = ("spb1-30", "rigid-ring")
+CUPS = ("spb1-30", "spb1-40", "rigid-ring")
 
 
 def cup_spec(name: str, cup_radius_m: float) -> CupSpec:
     """The cup called `name` (`gripper.cup`); the rigid ring takes the pipeline's cup radius."""
     if name == "spb1-30":
         return SPB1_30
+    if name == "spb1-40":
+        return SPB1_40
     if name == "rigid-ring":
         return rigid_ring(cup_radius_m)
     raise ValueError(f"unknown cup {name!r} (known: {', '.join(CUPS)})")

@@ -8,8 +8,8 @@ import pytest
 from perception_helpers import box, config, ranked, scene, sphere
 
 from pipeline.filtering import occluded_fractions
-from pipeline.ranking import RankedObject, choose_target
-from pipeline.result import Candidates, ObjectResult
+from pipeline.ranking import RankedObject, choose_target, rank
+from pipeline.result import REASONS, Candidates, ObjectResult
 from pipeline.run import Pipeline
 
 
@@ -94,3 +94,52 @@ def test_hold_tilt_prefers_objects_offering_a_level_face():
     assert choose_target(objects, "highest", cam, up, hold_tilt_deg=5.0) == 3
     steep = (_obj(1, 0.12, 0.0, tilt_deg=34.0), _obj(2, 0.08, 0.0, tilt_deg=30.0))
     assert choose_target(steep, "highest", cam, up, hold_tilt_deg=20.0) == 1  # none level: all of them
+
+
+def test_max_com_offset_keeps_only_points_near_the_centroid():
+    # A 20 x 12 cm box, its centroid at (0.03, -0.02): with the limit, every valid candidate lies within
+    # 2 cm of the centroid horizontally and those beyond are `off_centre`; without it, points up to the
+    # box's far corners are valid (the paper).
+    frame = scene(box(0.03, -0.02, 0.20, 0.12, 0.05))
+    free = run(frame).object(1)
+    held = run(frame, max_com_offset_m=0.02).object(1)
+    off = REASONS.index("off_centre")
+
+    def lever(o, which):
+        pts = o.candidates.points[which]
+        return np.hypot(pts[:, 0] - o.centroid[0], pts[:, 1] - o.centroid[1])
+
+    assert not (free.reason == off).any()
+    assert lever(free, free.reason == 0).max() > 0.05
+    valid = held.reason == 0
+    assert valid.any() and held.best is not None
+    assert lever(held, valid).max() <= 0.02 + 1e-6
+    assert (held.reason == off).sum() > valid.sum()
+    assert lever(held, held.reason == off).min() > 0.02 - 1e-6
+
+
+def test_max_com_offset_leaves_an_object_without_a_near_point_unpicked():
+    # A 16 cm ring-like part: two boxes whose centroid falls in the gap between them (no point within 1 cm
+    # of it). The object offers no suction point and says why.
+    frame = scene(box(-0.05, 0.0, 0.06, 0.06, 0.05), box(0.05, 0.0, 0.06, 0.06, 0.05))
+    masks = frame.gt_masks.copy()
+    masks[masks == 2] = 1  # one object of two parts
+    with Pipeline(config(max_com_offset_m=0.01)) as p:
+        o = ranked(p, frame, masks).object(1)
+    assert o.best is None and "off_centre" in (o.rejected or "")
+
+
+def test_wall_clearance_prefers_a_part_away_from_the_bin_wall():
+    # The higher box lies against the workspace's +x side (x max 0.29); a lower one is in the middle.
+    frame = scene(box(0.25, 0.0, 0.08, 0.06, 0.06), box(-0.08, 0.0, 0.08, 0.06, 0.04))
+    paper = run(frame)
+    assert paper.target == 1  # the highest, against the wall
+    assert paper.object(1).object.wall_gap_m < 0.01
+    # The middle box spans y -0.03..0.03 and x -0.12..-0.04: 0.16 m from the y sides (+-0.19).
+    assert paper.object(2).object.wall_gap_m == pytest.approx(0.16, abs=0.005)
+    with Pipeline(config()) as p:
+        p.cfg.filtering.wall_clearance_m = 0.02
+        clear = ranked(p, frame, frame.gt_masks)
+    assert clear.target == 2
+    # Only a preference: with the middle box skipped, the part against the wall is still the target.
+    assert rank(clear.result, clear.weights, skipped={2}).target == 1

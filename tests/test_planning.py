@@ -127,6 +127,19 @@ def test_withdraw_backs_out_along_the_normal_before_the_vertical_lift(cfg):
     assert wd.speed == cfg.robot.approach_speed and lift.pose[2] > wd.pose[2]
 
 
+def test_withdraw_up_rises_straight_from_the_contact_at_the_approach_speed(cfg):
+    n = np.array([math.sin(math.radians(25)), 0.0, math.cos(math.radians(25))])
+    cfg.robot.withdraw_m = 0.03
+    cfg.robot.withdraw_direction = "up"
+    plan = _plan(cfg, (0.1, 0.0, 0.05), n)
+    assert isinstance(plan, PickPlan), plan
+    wd, lift, contact = plan.waypoint("withdraw"), plan.waypoint("lift"), plan.waypoint("contact")
+    np.testing.assert_allclose(wd.pose[:3] - contact.pose[:3], [0.0, 0.0, 0.03], atol=1e-9)
+    np.testing.assert_allclose(wd.pose[3:], contact.pose[3:], atol=1e-9)  # the tool keeps its tilt
+    np.testing.assert_allclose(lift.pose[:2], wd.pose[:2], atol=1e-9)
+    assert wd.speed == cfg.robot.approach_speed and lift.pose[2] > wd.pose[2]
+
+
 def test_tilt_is_limited_to_max_tilt(cfg):
     n = np.array([math.sin(math.radians(45)), 0.0, math.cos(math.radians(45))])
     plan = _plan(cfg, (0.1, 0.0, 0.05), n)

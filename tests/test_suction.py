@@ -12,7 +12,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.suction import SPB1_30, SPRING_STRAIN, BreakRule, cup_seal, rigid_ring, spring_seal
+from sim.suction import (
+    SPB1_30,
+    SPB1_40,
+    SPRING_STRAIN,
+    BreakRule,
+    cup_seal,
+    cup_spec,
+    rigid_ring,
+    spring_seal,
+)
 
 
 def scene(body: str) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -116,3 +125,19 @@ def test_the_holding_limits_follow_the_datasheet() -> None:
         t = math.radians(tilt)
         w = np.array([0.9 * g * math.sin(t), 0, -0.9 * g * math.cos(t), 0, 0, 0])
         assert at50.violated(w) == reason, tilt
+
+
+def test_the_spb1_40_holds_its_datasheets_force_and_needs_a_larger_face() -> None:
+    rule = BreakRule(SPB1_40, 60.0)
+    assert rule.vacuum_force == pytest.approx(35.9, abs=0.01)  # the SPB1 40's suction force at -60 kPa
+    assert rule.mu == pytest.approx(24.8 / 35.9)
+    # A 0.9 kg part pulled with a 0.15 N m twist: the SPB1 30 lets it turn off, the SPB1 40 holds it.
+    w = np.array([0, 0, -0.9 * 9.81, 0, 0, 0.15])
+    assert BreakRule(SPB1_30, 78.0).violated(w) == "torsion"
+    assert BreakRule(SPB1_40, 78.0).violated(w) is None
+    # A 4 x 4 cm face seals under the 31 mm cup and leaks under the 41 mm one.
+    m, d = scene('<geom type="box" size="0.02 0.02 0.025" pos="0 0 0.025"/>')
+    assert spring_seal(m, d, [0.0, 0.0, 0.05], UP, SPB1_30).sealed
+    res = spring_seal(m, d, [0.0, 0.0, 0.05], UP, SPB1_40)
+    assert not res.sealed and res.reason == "leak"
+    assert cup_spec("spb1-40", 0.015) is SPB1_40

@@ -62,6 +62,10 @@ class FilteringConfig:
     """The target rule considers first the objects whose suction point's surface tilts at most this from up
     (a heavy part held on a steep face slips: friction at the planned tilt), and the others only when none
     does. 90: off (the paper)."""
+    wall_clearance_m: float = 0.0
+    """> 0: the target rule considers first the objects whose masked points all keep at least this far,
+    horizontally, from the workspace box's side faces (a part lying against the bin's wall catches on it
+    when lifted), and the others only when none does (after `hold_tilt_deg`). 0: off (the paper)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004
@@ -96,6 +100,11 @@ class GraspConfig:
     within 2 phi of the centre's, and at most r/3 below the centre's tangent plane (finds points on small
     balls and fruit, see docs/perception.md). False, the default: Alg. 2's test against the centre's
     normal."""
+    max_com_offset_m: float = 0.0
+    """> 0: a candidate farther than this, horizontally, from its object's centroid C_T (Alg. 1's, the
+    centroid of the masked points: the estimate of where the part's weight acts) is rejected `off_centre`.
+    A part held off its centre of mass hangs from the cup with a lever arm: it twists (torsion) or bends off
+    the lip, and a heap's neighbours catch it. 0, the default: no limit (the paper)."""
 
 
 @dataclass

@@ -57,6 +57,10 @@ class RobotConfig:
     withdraw_m: float = 0.0
     """After the grip the cup first backs out this far along the approach line (the surface normal: a part
     on a tilted face peels off its neighbours along it), then lifts straight up. 0: straight up at once."""
+    withdraw_direction: Literal["normal", "up"] = "normal"
+    """Which way the slow withdrawal of `withdraw_m` goes: "normal", back along the approach line; "up",
+    straight up (at the approach speed, a slow start of the lift: a part near a wall is not drawn into
+    it)."""
     lift_m: float = 0.15
     """Lift height after the grip, metres."""
     carry_height_m: float = 0.35
@@ -84,9 +88,10 @@ class GripperConfig:
     """A grip not confirmed (OBJ 1 or 2) within this time fails."""
     vacuum_kpa: float = 50.0
     """Pressure difference of the vacuum, kPa (the simulated cell's holding force uses it)."""
-    cup: Literal["spb1-30", "rigid-ring"] = "spb1-30"
+    cup: Literal["spb1-30", "spb1-40", "rigid-ring"] = "spb1-30"
     """The simulated cell's suction cup: spb1-30, a Schmalz SPB1 30 bellows cup (Dex-Net 3.0's spring model,
-    its datasheet's holding figures; docs/sim.md); rigid-ring, the earlier rigid ring of grasp.cup_radius_m
+    its datasheet's holding figures; docs/sim.md); spb1-40, the SPB1 40 (the same model, 41 mm, 1.7 times the
+    force; set grasp.cup_radius_m = 0.0207 with it); rigid-ring, the earlier rigid ring of grasp.cup_radius_m
     (V = vacuum_kpa pi r^2, mu 0.5)."""
 
 
