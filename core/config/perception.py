@@ -101,8 +101,8 @@ class GraspConfig:
     balls and fruit, see docs/perception.md). False, the default: Alg. 2's test against the centre's
     normal."""
     max_com_offset_m: float = 0.0
-    """> 0: a candidate farther than this, horizontally, from its object's centroid C_T (Alg. 1's, the
-    centroid of the masked points: the estimate of where the part's weight acts) is rejected `off_centre`.
+    """> 0: a candidate farther than this, horizontally, from its object's centroid C_T (Alg. 1's: of the
+    mask's largest plane; the estimate of where the part's weight acts) is rejected `off_centre`.
     A part held off its centre of mass hangs from the cup with a lever arm: it twists (torsion) or bends off
     the lip, and a heap's neighbours catch it. 0, the default: no limit (the paper)."""
 
