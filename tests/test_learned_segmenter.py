@@ -348,3 +348,27 @@ def test_folding_the_batch_norms_keeps_the_outputs():
         after = fuse_batch_norms(model)(x)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
     torch.testing.assert_close(after, before, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("threads", [1, 0])
+def test_the_forward_pass_and_grouping_run_with_cpu_threads_and_put_torchs_setting_back(threads):
+    cfg = dataclasses.replace(CFG.segmentation, cpu_threads=threads)
+    seg = LearnedSegmenter(cfg, Path("unused"), UNet((4, 8)), {"ppm": 600.0})
+    seen: list[int] = []
+    conv = seg.model.forward
+
+    def counting(x: torch.Tensor) -> torch.Tensor:
+        seen.append(torch.get_num_threads())
+        return conv(x)
+
+    seg.model.forward = counting  # type: ignore[method-assign]
+    frame = synthetic_scene(6, seed=1)
+    prep = prepare(frame, CFG.workspace)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        seg.segment(frame, prep.fused, prep.valid, prep.workspace)
+        assert seen == [threads or 2]  # 0: torch's own setting
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -64,6 +64,7 @@ RANGES: dict[str, Range] = {
     "segmentation.depth_jump_m": _pos(1.0),
     "segmentation.concave_angle_deg": _pos(180.0),
     "segmentation.mask2former_score_threshold": _r(0.0, 1.0),
+    "segmentation.cpu_threads": _r(0, 256, "0 keeps torch's own setting"),
     "filtering.hold_tilt_deg": _pos(90.0, "90 is off"),
     "filtering.wall_clearance_m": _r(0.0, 1.0, "0 turns the preference off"),
     "filtering.ransac_iterations": _r(1, 100_000),

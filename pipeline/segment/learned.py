@@ -32,6 +32,9 @@ runs it on its own intra-op threads.
 
 from __future__ import annotations
 
+import contextlib
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -380,6 +383,25 @@ def fuse_batch_norms(model: UNet) -> UNet:
     return model
 
 
+_THREADS_LOCK = threading.RLock()
+
+
+@contextlib.contextmanager
+def _cpu_threads(n: int) -> Iterator[None]:
+    """Run the block with `n` torch intra-op threads (a process-wide setting: put back afterwards, and one
+    block at a time, nested blocks allowed); n = 0 leaves torch's setting alone."""
+    if n <= 0:
+        yield
+        return
+    with _THREADS_LOCK:
+        before = torch.get_num_threads()
+        torch.set_num_threads(n)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
+
+
 class LearnedSegmenter:
     """The `learned` backend of `pipeline.segment.Segmenter` (the module docstring has the method)."""
 
@@ -403,11 +425,15 @@ class LearnedSegmenter:
         self.heat_threshold = float(self.meta.get("heat_threshold", 0.2))
 
     def forward(self, net: NetInput) -> torch.Tensor:
-        """The network's output (6, h, w) for one input."""
+        """The network's output (6, h, w) for one input (on the CPU with `cpu_threads` torch threads)."""
         x = torch.from_numpy(np.ascontiguousarray(net.x[..., list(self.model.channels)].transpose(2, 0, 1)))
         x = x.to(self.device)
-        with torch.inference_mode():
+        with torch.inference_mode(), _cpu_threads(self._threads()):
             return self.model(x[None].float())[0].float()
+
+    def _threads(self) -> int:
+        """Torch threads for this backend's CPU work (`segmentation.cpu_threads`; 0: torch's own)."""
+        return int(self.cfg.cpu_threads) if self.device.type == "cpu" else 0
 
     def segment(
         self,
@@ -422,16 +448,17 @@ class LearnedSegmenter:
         model file's; `normals`: the camera-frame normals and their validity when the caller has them, else
         computed here."""
         net = prepared_input(frame, fused, valid, workspace, self.ppm, normals)
-        out = self.forward(net)
-        return group(
-            out,
-            net,
-            valid.shape,
-            mask_region(workspace, valid),
-            self.cfg.min_area_px,
-            grouping or self.grouping,
-            self.heat_threshold,
-        )
+        with _cpu_threads(self._threads()):  # the grouping's torch operations too
+            out = self.forward(net)
+            return group(
+                out,
+                net,
+                valid.shape,
+                mask_region(workspace, valid),
+                self.cfg.min_area_px,
+                grouping or self.grouping,
+                self.heat_threshold,
+            )
 
     def segment_reusing_normals(
         self,
