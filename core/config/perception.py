@@ -48,10 +48,10 @@ class SegmentationConfig:
     device: str = "cpu"
     """Torch device for the learned models ("cpu", "cuda")."""
     cpu_threads: int = 1
-    """learned, on the CPU: torch's intra-op threads during the forward pass (set for the call, then put
-    back). 1, the default: on a cell PC whose cores also run the camera, the executor and the dashboard, two
-    threads that wait for each other are ten times slower than one (docs/models.md); 0: torch's own setting
-    (one per core)."""
+    """learned and mask2former, on the CPU: torch's intra-op threads during their forward pass (set for the
+    call, then put back). 1, the default: on a cell PC whose cores also run the camera, the executor and the
+    dashboard, two threads that wait for each other are ten times slower than one (docs/models.md); 0:
+    torch's own setting (one per core)."""
 
 
 @dataclass

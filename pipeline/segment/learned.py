@@ -32,9 +32,6 @@ runs it on its own intra-op threads.
 
 from __future__ import annotations
 
-import contextlib
-import threading
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -51,6 +48,7 @@ from core.frame import Frame
 from pipeline.fusion import prepare
 from pipeline.normals import estimate_normals, scale_for
 from pipeline.segment.region import mask_region
+from pipeline.segment.threads import cpu_threads
 
 IN_CHANNELS = 10
 """fused I (3), colour (3), normals (3), height (1)."""
@@ -383,25 +381,6 @@ def fuse_batch_norms(model: UNet) -> UNet:
     return model
 
 
-_THREADS_LOCK = threading.RLock()
-
-
-@contextlib.contextmanager
-def _cpu_threads(n: int) -> Iterator[None]:
-    """Run the block with `n` torch intra-op threads (a process-wide setting: put back afterwards, and one
-    block at a time, nested blocks allowed); n = 0 leaves torch's setting alone."""
-    if n <= 0:
-        yield
-        return
-    with _THREADS_LOCK:
-        before = torch.get_num_threads()
-        torch.set_num_threads(n)
-        try:
-            yield
-        finally:
-            torch.set_num_threads(before)
-
-
 class LearnedSegmenter:
     """The `learned` backend of `pipeline.segment.Segmenter` (the module docstring has the method)."""
 
@@ -428,7 +407,7 @@ class LearnedSegmenter:
         """The network's output (6, h, w) for one input (on the CPU with `cpu_threads` torch threads)."""
         x = torch.from_numpy(np.ascontiguousarray(net.x[..., list(self.model.channels)].transpose(2, 0, 1)))
         x = x.to(self.device)
-        with torch.inference_mode(), _cpu_threads(self._threads()):
+        with torch.inference_mode(), cpu_threads(self._threads()):
             return self.model(x[None].float())[0].float()
 
     def _threads(self) -> int:
@@ -448,7 +427,7 @@ class LearnedSegmenter:
         model file's; `normals`: the camera-frame normals and their validity when the caller has them, else
         computed here."""
         net = prepared_input(frame, fused, valid, workspace, self.ppm, normals)
-        with _cpu_threads(self._threads()):  # the grouping's torch operations too
+        with cpu_threads(self._threads()):  # the grouping's torch operations too
             out = self.forward(net)
             return group(
                 out,

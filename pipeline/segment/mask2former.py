@@ -127,7 +127,10 @@ class Mask2FormerSegmenter:
             pixel_mask = pixel_mask.to(self.device)
         else:
             hr, wr = hp, wp
-        with torch.inference_mode():
+        from pipeline.segment.threads import cpu_threads
+
+        threads = self.cfg.cpu_threads if self.device.type == "cpu" else 0
+        with torch.inference_mode(), cpu_threads(threads):
             out = self.model(pixel_values=pixel_values, pixel_mask=pixel_mask)
             cls = out.class_queries_logits[0].float()  # (Q, C + 1), the last class is "no object"
             low = out.masks_queries_logits[0].float()  # (Q, hp / 4, wp / 4)
