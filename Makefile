@@ -84,8 +84,12 @@ segmenter-data: venv
 segmenter: segmenter-data
 	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out data/runs/unet \
 	  --epochs $(SEG_EPOCHS) --crop 160 --val-frames 8
-	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out data/runs/unet2 \
 	  --epochs 4 --crop 160 --val-frames 8 --lr 1e-3 --init data/runs/unet/model.pt
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out data/runs/unet3 \
+	  --epochs 6 --crop 224 --val-frames 8 --lr 5e-4 --init data/runs/unet2/model.pt --threads 1
+	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
+	  --epochs 8 --crop 256 --val-frames 8 --lr 3e-4 --init data/runs/unet3/model.pt --threads 1
 	nice -n 10 $(BIN)/seg2grasp train-segmenter --data data/seg/train --val data/seg/val --out models/segmenter \
 	  --calibrate --val-frames 40
 
