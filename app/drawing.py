@@ -25,7 +25,7 @@ REASON_COLORS = {
     "near_wall": (200, 40, 200),
     "outside_workspace": (120, 60, 20),
     "failed_before": (200, 30, 30),
-    "off_centre": (60, 120, 220),
+    "off_centre": (150, 170, 30),
 }
 
 

@@ -19,7 +19,8 @@ if TYPE_CHECKING:
 _RAMP = "purple (0) → blue → cyan (1); grey: no candidate near"
 LEGENDS = {
     "image": "The camera's colours. Candidates: purple (low score) → cyan (high); rejected ones by reason: "
-    "grey too steep, orange cup off the surface, magenta near the wall, red failed before.",
+    "grey too steep, orange cup off the surface, magenta near the wall, brown outside the workspace, red "
+    "failed before, olive off the centre.",
     "instance": "One colour per segmented object (the masks); the rest darkened.",
     "S_theta": f"Each object by S<sub>θ</sub> (level surface) of its nearest candidate: {_RAMP}.",
     "S_d": f"Each object by S<sub>d</sub> (near the centroid) of its nearest candidate: {_RAMP}.",
