@@ -172,9 +172,6 @@ def filter_masks(
 
 OCCLUSION_STEP_M = 0.005
 """A neighbouring object counts as lying over a mask's border when it is this much higher, metres."""
-TOUCH_BELOW_M = 0.01
-"""`filtering.max_touching`: a neighbour touches a part (rubs against it when it is lifted) unless it is
-lower than the part by more than this, metres: `occluded_fractions` with `step_m = -TOUCH_BELOW_M`."""
 OCCLUSION_REACH_PX = 4
 """How far across a border (pixels) the neighbour is looked for: past the band of missing depth that
 time-of-flight cameras leave along depth edges."""

@@ -181,9 +181,6 @@ class ObjectResult:
     occluded: float = 0.0
     """Fraction of the mask's border next to a higher object (`pipeline.filtering.occluded_fractions`):
     0 for a free part, large for one lying under others (the "highest-free" target rule avoids those)."""
-    touching: float = 0.0
-    """Fraction of the mask's border next to another object not lower than it by more than `TOUCH_BELOW_M`
-    (parts it rubs against when lifted); computed only with `filtering.max_touching` < 1, else 0."""
     wall_gap_m: float = math.inf
     """Smallest horizontal distance from the mask's 3-D points to the workspace box's side faces, metres
     (`filtering.wall_clearance_m`); inf without a world pose."""
@@ -216,8 +213,6 @@ class PipelineResult:
     """`filtering.hold_tilt_deg`: the ranking prefers targets whose SP_opt's surface tilts at most this."""
     wall_clearance_m: float = 0.0
     """`filtering.wall_clearance_m`: the ranking prefers targets at least this far from the bin's walls."""
-    max_touching: float = 1.0
-    """`filtering.max_touching`: the ranking prefers targets with at most this `ObjectResult.touching`."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))

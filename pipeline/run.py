@@ -33,7 +33,7 @@ from core.config import CellConfig, GraspConfig
 from core.errors import FrameError
 from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
-from pipeline.filtering import TOUCH_BELOW_M, filter_masks, occluded_fractions, wall_gaps
+from pipeline.filtering import filter_masks, occluded_fractions, wall_gaps
 from pipeline.fusion import PreparedInput, prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
@@ -120,13 +120,7 @@ class Pipeline:
             up=_up(frame),
             workspace_applies=prep.workspace_applies,
         )
-        height = prep.points @ scene.up.astype(np.float32)
-        occluded = occluded_fractions(labels, height, prep.valid)
-        touching = (
-            occluded_fractions(labels, height, prep.valid, step_m=-TOUCH_BELOW_M)
-            if cfg.filtering.max_touching < 1.0
-            else {}
-        )
+        occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
         gaps = wall_gaps(labels, prep.points, prep.valid, cfg.workspace) if prep.workspace_applies else {}
         geometry = {i: planes[i] for i in ids if planes.get(i) is not None}
         centroids = {i: rot @ p.centroid + trans for i, p in geometry.items()}
@@ -150,7 +144,6 @@ class Pipeline:
                     label_confidence=float(lab.confidence),
                     top_k=tuple(lab.top_k),
                     occluded=occluded.get(i, 0.0),
-                    touching=touching.get(i, 0.0),
                     wall_gap_m=gaps.get(i, math.inf),
                 )
             )
@@ -164,7 +157,6 @@ class Pipeline:
             target_rule=cfg.filtering.target_rule,
             hold_tilt_deg=cfg.filtering.hold_tilt_deg,
             wall_clearance_m=cfg.filtering.wall_clearance_m,
-            max_touching=cfg.filtering.max_touching,
             timings_ms={
                 "segmentation": (t_seg - t0) * 1e3,
                 "filtering": (t_filter - t_seg) * 1e3,

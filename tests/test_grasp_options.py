@@ -143,18 +143,3 @@ def test_wall_clearance_prefers_a_part_away_from_the_bin_wall():
     assert clear.target == 2
     # Only a preference: with the middle box skipped, the part against the wall is still the target.
     assert rank(clear.result, clear.weights, skipped={2}).target == 1
-
-
-def test_max_touching_prefers_a_part_with_no_neighbour_against_it():
-    # Two 6 cm boxes side by side (each touches the other along a face) and a lower one alone.
-    frame = scene(
-        box(0.0, 0.0, 0.08, 0.08, 0.06), box(0.08, 0.0, 0.08, 0.08, 0.06), box(-0.16, 0.0, 0.08, 0.08, 0.04)
-    )
-    with Pipeline(config()) as p:
-        p.cfg.filtering.max_touching = 0.1
-        loose = ranked(p, frame, frame.gt_masks)
-    touching = {o.id: o.object.touching for o in loose.objects}
-    assert touching[1] > 0.15 and touching[2] > 0.15 and touching[3] == 0.0
-    assert run(frame).target in (1, 2)  # the paper's highest centroid
-    assert loose.target == 3
-    assert rank(loose.result, loose.weights, skipped={3}).target in (1, 2)  # a preference only

@@ -71,10 +71,6 @@ class FilteringConfig:
     """> 0: the target rule considers first the objects whose masked points all keep at least this far,
     horizontally, from the workspace box's side faces (a part lying against the bin's wall catches on it
     when lifted), and the others only when none does (after `hold_tilt_deg`). 0: off (the paper)."""
-    max_touching: float = 1.0
-    """< 1: the target rule then considers first the objects with at most this share of their mask's border
-    next to another part that is not lower than them by more than 1 cm (a part wedged among neighbours
-    rubs against them when lifted: they hold it back), the others only when none has. 1: off (the paper)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004
