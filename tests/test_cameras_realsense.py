@@ -151,13 +151,17 @@ def test_frozen_timestamps_are_a_lost_camera(tmp_path):
     depths, colors = scene(g, 6)
     stamps = [1000.0, 1100.0, 1200.0, 1200.0, 1200.0, 1200.0]  # the clock stops after the third set
     rec = record(tmp_path / "frozen.db3", depths, colors, g, timestamps_ms=stamps)
-    cam = playback(rec.path, frame_timeout_s=0.4)
+    # At the reader's pace. Even so the pipeline's queue may drop a frame, so the baseline (the first frame
+    # read after the open) may already be the third set and no frame is delivered before the camera is lost:
+    # what must hold is that no frame with a frozen timestamp is ever delivered, and that it ends lost.
+    cam = playback(rec.path, frame_timeout_s=0.4, playback_real_time=False)
     cam.connect()
+    delivered = []
     try:
-        assert cam.capture().meta["frame_number"] in (2, 3)
         with pytest.raises(DeviceError, match="timestamps stopped advancing"):
             while True:
-                assert cam.capture().meta["frame_number"] <= 3  # never a frame with a frozen timestamp
+                delivered.append(cam.capture().meta["frame_number"])
+        assert set(delivered) <= {2, 3}, delivered  # never a frame with a frozen timestamp
         assert cam.health().status == "lost"
     finally:
         cam.disconnect()
