@@ -128,11 +128,17 @@ def test_calibration_is_refused_outside_manual_mode_and_twice(server):
     r = c.submit(cmds.StartCalibration(), INGRID)
     assert r.code == 409 and "manual" in r.message
     assert c.submit(cmds.SetMode("manual"), OTTO).ok
+    started = False
     if c.executor.status().busy:  # automatic mode picked at once: not while a pick runs
         r = c.submit(cmds.StartCalibration(), INGRID)
-        assert r.code == 409 and "start when it is idle" in r.message
-        assert c.executor.wait_idle(60)
-    assert c.submit(cmds.StartCalibration(), INGRID).code == 202
+        if r.code == 409:
+            assert "start when it is idle" in r.message
+            assert c.executor.wait_idle(60)
+        else:  # the pick ended between the two calls (a clean clone's run met this): it starts
+            assert r.code == 202, r
+            started = True
+    if not started:
+        assert c.submit(cmds.StartCalibration(), INGRID).code == 202
     r = c.submit(cmds.StartCalibration(), INGRID)
     assert r.code == 409 and "already running" in r.message
     assert c.submit(cmds.CancelCalibration(), INGRID).ok
