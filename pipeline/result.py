@@ -183,7 +183,8 @@ class ObjectResult:
     0 for a free part, large for one lying under others (the "highest-free" target rule avoids those)."""
     wall_gap_m: float = math.inf
     """Smallest horizontal distance from the mask's 3-D points to the workspace box's side faces, metres
-    (`filtering.wall_clearance_m`); inf without a world pose."""
+    (`filtering.wall_clearance_m`); inf without a world pose, and when that preference is off (not
+    computed)."""
 
     def __post_init__(self) -> None:
         for a in (self.mask, self.centroid, self.plane_normal):

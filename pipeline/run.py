@@ -121,7 +121,11 @@ class Pipeline:
             workspace_applies=prep.workspace_applies,
         )
         occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
-        gaps = wall_gaps(labels, prep.points, prep.valid, cfg.workspace) if prep.workspace_applies else {}
+        gaps = (  # only for the preference that reads them: not on every frame of the default cell
+            wall_gaps(labels, prep.points, prep.valid, cfg.workspace)
+            if prep.workspace_applies and cfg.filtering.wall_clearance_m > 0
+            else {}
+        )
         geometry = {i: planes[i] for i in ids if planes.get(i) is not None}
         centroids = {i: rot @ p.centroid + trans for i, p in geometry.items()}
         candidates = _candidates(scene, centroids, cfg.grasp, cfg)

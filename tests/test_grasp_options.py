@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from perception_helpers import box, config, ranked, scene, sphere
@@ -134,12 +136,13 @@ def test_wall_clearance_prefers_a_part_away_from_the_bin_wall():
     frame = scene(box(0.25, 0.0, 0.08, 0.06, 0.06), box(-0.08, 0.0, 0.08, 0.06, 0.04))
     paper = run(frame)
     assert paper.target == 1  # the highest, against the wall
-    assert paper.object(1).object.wall_gap_m < 0.01
-    # The middle box spans y -0.03..0.03 and x -0.12..-0.04: 0.16 m from the y sides (+-0.19).
-    assert paper.object(2).object.wall_gap_m == pytest.approx(0.16, abs=0.005)
+    assert paper.object(1).object.wall_gap_m == math.inf  # not computed with the preference off
     with Pipeline(config()) as p:
         p.cfg.filtering.wall_clearance_m = 0.02
         clear = ranked(p, frame, frame.gt_masks)
+    assert clear.object(1).object.wall_gap_m < 0.01
+    # The middle box spans y -0.03..0.03 and x -0.12..-0.04: 0.16 m from the y sides (+-0.19).
+    assert clear.object(2).object.wall_gap_m == pytest.approx(0.16, abs=0.005)
     assert clear.target == 2
     # Only a preference: with the middle box skipped, the part against the wall is still the target.
     assert rank(clear.result, clear.weights, skipped={2}).target == 1
