@@ -164,10 +164,11 @@ def test_paper_writes_each_row_as_its_sets_finish(tmp_path, monkeypatch) -> None
             pass
 
     seen: list[tuple] = []
+    cut_off = [True]
 
     def one_set(cfg, job):
         seen.append(job)
-        if len(seen) == 20:  # stop part-way: the rows finished so far are in the report
+        if len(seen) == 20 and cut_off:  # stop part-way: the rows finished so far are in the report
             raise KeyboardInterrupt
         rec = {"attempts": 4, "successes": 3, "objects": 5, "removed": 3, "segmented": 8, "visible": 10,
                "labels_right": 2, "cycle_s": 40.0, "perception_ms": [100.0],
@@ -189,3 +190,12 @@ def test_paper_writes_each_row_as_its_sets_finish(tmp_path, monkeypatch) -> None
     assert "| HARD (paper 0.79 / 0.86 / 0.83) | seg2grasp | not run yet |" in text
     doc = json.loads(out.with_suffix(".json").read_text())
     assert len(doc) == 6 and doc["table|easy|None|yellow|seg2grasp"]["attempts"] == 12
+    # A whole run: 8 rows x 3 methods x 3 seeds, each set once; the yellow bin at 0.5 m is the camera
+    # study's first row, run once and reported in both studies.
+    seen.clear()
+    cut_off.clear()
+    command._paper(CellConfig(), args)
+    jobs = [job[:6] for job in seen]
+    assert len(jobs) == 72 and len(set(jobs)) == 72
+    text = out.read_text()
+    assert "not run yet" not in text and "| yellow (the 50 cm row above) | seg2grasp | 0.75 |" in text

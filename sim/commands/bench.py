@@ -165,7 +165,7 @@ def _paper(cfg: Any, args: argparse.Namespace) -> int:
         rows.append(("table", level, None, "yellow", None))
     for h in (0.5, 1.0, 1.5):
         rows.append(("camera", "hard", h, "yellow", STUDY_OBJECTS))
-    for b in ("yellow", "basket", "white"):
+    for b in ("basket", "white"):  # the yellow bin at 0.5 m is the camera study's first row, run once
         rows.append(("bin", "hard", 0.5, b, STUDY_OBJECTS))
     keys = [(row, planner, s) for row in rows for planner in PLANNERS for s in seeds]
     jobs = [
@@ -256,12 +256,17 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
         "# Seg2Grasp in the simulated cell: the paper's experiments",
         "",
         f"Seeds of every set: {', '.join(map(str, seeds))} (each method on the same heaps). "
-        f"Classifier taught with {taught} examples from teaching heaps (one per level, seed 900000). "
+        f"Classifier ({cfg.classification.backend}) taught with {taught} examples from teaching heaps "
+        f"({cfg.classification.sim_teach_heaps} per level from seed 900000, {cfg.classification.sim_teach_masks} "
+        "masks). "
         "sr is per frame (pooled over every frame captured); see docs/sim.md for the definitions. "
         "Every pick runs on the dashboard's path (plan_pick, both checks, the Executor on the simulated "
         f"UR5e twin) with the {cfg.gripper.cup} cup at {cfg.gripper.vacuum_kpa:g} kPa; options: "
-        f"target_rule {cfg.filtering.target_rule}, curved_support {cfg.grasp.curved_support}, "
-        f"contact_press_m {cfg.robot.contact_press_m:g}.",
+        f"segmentation {cfg.segmentation.backend}, target_rule {cfg.filtering.target_rule}, "
+        f"hold_tilt_deg {cfg.filtering.hold_tilt_deg:g}, wall_clearance_m {cfg.filtering.wall_clearance_m:g}, "
+        f"curved_support {cfg.grasp.curved_support}, max_com_offset_m {cfg.grasp.max_com_offset_m:g}, "
+        f"contact_press_m {cfg.robot.contact_press_m:g}, withdraw_m {cfg.robot.withdraw_m:g} "
+        f"({cfg.robot.withdraw_direction}).",
         "",
         "## Table I: optimal conditions (yellow bin, camera 0.5 m)",
         "",
@@ -280,6 +285,7 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
         out += row(f"{h * 100:.0f} cm", ("camera", "hard", h, "yellow"))
     out += ["", f"## Bin study (HARD composition, {STUDY_OBJECTS} objects, camera 0.5 m)", ""]
     out += [head.format("bin"), sep]
-    for b in ("yellow", "basket", "white"):
+    out += row("yellow (the 50 cm row above)", ("camera", "hard", 0.5, "yellow"))
+    for b in ("basket", "white"):
         out += row(b, ("bin", "hard", 0.5, b))
     return "\n".join(out) + "\n"
