@@ -257,13 +257,14 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
         "",
         f"Seeds of every set: {', '.join(map(str, seeds))} (each method on the same heaps). "
         f"Classifier ({cfg.classification.backend}) taught with {taught} examples from teaching heaps "
-        f"({cfg.classification.sim_teach_heaps} per level from seed 900000, {cfg.classification.sim_teach_masks} "
-        "masks). "
+        f"({cfg.classification.sim_teach_heaps} per level from seed 900000, "
+        f"{cfg.classification.sim_teach_masks} masks). "
         "sr is per frame (pooled over every frame captured); see docs/sim.md for the definitions. "
         "Every pick runs on the dashboard's path (plan_pick, both checks, the Executor on the simulated "
         f"UR5e twin) with the {cfg.gripper.cup} cup at {cfg.gripper.vacuum_kpa:g} kPa; options: "
         f"segmentation {cfg.segmentation.backend}, target_rule {cfg.filtering.target_rule}, "
-        f"hold_tilt_deg {cfg.filtering.hold_tilt_deg:g}, wall_clearance_m {cfg.filtering.wall_clearance_m:g}, "
+        f"hold_tilt_deg {cfg.filtering.hold_tilt_deg:g}, "
+        f"wall_clearance_m {cfg.filtering.wall_clearance_m:g}, "
         f"curved_support {cfg.grasp.curved_support}, max_com_offset_m {cfg.grasp.max_com_offset_m:g}, "
         f"contact_press_m {cfg.robot.contact_press_m:g}, withdraw_m {cfg.robot.withdraw_m:g} "
         f"({cfg.robot.withdraw_direction}).",
