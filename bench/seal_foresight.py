@@ -17,20 +17,13 @@ from collections import Counter
 
 import numpy as np
 
+from bench.bench_exemplar import parse_seeds
 from core.config import load_config
 from pipeline.ranking import Weights, rank
 from pipeline.run import Pipeline
 from sim.cell import SimCell
 
 THRESHOLDS = (30, 33, 35, 36, 37)
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def main() -> None:
@@ -44,7 +37,7 @@ def main() -> None:
     weights = Weights.from_config(cfg.grasp)
     rng = np.random.default_rng(0)
     rows: list[tuple[float, bool, str]] = []  # (S_g, on the target, the seal's reason)
-    for seed in _seeds(args.seeds):
+    for seed in parse_seeds(args.seeds):
         cell = SimCell(cfg, args.level, seed, "yellow", None, time_scale=0.0)
         pipe = Pipeline(cfg)
         try:
