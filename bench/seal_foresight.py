@@ -32,8 +32,11 @@ def main() -> None:
     ap.add_argument("--level", default="hard", choices=("easy", "medium", "hard"))
     ap.add_argument("--frames", type=int, default=6, help="frames per heap (a random part out between them)")
     ap.add_argument("--config", default=None, help="cell configuration file (TOML)")
+    ap.add_argument("--segmenter", choices=("geometric", "learned"), help="default: the configuration's")
     args = ap.parse_args()
     cfg = load_config(args.config)
+    if args.segmenter:
+        cfg.segmentation.backend = args.segmenter
     weights = Weights.from_config(cfg.grasp)
     rng = np.random.default_rng(0)
     rows: list[tuple[float, bool, str]] = []  # (S_g, on the target, the seal's reason)
