@@ -5,6 +5,11 @@ Eq. 1: S'_D = 1 - (S_D - S_Dmin) / (S_Dmax - S_Dmin), with the minimum and maxim
 that have a depth reading; the fused input is I = S_C * S'_D (colour scaled to [0, 1]). Pixels without a
 reading are 0 in I, so a hole never looks like the nearest surface.
 
+Hole filling (`camera.fill_holes_px`, off by default: the paper does none): a depth camera loses most
+readings on dark surfaces (and near depth steps); `fill_holes` gives a pixel without a reading the mean of
+the readings in the window around it, but only where enough of the window has readings and those readings
+span less than the segmenter's depth-jump threshold, so a hole is never bridged across a step.
+
 The workspace box (the bin volume) is given in the world frame. A frame without `T_world_camera` has no
 world frame, so the workspace cannot be applied: every valid pixel counts as inside (and the result says
 so through `workspace_applies`).
@@ -15,7 +20,9 @@ Arrays: depth (H, W) metres; colour (H, W, 3) uint8 RGB; points (H, W, 3) metres
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -28,6 +35,76 @@ def valid_depth(depth: npt.NDArray[np.floating]) -> npt.NDArray[np.bool_]:
     d = np.asarray(depth)
     with np.errstate(invalid="ignore"):
         return np.isfinite(d) & (d > 0)
+
+
+FILL_MIN_READINGS = 6
+"""`fill_holes`: a hole is filled only from at least this many readings in its window (a dark surface keeps
+about 30 % of its readings: a 7 x 7 window of it has about 15)."""
+FILL_TOLERANCE = 0.25
+"""`fill_holes`: the readings' RMS distance from their fitted plane, and the plane's depth change per pixel,
+must stay within this share of the depth-jump threshold (2 mm at 0.5 m by default): the noise of a
+continuous surface, and a surface tilted less than about 63 deg (Alg. 2 refuses beyond 50 deg); a window
+across a step either fits no plane or a steeper one."""
+
+
+def fill_holes(depth: npt.NDArray[np.floating], window_px: int, jump_m: float) -> npt.NDArray[np.float32]:
+    """`depth` (H, W) with its holes filled where the surface around them is continuous, as a new array.
+
+    For a pixel without a reading, a plane z = a + b dx + c dy (dx, dy a reading's column and row offsets
+    from the pixel) is fitted by least squares to the readings in the `window_px` x `window_px` window
+    around it (window sums of the moments, no loop). The hole gets the plane's depth at the pixel when
+    there are at least FILL_MIN_READINGS readings, the fit is well posed, the readings lie within
+    t = FILL_TOLERANCE x `jump_m` x (z / 0.5 m) of the plane (RMS) and the plane changes by at most t per
+    pixel: a window across a depth step fits no such plane, so a hole there keeps its hole. The value is
+    kept within the window's readings. Readings are never changed. `window_px` < 2: the depth unchanged
+    (as float32)."""
+    d = np.asarray(depth, np.float32)
+    valid = valid_depth(d)
+    if window_px < 2 or valid.all() or not valid.any():
+        return d.copy()
+    k = int(window_px)
+    v = valid.astype(np.float32)
+    z0 = float(np.median(d[valid]))
+    z = np.where(valid, d - np.float32(z0), np.float32(0.0))  # small numbers: float32 sums stay exact enough
+    one = np.ones(k, np.float32)
+    off = np.arange(k, dtype=np.float32) - np.float32((k - 1) / 2)  # a reading's offset from the pixel
+
+    def win(a: npt.NDArray[np.float32], kx: npt.NDArray[np.float32], ky: npt.NDArray[np.float32]) -> Any:
+        """sum over the window of a(q) kx(dx) ky(dy), dx, dy the offsets of q from the pixel."""
+        return cv2.sepFilter2D(a, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_CONSTANT)
+
+    n = win(v, one, one)
+    todo = ~valid & (n >= FILL_MIN_READINGS)
+    if not todo.any():
+        return d.copy()
+    sq = off * off
+    m = {name: win(a, kx, ky)[todo].astype(np.float64) for name, a, kx, ky in (
+        ("x", v, off, one), ("y", v, one, off), ("xx", v, sq, one), ("yy", v, one, sq), ("xy", v, off, off),
+        ("z", z, one, one), ("xz", z, off, one), ("yz", z, one, off), ("zz", z * z, one, one),
+    )}  # fmt: skip
+    cnt = n[todo].astype(np.float64)
+    rows, cols = np.nonzero(todo)
+    # Centred moments about the readings' mean (offsets from the pixel, so the pixel itself is at 0, 0).
+    mx, my, mz = m["x"] / cnt, m["y"] / cnt, m["z"] / cnt
+    sxx, syy, sxy = m["xx"] - cnt * mx * mx, m["yy"] - cnt * my * my, m["xy"] - cnt * mx * my
+    sxz, syz, szz = m["xz"] - cnt * mx * mz, m["yz"] - cnt * my * mz, m["zz"] - cnt * mz * mz
+    det = sxx * syy - sxy * sxy
+    ok = det > 1e-6 * np.maximum(sxx + syy, 1e-12) ** 2
+    det = np.where(ok, det, 1.0)
+    b = (sxz * syy - syz * sxy) / det
+    c = (syz * sxx - sxz * sxy) / det
+    rss = np.maximum(szz - b * sxz - c * syz, 0.0)
+    rms = np.sqrt(rss / cnt)
+    value = z0 + mz - b * mx - c * my
+    tol = FILL_TOLERANCE * (jump_m / 0.5) * (z0 + mz)
+    box = np.ones((k, k), np.uint8)
+    lo = cv2.erode(np.where(valid, d, np.float32(np.inf)), box, borderValue=float("inf"))
+    hi = cv2.dilate(np.where(valid, d, np.float32(0.0)), box)
+    value = np.clip(value, lo[rows, cols], hi[rows, cols])
+    keep = ok & (rms <= tol) & (b * b + c * c <= tol * tol)
+    out = d.copy()
+    out[rows[keep], cols[keep]] = value[keep].astype(np.float32)
+    return out
 
 
 def inverted_depth(depth: npt.NDArray[np.floating], valid: npt.NDArray[np.bool_]) -> npt.NDArray[np.float32]:

@@ -34,7 +34,7 @@ from core.errors import FrameError
 from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
 from pipeline.filtering import filter_masks, occluded_fractions, wall_gaps
-from pipeline.fusion import PreparedInput, prepare
+from pipeline.fusion import PreparedInput, fill_holes, prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
 from pipeline.result import Candidates, ObjectResult, PipelineResult
@@ -87,6 +87,7 @@ class Pipeline:
         cfg = self.cfg
         t0 = time.perf_counter()
         frame_age_s = _frame_age_s(frame)
+        frame = self._filled(frame)
         prep = prepare(frame, cfg.workspace)
         spacing, smooth = scale_for(prep.depth, prep.valid)
         normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
@@ -181,10 +182,20 @@ class Pipeline:
     def segment(self, frame: Frame) -> npt.NDArray[np.uint16]:
         """The segmentation stage alone, as `run` does it: instance ids (H, W), 0 = background. Used to
         teach the classifier the masks it will be shown (`sim.teaching`). Same thread rule as `run`."""
+        frame = self._filled(frame)
         prep = prepare(frame, self.cfg.workspace)
         spacing, smooth = scale_for(prep.depth, prep.valid)
         normals_cam, normal_ok = estimate_normals(prep.depth, prep.valid, frame.intrinsics, spacing, smooth)
         return self._segment(frame, prep, normals_cam, normal_ok)
+
+    def _filled(self, frame: Frame) -> Frame:
+        """The frame every stage reads: with `camera.fill_holes_px`, a copy whose depth holes on continuous
+        surfaces are filled (`pipeline.fusion.fill_holes`); else the frame itself."""
+        window = self.cfg.camera.fill_holes_px
+        if window < 2:
+            return frame
+        depth = fill_holes(frame.depth, window, self.cfg.segmentation.depth_jump_m)
+        return dataclasses.replace(frame, depth=depth)
 
     def _segment(
         self,

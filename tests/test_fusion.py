@@ -6,7 +6,7 @@ import numpy as np
 
 from core.config import WorkspaceConfig
 from core.frame import Frame, Intrinsics
-from pipeline.fusion import fused_input, inverted_depth, prepare, valid_depth, workspace_mask
+from pipeline.fusion import fill_holes, fused_input, inverted_depth, prepare, valid_depth, workspace_mask
 
 
 def test_valid_depth_excludes_zero_nan_and_inf():
@@ -74,3 +74,37 @@ def test_workspace_mask_without_a_pose_restricts_nothing():
     assert not prep.workspace_applies
     np.testing.assert_array_equal(prep.workspace, [[False, True, True]])  # only the hole is out
     np.testing.assert_array_equal(workspace_mask(prep.points, prep.valid, ws, has_pose=False), prep.valid)
+
+
+def _step_with_holes(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 60 x 60 depth map: a tilted plane at 0.5 m (left) and a part 3 cm nearer (right), 60 % of the
+    part's pixels and a band along the step without readings (a dark part, a ToF camera's edge holes)."""
+    rng = np.random.default_rng(seed)
+    cols = np.arange(60, dtype=np.float32)[None, :].repeat(60, axis=0)
+    truth = np.where(cols < 30, 0.5 + 0.0002 * cols, 0.47).astype(np.float32)
+    depth = truth.copy()
+    depth[(cols >= 30) & (rng.random(truth.shape) < 0.6)] = 0.0
+    depth[:, 28:32] = 0.0
+    return truth, depth, cols
+
+
+def test_fill_holes_fills_a_dark_surface_and_never_bridges_a_step():
+    truth, depth, cols = _step_with_holes()
+    filled = fill_holes(depth, 7, 0.008)
+    had = depth > 0
+    np.testing.assert_array_equal(filled[had], depth[had])  # readings are never changed
+    inner = (cols >= 36) & (np.arange(60)[:, None] >= 3) & (np.arange(60)[:, None] < 57)
+    assert (filled[inner] > 0).all()  # the part's holes away from its border are filled ...
+    np.testing.assert_allclose(filled[inner], 0.47, atol=1e-6)  # ... with its own depth
+    # The band along the 3 cm step: a window there sees both sides, so no value between them appears.
+    band = filled[:, 28:32]
+    assert not ((band > 0.471) & (band < 0.5)).any()
+    assert (band[:, :2] == 0).any()
+    # Off (window < 2), and a frame without holes or without any reading: unchanged.
+    np.testing.assert_array_equal(fill_holes(depth, 0, 0.008), depth)
+    np.testing.assert_array_equal(fill_holes(truth, 7, 0.008), truth)
+    np.testing.assert_array_equal(fill_holes(np.zeros((5, 5), np.float32), 7, 0.008), 0)
+    # NaN holes stay NaN where nothing fills them.
+    nan = np.full((9, 9), np.nan, np.float32)
+    nan[4, 4] = 0.5
+    assert np.isnan(fill_holes(nan, 3, 0.008)[0, 0])

@@ -241,3 +241,27 @@ def test_nan_and_inf_depth_are_masked_everywhere():
     assert gt_id_of(frame, result, ranking.target) == 2
     assert np.isfinite(result.points).all() and np.isfinite(result.normals).all()
     assert not result.normal_ok[100:110, 100:200].any() and not result.workspace_mask[:5].any()
+
+
+def test_a_dark_box_without_most_readings_is_found_once_its_holes_are_filled(bin_frame):
+    # A dark part on a ToF camera: 70 % of the box's pixels (id 1, 8 x 6 cm, 5 cm tall) lose their reading.
+    rng = np.random.default_rng(3)
+    depth = bin_frame.depth.copy()
+    depth[(bin_frame.gt_masks == 1) & (rng.random(depth.shape) < 0.7)] = 0.0
+    dark = dataclasses.replace(bin_frame, depth=depth)
+
+    def box_target(cfg: CellConfig):
+        with Pipeline(cfg) as p:
+            result = p.run(dark)
+        hits = [o for o in result.objects if gt_id_of(dark, result, o.id) == 1]
+        return hits[0] if hits else None, result
+
+    found, _ = box_target(config())
+    assert found is None or (found.candidates.reason == 0).sum() == 0  # lost: no mask or no suction point
+    cfg = config()
+    cfg.camera.fill_holes_px = 7
+    found, result = box_target(cfg)
+    assert found is not None and (found.candidates.reason == 0).sum() > 10
+    assert found.centroid[2] == pytest.approx(0.05, abs=0.004)
+    assert dark.depth is depth and (dark.depth == 0).sum() == (depth == 0).sum()  # the frame is not changed
+    assert len(result.objects) == 4

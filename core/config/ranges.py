@@ -94,6 +94,7 @@ RANGES: dict[str, Range] = {
     "camera.depth_height": _r(0, 16384),
     "camera.depth_exposure_us": _r(0, 10_000_000, "0 is auto exposure"),
     "camera.color_exposure_us": _r(0, 10_000_000, "0 is auto exposure"),
+    "camera.fill_holes_px": _r(0, 31, "0 turns it off"),
     "camera.frame_timeout_s": _pos(60.0),
     "camera.max_frame_age_s": _pos(60.0),
     "camera.T_base_camera": _r(-10.0, 10.0),
