@@ -382,6 +382,9 @@ def test_move_until_contact_stops_on_a_part(fake_ur):
     ctrl = rtde_control.RTDEControlInterface(ur.host)
     recv = rtde_receive.RTDEReceiveInterface(ur.host)
     assert recv.getActualTCPPose()[2] > 0.45
+    # The client refuses a command until its status stream reports the uploaded script running (a clean
+    # clone's run beside four busy processes met the first command before that report).
+    assert wait_for(ctrl.isProgramRunning, 10.0)
     assert ctrl.moveUntilContact([0.0, 0.0, -0.05, 0.0, 0.0, 0.0])
     tcp = recv.getActualTCPPose()
     assert abs(tcp[2] - obj[2]) < 2e-3

@@ -398,11 +398,17 @@ def test_controls_offer_what_the_server_accepts_and_frame_state_is_dropped_with_
     try:
         assert c.submit(cmds.Stop(), None).ok
         wait_for(lambda: c.snapshot().executor.state == "stopped", 10, "the stop")
-        # While stopped: no approval would be accepted, so Approve is off; Acknowledge is what helps.
-        assert op.pick.approve.disabled and op.pick.skip.disabled and not op.pick.ack.disabled
+        # While stopped: no approval would be accepted, so Approve is off; Acknowledge is what helps. The
+        # panel follows the controller's publication of the executor's new state, a moment after the
+        # executor itself reports it (a loaded clean clone's run read the panel in between).
+        wait_for(
+            lambda: op.pick.approve.disabled and op.pick.skip.disabled and not op.pick.ack.disabled,
+            10,
+            "Approve and Skip off, Acknowledge on",
+        )
     finally:
         assert c.submit(cmds.Acknowledge(), None).ok
-    assert op.pick.ack.disabled
+    wait_for(lambda: op.pick.ack.disabled, 10, "Acknowledge off")
     assert c.submit(cmds.Capture(), None).ok
     new = c.snapshot().frame_id
     assert new > snap.frame_id and op.pick.info.content.startswith(f"Frame {new}: click an object")
