@@ -53,7 +53,8 @@ def fill_holes(depth: npt.NDArray[np.floating], window_px: int, jump_m: float) -
     For a pixel without a reading, a plane z = a + b dx + c dy (dx, dy a reading's column and row offsets
     from the pixel) is fitted by least squares to the readings in the `window_px` x `window_px` window
     around it (window sums of the moments, no loop). The hole gets the plane's depth at the pixel when
-    there are at least FILL_MIN_READINGS readings, the fit is well posed, the readings lie within
+    there are at least FILL_MIN_READINGS readings, some on each side of it (left, right, above, below: the
+    hole is enclosed), the fit is well posed, the readings lie within
     t = FILL_TOLERANCE x `jump_m` x (z / 0.5 m) of the plane (RMS) and the plane changes by at most t per
     pixel: a window across a depth step fits no such plane, so a hole there keeps its hole. The value is
     kept within the window's readings. Readings are never changed. `window_px` < 2: the depth unchanged
@@ -75,6 +76,11 @@ def fill_holes(depth: npt.NDArray[np.floating], window_px: int, jump_m: float) -
 
     n = win(v, one, one)
     todo = ~valid & (n >= FILL_MIN_READINGS)
+    # Enclosed holes only: readings on every side (left, right, above, below the pixel), so a hole at the
+    # border of a surface (a part's edge over a floor whose readings are lost too) does not grow the part.
+    before, after = (off < 0).astype(np.float32), (off > 0).astype(np.float32)
+    for kx, ky in ((before, one), (after, one), (one, before), (one, after)):
+        todo &= win(v, kx, ky) >= 1
     if not todo.any():
         return d.copy()
     sq = off * off

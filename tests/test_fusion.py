@@ -93,13 +93,20 @@ def test_fill_holes_fills_a_dark_surface_and_never_bridges_a_step():
     filled = fill_holes(depth, 7, 0.008)
     had = depth > 0
     np.testing.assert_array_equal(filled[had], depth[had])  # readings are never changed
-    inner = (cols >= 36) & (np.arange(60)[:, None] >= 3) & (np.arange(60)[:, None] < 57)
+    rows = np.arange(60)[:, None].repeat(60, axis=1)
+    inner = (cols >= 36) & (cols < 57) & (rows >= 3) & (rows < 57)  # 3 pixels off the border: enclosed
     assert (filled[inner] > 0).all()  # the part's holes away from its border are filled ...
     np.testing.assert_allclose(filled[inner], 0.47, atol=1e-6)  # ... with its own depth
     # The band along the 3 cm step: a window there sees both sides, so no value between them appears.
     band = filled[:, 28:32]
     assert not ((band > 0.471) & (band < 0.5)).any()
     assert (band[:, :2] == 0).any()
+    # A part's edge over a floor that lost its readings there (4 columns, wider than half the window): the
+    # holes next to the part have readings only on the part's side, are not enclosed, and stay holes (else
+    # the part would grow over the floor by the plane's extrapolation).
+    edge = truth.copy()
+    edge[:, 26:30] = 0.0
+    np.testing.assert_array_equal(fill_holes(edge, 7, 0.008)[:, 26:30], 0.0)
     # Off (window < 2), and a frame without holes or without any reading: unchanged.
     np.testing.assert_array_equal(fill_holes(depth, 0, 0.008), depth)
     np.testing.assert_array_equal(fill_holes(truth, 7, 0.008), truth)
