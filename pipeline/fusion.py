@@ -57,13 +57,13 @@ def fill_holes(depth: npt.NDArray[np.floating], window_px: int, jump_m: float) -
     hole is enclosed), the fit is well posed, the readings lie within
     t = FILL_TOLERANCE x `jump_m` x (z / 0.5 m) of the plane (RMS) and the plane changes by at most t per
     pixel: a window across a depth step fits no such plane, so a hole there keeps its hole. The value is
-    kept within the window's readings. Readings are never changed. `window_px` < 2: the depth unchanged
-    (as float32)."""
+    kept within the window's readings. Readings are never changed. An even `window_px` is taken as the
+    next odd size; `window_px` < 2: the depth unchanged (as float32)."""
     d = np.asarray(depth, np.float32)
     valid = valid_depth(d)
     if window_px < 2 or valid.all() or not valid.any():
         return d.copy()
-    k = int(window_px)
+    k = int(window_px) | 1  # odd: the window is centred on the pixel
     v = valid.astype(np.float32)
     z0 = float(np.median(d[valid]))
     z = np.where(valid, d - np.float32(z0), np.float32(0.0))  # small numbers: float32 sums stay exact enough

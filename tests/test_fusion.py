@@ -107,6 +107,8 @@ def test_fill_holes_fills_a_dark_surface_and_never_bridges_a_step():
     edge = truth.copy()
     edge[:, 26:30] = 0.0
     np.testing.assert_array_equal(fill_holes(edge, 7, 0.008)[:, 26:30], 0.0)
+    # An even window is the next odd one (a window centred on its pixel).
+    np.testing.assert_array_equal(fill_holes(depth, 6, 0.008), filled)
     # Off (window < 2), and a frame without holes or without any reading: unchanged.
     np.testing.assert_array_equal(fill_holes(depth, 0, 0.008), depth)
     np.testing.assert_array_equal(fill_holes(truth, 7, 0.008), truth)

@@ -126,9 +126,10 @@ class CameraConfig:
     """Real cameras: colour exposure in microseconds (0: auto exposure)."""
     fill_holes_px: int = 0
     """Input preparation, any backend: fill a pixel without a depth reading from the readings in a window of
-    this many pixels around it, where enough of them exist and they do not straddle a depth step
-    (`pipeline.fusion.fill_holes`; dark parts lose most of their readings on a ToF or stereo camera). The
-    frame itself (and a recording of it) keeps the camera's depth. 0: off (the paper does none)."""
+    this many pixels around it (odd; an even size is taken as the next), where enough of them exist and they
+    do not straddle a depth step (`pipeline.fusion.fill_holes`; dark parts lose most of their readings on a
+    ToF or stereo camera). The frame itself (and a recording of it) keeps the camera's depth. 0: off (the
+    paper does none)."""
     frame_timeout_s: float = 1.0
     """Real cameras: capture() raises DeviceError ("camera lost") when no frame with advancing timestamps
     arrives within this; the next capture() reconnects."""
