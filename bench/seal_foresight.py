@@ -33,6 +33,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=6, help="frames per heap (a random part out between them)")
     ap.add_argument("--config", default=None, help="cell configuration file (TOML)")
     ap.add_argument("--segmenter", choices=("geometric", "learned"), help="default: the configuration's")
+    ap.add_argument("--camera-height", type=float, default=None, help="camera above the bin floor, m")
     args = ap.parse_args()
     cfg = load_config(args.config)
     if args.segmenter:
@@ -41,7 +42,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     rows: list[tuple[float, bool, str]] = []  # (S_g, on the target, the seal's reason)
     for seed in parse_seeds(args.seeds):
-        cell = SimCell(cfg, args.level, seed, "yellow", None, time_scale=0.0)
+        cell = SimCell(cfg, args.level, seed, "yellow", args.camera_height, time_scale=0.0)
         pipe = Pipeline(cfg)
         try:
             for _ in range(args.frames):
