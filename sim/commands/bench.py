@@ -25,6 +25,10 @@ from sim.commands.common import add_cell_arguments, cell_config
 
 STUDY_OBJECTS = 25
 """The paper's robustness studies: 25 objects per set (HARD composition), at most 75 attempts."""
+STUDY_HEIGHTS = (0.5, 1.0, 1.5)
+"""The camera study's heights, metres (yellow bin)."""
+STUDY_BINS = ("basket", "white")
+"""The bin study's other bins at 0.5 m; its yellow row is the camera study's first (run once)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -163,9 +167,9 @@ def _paper(cfg: Any, args: argparse.Namespace) -> int:
     rows: list[tuple[str, str, float | None, str, int | None]] = []
     for level in ("easy", "medium", "hard"):
         rows.append(("table", level, None, "yellow", None))
-    for h in (0.5, 1.0, 1.5):
+    for h in STUDY_HEIGHTS:
         rows.append(("camera", "hard", h, "yellow", STUDY_OBJECTS))
-    for b in ("basket", "white"):  # the yellow bin at 0.5 m is the camera study's first row, run once
+    for b in STUDY_BINS:
         rows.append(("bin", "hard", 0.5, b, STUDY_OBJECTS))
     keys = [(row, planner, s) for row in rows for planner in PLANNERS for s in seeds]
     jobs = [
@@ -282,11 +286,11 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
         out += row(f"{level.upper()} (paper {paper})", ("table", level, None, "yellow"))
     out += ["", f"## Camera height study (HARD composition, {STUDY_OBJECTS} objects, yellow bin)", ""]
     out += [head.format("camera"), sep]
-    for h in (0.5, 1.0, 1.5):
+    for h in STUDY_HEIGHTS:
         out += row(f"{h * 100:.0f} cm", ("camera", "hard", h, "yellow"))
     out += ["", f"## Bin study (HARD composition, {STUDY_OBJECTS} objects, camera 0.5 m)", ""]
     out += [head.format("bin"), sep]
     out += row("yellow (the 50 cm row above)", ("camera", "hard", 0.5, "yellow"))
-    for b in ("basket", "white"):
+    for b in STUDY_BINS:
         out += row(b, ("bin", "hard", 0.5, b))
     return "\n".join(out) + "\n"
