@@ -101,7 +101,9 @@ def test_the_depth_scale_is_honoured(tmp_path):
     g = Geometry(depth_units=0.0001)  # a D405's 0.1 mm units
     depths, colors = scene(g, 4)
     rec = record(tmp_path / "fine.db3", depths, colors, g)
-    cam = playback(rec.path)
+    # At the reader's pace: at the recorded pace the four sets last a tenth of a second, and a clean clone's
+    # loaded run opened the camera after they had all gone by (no frame within 1 s).
+    cam = playback(rec.path, playback_real_time=False)
     cam.connect()
     try:
         f = cam.capture()
@@ -118,7 +120,7 @@ def test_a_stream_that_ends_is_lost_within_the_timeout_and_reconnects(tmp_path):
     g = Geometry()
     depths, colors = scene(g, 4)
     rec = record(tmp_path / "short.db3", depths, colors, g)
-    cam = playback(rec.path, frame_timeout_s=0.5)
+    cam = playback(rec.path, frame_timeout_s=0.5, playback_real_time=False)  # at the reader's pace, as above
     assert cam.health().status == "disconnected"
     with pytest.raises(NotConnectedError):
         cam.capture()
