@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
@@ -210,6 +211,53 @@ def occluded_fractions(
     n_border = np.bincount(ids)
     n_under = np.bincount(lab[border & under], minlength=len(n_border))
     return {int(i): float(n_under[i] / n_border[i]) for i in np.nonzero(n_border)[0] if i > 0}
+
+
+OVERHANG_BAND_M = 0.01
+"""Width of the band around a mask in which `overhangs` looks for neighbours higher than the part, metres."""
+
+
+def overhangs(
+    labels: npt.NDArray[np.integer],
+    height: npt.NDArray[np.floating],
+    valid: npt.NDArray[np.bool_],
+    depth: npt.NDArray[np.floating],
+    fx: float,
+    band_m: float = OVERHANG_BAND_M,
+    step_m: float = OCCLUSION_STEP_M,
+) -> dict[int, float]:
+    """Per object id, the fraction of the valid pixels in a band `band_m` wide around its mask that belong
+    to another object standing more than `step_m` higher than the object's own top (its 95th-percentile
+    height): such a neighbour overlaps or leans over the part, which catches on it when lifted (the
+    `filtering.max_overhang` preference). Unlike `occluded_fractions` (a higher neighbour right at the
+    border, compared pixel to pixel), this compares the neighbours with the part's highest face, so a part
+    lying lower than the objects around it counts even where its border is steep. labels (H, W) ids (0
+    none), height (H, W) metres along "up", valid (H, W), depth (H, W) metres along the camera axis (sets
+    the band's width in pixels), fx the focal length, pixels."""
+    lab = np.asarray(labels, np.int64)
+    ok = valid & (lab > 0)
+    out: dict[int, float] = {}
+    slices = ndimage.find_objects(np.where(ok, lab, 0))
+    h, w = lab.shape
+    for i, sl in enumerate(slices, start=1):
+        if sl is None:
+            continue
+        own = ok[sl] & (lab[sl] == i)
+        z_cam = float(np.median(depth[sl][own]))
+        r = max(1, round(band_m * fx / max(z_cam, 1e-3)))
+        y0, y1 = max(0, sl[0].start - r), min(h, sl[0].stop + r)
+        x0, x1 = max(0, sl[1].start - r), min(w, sl[1].stop + r)
+        mine = lab[y0:y1, x0:x1] == i
+        grown = cv2.dilate(mine.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)
+        band = grown & ~mine & valid[y0:y1, x0:x1]
+        n = int(np.count_nonzero(band))
+        if n == 0:
+            out[i] = 0.0
+            continue
+        top = float(np.percentile(height[sl][own], 95))
+        other = ok[y0:y1, x0:x1] & ~mine & (height[y0:y1, x0:x1] > top + step_m)
+        out[i] = float(np.count_nonzero(band & other) / n)
+    return out
 
 
 def wall_gaps(

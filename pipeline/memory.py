@@ -13,7 +13,13 @@ tells the ranking (`pipeline.ranking.rank`) which candidates of the next frame's
 3. never leaves the cell without a target because of itself: when its rejections would leave no object
    with a suction point, the object-level skip is dropped, then the point-level one (the cell retries).
 
-A failure is forgotten after `ttl_attempts` later attempts (the heap changes as parts are removed).
+A failure is forgotten after `ttl_attempts` later attempts (the heap changes as parts are removed), or,
+with `forget_on_change` (`executor.forget_failures = "on-change"`), once the heap around it has changed:
+`observe` keeps, for each failure, a coarse height map of the first frame after it (the highest point in
+each 1 cm cell within `change_radius_m` of the failed point) and forgets the failure when a later frame's
+map differs there by more than `change_step_m` in more than `change_share` of the cells (a neighbour was
+taken away, the part moved or was moved). Parts that failed stay skipped while nothing around them moves,
+however many attempts go elsewhere.
 The memory lives in world coordinates (result coordinates of frames with a pose), so it survives the
 segmenter renumbering objects between frames.
 
@@ -22,15 +28,18 @@ stop, a fault of the arm or a lost link says nothing about the point, and is not
 
 Usage (the bench's pick loop, `sim/bench.py`; a dashboard's controller does the same)::
 
-    memory = FailureMemory()
-    ranking = rank(pipeline.run(frame), weights, memory)
+    memory = FailureMemory.for_cell(cfg.executor)
+    result = pipeline.run(frame)
+    memory.observe(result)  # forgets the failures whose surroundings changed (on-change)
+    ranking = rank(result, weights, memory)
     ...pick ranking.target's best point...
     memory.record(point, success)  # after every attempt
 
 `to_json` / `from_json` carry the memory into a recording, so `seg2grasp rerun` ranks each recorded frame
 with the memory the cell had then.
 
-Thread: one memory per pick loop; call `record` from the loop's thread; `reasons` only reads it.
+Thread: one memory per pick loop; call `record` and `observe` from the loop's thread; `reasons` only reads
+it.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from core.config import ExecutorConfig
 from pipeline.result import REASONS, PipelineResult
 
 FAILED_BEFORE = REASONS.index("failed_before")
@@ -54,6 +64,9 @@ class Failure:
     attempt: int
     """The memory's attempt counter when it failed."""
     reason: str = ""
+    reference: npt.NDArray[np.float64] | None = None
+    """`forget_on_change`: the height map around the point in the first frame after the failure
+    (`FailureMemory.observe`), None until that frame."""
 
 
 @dataclass
@@ -68,15 +81,73 @@ class FailureMemory:
     """A failure is forgotten after this many later attempts."""
     match_m: float = 0.02
     """A failure belongs to the object whose cloud point is nearest to it, when within this distance."""
+    forget_on_change: bool = False
+    """Forget a failure when the heap around it has changed (`observe`), not after `ttl_attempts`."""
+    change_radius_m: float = 0.05
+    """`observe` compares the heights within this distance of a failed point (horizontally), metres."""
+    change_step_m: float = 0.01
+    """A 1 cm cell of that map has changed when its highest point moved by more than this, metres."""
+    change_share: float = 0.2
+    """The heap around a failure has changed when more than this share of the cells seen in both frames
+    has."""
+    max_kept: int = 64
+    """At most this many failures are kept (the oldest go first)."""
     failures: list[Failure] = field(default_factory=list)
     attempts: int = 0
+
+    @staticmethod
+    def for_cell(cfg: ExecutorConfig) -> FailureMemory:
+        """The memory of a cell file's pick loop (`executor.forget_failures`)."""
+        return FailureMemory(forget_on_change=cfg.forget_failures == "on-change")
 
     def record(self, point: npt.ArrayLike, success: bool, reason: str = "") -> None:
         """Note one attempt at `point`, (3,); a failure is remembered, a success only ages the memory."""
         self.attempts += 1
         if not success:
             self.failures.append(Failure(np.asarray(point, dtype=np.float64).copy(), self.attempts, reason))
-        self.failures = [f for f in self.failures if self.attempts - f.attempt < self.ttl_attempts]
+        if not self.forget_on_change:
+            self.failures = [f for f in self.failures if self.attempts - f.attempt < self.ttl_attempts]
+        del self.failures[: -self.max_kept]
+
+    def observe(self, result: PipelineResult) -> None:
+        """`forget_on_change`: note a new frame; each failure's first frame after it becomes its reference,
+        and a failure whose surroundings have changed since is forgotten (module docstring). Does nothing
+        otherwise, or for a frame without a cloud."""
+        if not self.forget_on_change or not self.failures or result.points is None:
+            return
+        pts = np.asarray(result.points, np.float64).reshape(-1, 3)
+        pts = pts[np.any(pts != 0, axis=1)]  # (0, 0, 0): no depth
+        keep = []
+        for f in self.failures:
+            now = self._height_map(pts, f.point)
+            if f.reference is None:
+                f.reference = now
+            elif self._changed(f.reference, now):
+                continue
+            keep.append(f)
+        self.failures = keep
+
+    def _height_map(
+        self, pts: npt.NDArray[np.float64], centre: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """The highest point's height in each 1 cm cell of the square of `change_radius_m` around `centre`
+        (horizontal coordinates), NaN where no point falls, (n, n)."""
+        r, cell = self.change_radius_m, 0.01
+        n = max(1, round(2 * r / cell))
+        d = pts[:, :2] - centre[:2]
+        sel = np.all(np.abs(d) < r, axis=1)
+        grid = np.full(n * n, -np.inf)
+        idx = np.clip(((d[sel] + r) / cell).astype(np.int64), 0, n - 1)
+        np.maximum.at(grid, idx[:, 0] * n + idx[:, 1], pts[sel, 2])
+        grid[np.isinf(grid)] = np.nan
+        return grid.reshape(n, n)
+
+    def _changed(self, before: npt.NDArray[np.float64], now: npt.NDArray[np.float64]) -> bool:
+        both = ~np.isnan(before) & ~np.isnan(now)
+        if not both.any():
+            return True  # nothing left to compare: the view of it is gone, so is the reason to skip it
+        moved = np.abs(now[both] - before[both]) > self.change_step_m
+        return float(moved.mean()) > self.change_share
 
     def clear(self) -> None:
         """Forget everything (a new heap, a new bin)."""

@@ -204,7 +204,11 @@ def rank(
             rejected = rejection_summary(reason)
         ranked.append(RankedObject(o, np.array(reason, np.int8), best, rejected, o.id in skipped))
     objects = tuple(ranked)
-    prefer = {"hold_tilt_deg": result.hold_tilt_deg, "wall_clearance_m": result.wall_clearance_m}
+    prefer = {
+        "hold_tilt_deg": result.hold_tilt_deg,
+        "wall_clearance_m": result.wall_clearance_m,
+        "max_overhang": result.max_overhang,
+    }
     alg1 = choose_target(objects, result.target_rule, result.camera_position, result.up, **prefer)
     chosen = next((o for o in objects if o.id == override and o.pickable), None)
     if chosen is not None:
@@ -224,15 +228,21 @@ def choose_target(
     up: npt.NDArray[np.float64],
     hold_tilt_deg: float = 90.0,
     wall_clearance_m: float = 0.0,
+    max_overhang: float = 1.0,
 ) -> int | None:
     """Alg. 1's target T among the objects that offer a suction point: the highest centroid along `up`
     ("highest", the paper), or the centroid nearest to the camera ("nearest", the authors' code), or the
     highest among those with at most `FREE_OCCLUSION` of their border under a higher neighbour
-    ("highest-free": not a part pinned under others; the highest of all when none is free). Below 90,
-    `hold_tilt_deg` first narrows the objects to those whose SP_opt's normal tilts at most that from `up`
-    (all of them when none does); above 0, `wall_clearance_m` then narrows them to those at least that far
-    from the bin's walls (`ObjectResult.wall_gap_m`; all of them when none is)."""
+    ("highest-free": not a part pinned under others; the highest of all when none is free). Below 1,
+    `max_overhang` first narrows the objects to those with at most that `ObjectResult.overhang` (no
+    neighbour stands over them; all of them when none has); below 90, `hold_tilt_deg` then narrows them to
+    those whose SP_opt's normal tilts at most that from `up` (all of them when none does); above 0,
+    `wall_clearance_m` then narrows them to those at least that far from the bin's walls
+    (`ObjectResult.wall_gap_m`; all of them when none is)."""
     ranked = [o for o in objects if o.pickable]
+    if max_overhang < 1.0:
+        open_above = [o for o in ranked if o.object.overhang <= max_overhang]
+        ranked = open_above or ranked
     if hold_tilt_deg < 90.0:
         cos_limit = float(np.cos(np.radians(hold_tilt_deg)))
         level = [o for o in ranked if float(o.point()[1] @ up) >= cos_limit]

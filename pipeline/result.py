@@ -185,6 +185,10 @@ class ObjectResult:
     """Smallest horizontal distance from the mask's 3-D points to the workspace box's side faces, metres
     (`filtering.wall_clearance_m`); inf without a world pose, and when that preference is off (not
     computed)."""
+    overhang: float = 0.0
+    """Fraction of the band around the mask taken by a neighbour higher than the object's top
+    (`pipeline.filtering.overhangs`, `filtering.max_overhang`); 0 when that preference is off (not
+    computed)."""
 
     def __post_init__(self) -> None:
         for a in (self.mask, self.centroid, self.plane_normal):
@@ -214,6 +218,8 @@ class PipelineResult:
     """`filtering.hold_tilt_deg`: the ranking prefers targets whose SP_opt's surface tilts at most this."""
     wall_clearance_m: float = 0.0
     """`filtering.wall_clearance_m`: the ranking prefers targets at least this far from the bin's walls."""
+    max_overhang: float = 1.0
+    """`filtering.max_overhang`: the ranking prefers targets with at most this `ObjectResult.overhang`."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     """Time of each stage: segmentation, filtering, grasping, classification, total."""
     camera_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))

@@ -33,7 +33,7 @@ from core.config import CellConfig, GraspConfig
 from core.errors import FrameError
 from core.frame import Frame
 from pipeline.classify import Classifier, Label, make_classifier
-from pipeline.filtering import filter_masks, occluded_fractions, wall_gaps
+from pipeline.filtering import filter_masks, occluded_fractions, overhangs, wall_gaps
 from pipeline.fusion import PreparedInput, fill_holes, prepare
 from pipeline.grasping import GraspScene, grasp_objects
 from pipeline.normals import estimate_normals, rotate_normals, scale_for, smoothed_cloud
@@ -127,6 +127,13 @@ class Pipeline:
             if prep.workspace_applies and cfg.filtering.wall_clearance_m > 0
             else {}
         )
+        overhung = (  # likewise only for its preference
+            overhangs(
+                labels, prep.points @ scene.up.astype(np.float32), prep.valid, prep.depth, frame.intrinsics.fx
+            )
+            if cfg.filtering.max_overhang < 1.0
+            else {}
+        )
         geometry = {i: planes[i] for i in ids if planes.get(i) is not None}
         centroids = {i: rot @ p.centroid + trans for i, p in geometry.items()}
         candidates = _candidates(scene, centroids, cfg.grasp, cfg)
@@ -150,6 +157,7 @@ class Pipeline:
                     top_k=tuple(lab.top_k),
                     occluded=occluded.get(i, 0.0),
                     wall_gap_m=gaps.get(i, math.inf),
+                    overhang=overhung.get(i, 0.0),
                 )
             )
         t_end = time.perf_counter()
@@ -162,6 +170,7 @@ class Pipeline:
             target_rule=cfg.filtering.target_rule,
             hold_tilt_deg=cfg.filtering.hold_tilt_deg,
             wall_clearance_m=cfg.filtering.wall_clearance_m,
+            max_overhang=cfg.filtering.max_overhang,
             timings_ms={
                 "segmentation": (t_seg - t0) * 1e3,
                 "filtering": (t_filter - t_seg) * 1e3,

@@ -276,7 +276,7 @@ class Bench:
         perception_ms: list[float] = []
         cycle_s = 0.0
         knocked_out = 0
-        memory = FailureMemory() if failure_memory else None
+        memory = FailureMemory.for_cell(cfg.executor) if failure_memory else None
         try:
             while (
                 cell.remaining_objects()
@@ -289,6 +289,8 @@ class Bench:
                 ex.new_frame(frame_id)
                 tp = time.perf_counter()
                 result = pipe.run(frame, frame.gt_masks if oracle_masks else None)
+                if memory is not None:
+                    memory.observe(result)
                 ranking = rank(result, weights, memory if planner == "seg2grasp" else None)
                 plan = plan_attempt(ex, ranking, planner, cfg, memory, frame_id, refusals)
                 p_ms = (time.perf_counter() - tp) * 1e3

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from perception_helpers import box, config, ranked, scene, sphere
 
-from pipeline.filtering import occluded_fractions
+from pipeline.filtering import occluded_fractions, overhangs
 from pipeline.ranking import RankedObject, choose_target, rank
 from pipeline.result import REASONS, Candidates, ObjectResult
 from pipeline.run import Pipeline
@@ -63,7 +63,7 @@ def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it():
     assert result.object(1).occluded == pytest.approx(occ[1])
 
 
-def _obj(i: int, z: float, occluded: float, tilt_deg: float = 0.0) -> RankedObject:
+def _obj(i: int, z: float, occluded: float, tilt_deg: float = 0.0, overhang: float = 0.0) -> RankedObject:
     """A pickable object (one valid candidate, its normal `tilt_deg` from up) whose plane centroid is at
     height z."""
     t = np.radians(tilt_deg)
@@ -75,7 +75,9 @@ def _obj(i: int, z: float, occluded: float, tilt_deg: float = 0.0) -> RankedObje
         np.zeros(1, np.int8),
     )
     centroid, normal = np.array([0.0, 0.0, z]), np.array([0.0, 0.0, 1.0])
-    o = ObjectResult(i, np.zeros((2, 2), bool), centroid, normal, 0.01, c, occluded=occluded)
+    o = ObjectResult(
+        i, np.zeros((2, 2), bool), centroid, normal, 0.01, c, occluded=occluded, overhang=overhang
+    )
     return RankedObject(o, np.zeros(1, np.int8), 0, None)
 
 
@@ -146,3 +148,37 @@ def test_wall_clearance_prefers_a_part_away_from_the_bin_wall():
     assert clear.target == 2
     # Only a preference: with the middle box skipped, the part against the wall is still the target.
     assert rank(clear.result, clear.weights, skipped={2}).target == 1
+
+
+def test_overhang_finds_a_neighbour_standing_over_a_lower_part():
+    # Id 1: a 2 cm board; id 2: a block on its left end (top 6 cm); id 3: a free box 3 cm tall.
+    frame = scene(
+        box(-0.08, 0.0, 0.20, 0.12, 0.02),
+        box(-0.13, 0.0, 0.06, 0.06, 0.04, z0=0.02),
+        box(0.15, 0.05, 0.08, 0.08, 0.03),
+        small=False,
+    )
+    paper = run(frame)
+    assert all(o.object.overhang == 0.0 for o in paper.objects)  # not computed with the preference off
+    with Pipeline(config()) as p:
+        p.cfg.filtering.max_overhang = 0.1
+        result = ranked(p, frame, frame.gt_masks).result
+    # The block's border makes up about a quarter of the band around the board; nothing stands over the
+    # block or the free box.
+    assert 0.15 < result.object(1).overhang < 0.4
+    assert result.object(2).overhang == 0.0 and result.object(3).overhang == 0.0
+    assert result.points is not None
+    valid = np.any(result.points != 0, axis=-1)
+    depth = 0.5 - result.points[..., 2]  # the helper's camera looks straight down from 0.5 m
+    found = overhangs(result.masks, result.points[..., 2], valid, depth, frame.intrinsics.fx)
+    assert found[1] == pytest.approx(result.object(1).overhang, abs=0.02)
+
+
+def test_max_overhang_prefers_parts_nothing_stands_over():
+    objects = (_obj(1, 0.12, 0.0, overhang=0.3), _obj(2, 0.08, 0.0, overhang=0.05), _obj(3, 0.05, 0.0))
+    up, cam = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.5])
+    assert choose_target(objects, "highest", cam, up) == 1  # off: the paper's rule
+    assert choose_target(objects, "highest", cam, up, max_overhang=0.1) == 2
+    assert choose_target(objects, "highest", cam, up, max_overhang=0.0) == 3
+    covered = (_obj(1, 0.12, 0.0, overhang=0.3), _obj(2, 0.08, 0.0, overhang=0.5))
+    assert choose_target(covered, "highest", cam, up, max_overhang=0.1) == 1  # none open: all of them

@@ -96,3 +96,45 @@ def test_the_memory_round_trips_through_a_recording_line(two_boxes):
     assert back.attempts == memory.attempts and len(back.failures) == 1
     np.testing.assert_allclose(back.failures[0].point, p0)
     assert best_point(run(two_boxes, back), 1).tolist() == best_point(run(two_boxes, memory), 1).tolist()
+
+
+def test_on_change_a_failure_stays_while_the_heap_around_it_does_not_move(two_boxes):
+    memory = FailureMemory(forget_on_change=True, ttl_attempts=3)
+    with Pipeline(config()) as p:
+        result = p.run(two_boxes, two_boxes.gt_masks)
+        for _ in range(memory.max_failures):
+            memory.record(best_point(rank(result, Weights(), memory), 1), success=False, reason="friction")
+        for _ in range(6):  # far more attempts elsewhere than ttl_attempts, the same heap in every frame
+            memory.record([0.3, 0.3, 0.0], success=True)
+            memory.observe(p.run(two_boxes, two_boxes.gt_masks))
+    assert len(memory.failures) == memory.max_failures
+    assert all(f.reference is not None for f in memory.failures)
+    assert rank(result, Weights(), memory).target == 2  # box 1 is still skipped
+
+
+def test_on_change_a_failure_is_forgotten_when_the_part_is_moved(two_boxes):
+    memory = FailureMemory(forget_on_change=True)
+    with Pipeline(config()) as p:
+        result = p.run(two_boxes, two_boxes.gt_masks)
+        memory.record(best_point(rank(result, Weights(), memory), 1), success=False)
+        memory.observe(result)  # the first frame after the failure: its reference
+        assert len(memory.failures) == 1
+        # Box 1 pushed 4 cm along -x and knocked lower: most of the map around the point changed.
+        moved = scene(box(-0.14, 0.0, 0.12, 0.09, 0.06), box(0.12, 0.02, 0.10, 0.08, 0.05))
+        memory.observe(p.run(moved, moved.gt_masks))
+    assert memory.failures == []
+
+
+def test_without_on_change_observe_changes_nothing(two_boxes):
+    memory = FailureMemory()
+    memory.record([-0.1, 0.0, 0.1], success=False)
+    with Pipeline(config()) as p:
+        memory.observe(p.run(two_boxes, two_boxes.gt_masks))
+    assert len(memory.failures) == 1 and memory.failures[0].reference is None
+
+
+def test_the_cell_file_chooses_when_failures_are_forgotten():
+    from core.config import ExecutorConfig
+
+    assert not FailureMemory.for_cell(ExecutorConfig()).forget_on_change  # the default: after 8 attempts
+    assert FailureMemory.for_cell(ExecutorConfig(forget_failures="on-change")).forget_on_change

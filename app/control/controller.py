@@ -123,7 +123,7 @@ class Controller:
         self.vocabulary = Vocabulary(cfg, classifier if classifier is not None else pipeline.classifier)
         self.recordings = Recordings(cfg)
         self.stats = PickStats()
-        self.memory = FailureMemory()
+        self.memory = FailureMemory.for_cell(cfg.executor)
         """Candidates near recently failed picks are rejected (failed_before), and an object that failed
         twice is skipped, as the bench does (`pipeline.memory`)."""
         self.picking = Picking(cfg.executor, executor, self.stats, self.memory, self.recordings, self.bus)
@@ -541,6 +541,7 @@ class Controller:
         self.frame_id += 1
         self.frame, self.result = frame, result
         self.override, self.skipped = None, set()
+        self.memory.observe(result)
         self._rank()
         if self.stats.objects == 0:
             self.stats.objects = len(result.objects)

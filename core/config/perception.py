@@ -71,6 +71,11 @@ class FilteringConfig:
     """> 0: the target rule considers first the objects whose masked points all keep at least this far,
     horizontally, from the workspace box's side faces (a part lying against the bin's wall catches on it
     when lifted), and the others only when none does (after `hold_tilt_deg`). 0: off (the paper)."""
+    max_overhang: float = 1.0
+    """< 1: the target rule considers first the objects with at most this fraction of the 1 cm band around
+    their mask taken by a neighbour standing higher than the object's own top (it overlaps or leans over
+    the part, which catches on it when lifted), and the others only when none has (before
+    `hold_tilt_deg` and `wall_clearance_m`). 1: off (the paper)."""
     ransac_iterations: int = 64
     """RANSAC iterations per mask."""
     ransac_tolerance_m: float = 0.004

@@ -67,6 +67,7 @@ RANGES: dict[str, Range] = {
     "segmentation.cpu_threads": _r(0, 256, "0 keeps torch's own setting"),
     "filtering.hold_tilt_deg": _pos(90.0, "90 is off"),
     "filtering.wall_clearance_m": _r(0.0, 1.0, "0 turns the preference off"),
+    "filtering.max_overhang": _r(0.0, 1.0, "1 turns the preference off"),
     "filtering.ransac_iterations": _r(1, 100_000),
     "filtering.ransac_tolerance_m": _pos(0.1),
     "grasp.w_theta": _r(0.0, 1000.0),

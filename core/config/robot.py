@@ -168,6 +168,11 @@ class ExecutorConfig:
     place location) instead of waiting at the approach pose; after a part lost during the lift or the
     transfer it completes the planned move to above the place location (without descending): either way it
     ends out of the camera's view of the bin, so the next frame sees the heap (the bench sets it)."""
+    forget_failures: Literal["after-attempts", "on-change"] = "after-attempts"
+    """When the failure memory (`pipeline.memory`) forgets a failed point: "after-attempts", 8 attempts
+    later; "on-change", once the heap around it has changed (a neighbour taken away, the part moved: the
+    heights within 5 cm of the point differ from the first frame after the failure), so a part that failed
+    twice stays skipped while nothing around it moves, and is tried again when something has."""
 
 
 @dataclass

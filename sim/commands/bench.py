@@ -268,10 +268,10 @@ def _report(results: dict[tuple[Any, ...], dict[str, Any]], seeds: list[int], ta
         f"UR5e twin) with the {cfg.gripper.cup} cup at {cfg.gripper.vacuum_kpa:g} kPa; options: "
         f"segmentation {cfg.segmentation.backend}, target_rule {cfg.filtering.target_rule}, "
         f"hold_tilt_deg {cfg.filtering.hold_tilt_deg:g}, "
-        f"wall_clearance_m {cfg.filtering.wall_clearance_m:g}, "
+        f"wall_clearance_m {cfg.filtering.wall_clearance_m:g}, max_overhang {cfg.filtering.max_overhang:g}, "
         f"curved_support {cfg.grasp.curved_support}, max_com_offset_m {cfg.grasp.max_com_offset_m:g}, "
         f"contact_press_m {cfg.robot.contact_press_m:g}, withdraw_m {cfg.robot.withdraw_m:g} "
-        f"({cfg.robot.withdraw_direction}).",
+        f"({cfg.robot.withdraw_direction}); failure memory forgets {cfg.executor.forget_failures}.",
         "",
         "## Table I: optimal conditions (yellow bin, camera 0.5 m)",
         "",
