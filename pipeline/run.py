@@ -121,16 +121,15 @@ class Pipeline:
             up=_up(frame),
             workspace_applies=prep.workspace_applies,
         )
-        occluded = occluded_fractions(labels, prep.points @ scene.up.astype(np.float32), prep.valid)
+        height = prep.points @ scene.up.astype(np.float32)
+        occluded = occluded_fractions(labels, height, prep.valid)
         gaps = (  # only for the preference that reads them: not on every frame of the default cell
             wall_gaps(labels, prep.points, prep.valid, cfg.workspace)
             if prep.workspace_applies and cfg.filtering.wall_clearance_m > 0
             else {}
         )
         overhung = (  # likewise only for its preference
-            overhangs(
-                labels, prep.points @ scene.up.astype(np.float32), prep.valid, prep.depth, frame.intrinsics.fx
-            )
+            overhangs(labels, height, prep.valid, prep.depth, frame.intrinsics.fx)
             if cfg.filtering.max_overhang < 1.0
             else {}
         )
