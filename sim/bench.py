@@ -358,6 +358,11 @@ class Bench:
                             ),
                             "break_contacts": cell.last_break_contacts if reason == cell.last_break else None,
                             "knocked_out": len(knocked),
+                            # What perception knew of the target at plan time (seg2grasp only): the share of
+                            # its border under a higher neighbour, of the band around it taken by a neighbour
+                            # above its top (0 when `max_overhang` is off) and its gap to the walls (None when
+                            # `wall_clearance_m` is off).
+                            **_target_context(ranking, plan, planner),
                         }
                     )
                 if out.success:
@@ -417,6 +422,18 @@ def _centroid_offset(ranking: Ranking, plan: PickPlan) -> float | None:
     if obj is None:
         return None
     return round(float(np.linalg.norm(plan.point_world[:2] - obj.centroid[:2])), 4)
+
+
+def _target_context(ranking: Ranking, plan: PickPlan, planner: Planner) -> dict[str, float | None]:
+    o = ranking.result.object(plan.object_id) if planner == "seg2grasp" else None
+    if o is None:
+        return {"occluded": None, "overhang": None, "wall_gap_m": None}
+    gap = None if math.isinf(o.wall_gap_m) else round(float(o.wall_gap_m), 4)
+    return {
+        "occluded": round(float(o.occluded), 3),
+        "overhang": round(float(o.overhang), 3),
+        "wall_gap_m": gap,
+    }
 
 
 def _rate(n: float, d: float) -> float:

@@ -84,6 +84,10 @@ def test_the_attempt_log_records_the_lever_arm_and_where_a_part_was_lost() -> No
         bench.close()
     assert len(log) == rec["attempts"] == 3
     for r in log:
+        # What perception knew of the target: EASY's parts lie alone, nothing covers them; the overhang and
+        # the wall gap are computed only for their preferences, off in the defaults.
+        assert r["occluded"] == pytest.approx(0.0, abs=0.05)
+        assert r["overhang"] == 0.0 and r["wall_gap_m"] is None
         if r["object"] is None:  # nothing sealed: no part, no lever arm
             assert r["com_offset_m"] is None
             continue
