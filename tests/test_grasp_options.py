@@ -46,15 +46,19 @@ def test_curved_support_does_not_bridge_a_box_edge():
     assert o.best is None and "cup_off_surface" in (o.rejected or "")
 
 
-def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it():
-    # Id 1: a 2 cm board; id 2: a block lying on its left end; id 3: a free box 3 cm tall.
-    frame = scene(
+@pytest.fixture(scope="module")
+def board_under_block():
+    # Id 1: a 2 cm board; id 2: a block lying on its left end (top 6 cm); id 3: a free box 3 cm tall.
+    return scene(
         box(-0.08, 0.0, 0.20, 0.12, 0.02),
         box(-0.13, 0.0, 0.06, 0.06, 0.04, z0=0.02),
         box(0.15, 0.05, 0.08, 0.08, 0.03),
         small=False,
     )
-    ranking = run(frame)
+
+
+def test_a_board_under_a_block_is_occluded_and_the_free_rule_avoids_it(board_under_block):
+    ranking = run(board_under_block)
     result = ranking.result
     assert result.points is not None
     occ = occluded_fractions(result.masks, result.points[..., 2], np.any(result.points != 0, axis=-1))
@@ -150,14 +154,8 @@ def test_wall_clearance_prefers_a_part_away_from_the_bin_wall():
     assert rank(clear.result, clear.weights, skipped={2}).target == 1
 
 
-def test_overhang_finds_a_neighbour_standing_over_a_lower_part():
-    # Id 1: a 2 cm board; id 2: a block on its left end (top 6 cm); id 3: a free box 3 cm tall.
-    frame = scene(
-        box(-0.08, 0.0, 0.20, 0.12, 0.02),
-        box(-0.13, 0.0, 0.06, 0.06, 0.04, z0=0.02),
-        box(0.15, 0.05, 0.08, 0.08, 0.03),
-        small=False,
-    )
+def test_overhang_finds_a_neighbour_standing_over_a_lower_part(board_under_block):
+    frame = board_under_block
     paper = run(frame)
     assert all(o.object.overhang == 0.0 for o in paper.objects)  # not computed with the preference off
     with Pipeline(config()) as p:
